@@ -1,0 +1,1 @@
+//! NAO right arm over NAOqi's qi messaging protocol.

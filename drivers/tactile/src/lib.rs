@@ -1,0 +1,1 @@
+//! MPR121 tactile board and pump over a serial port.

@@ -1,0 +1,177 @@
+//! The device seams: one small trait per device, each with a simulated implementation in [`crate::sim`]
+//! and a real one in the driver crates. A recording replays through the same traits.
+
+use crate::joints::JointAngles;
+use crate::pose::Pose;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// Number of capacitive channels on the soft gripper (3 per finger, 4 fingers; MPR121 electrodes 0..11).
+pub const TACTILE_CHANNELS: usize = 12;
+
+/// Cube id of the cube fixed to the hand (the one babbling observes). Target cubes use other ids.
+pub const HAND_CUBE_ID: u32 = 0;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DeviceError {
+    #[error("{device}: not connected: {reason}")]
+    Disconnected { device: String, reason: String },
+    #[error("{device}: no answer within {after_ms} ms")]
+    Timeout { device: String, after_ms: u64 },
+    #[error("{device}: command refused: {reason}")]
+    Refused { device: String, reason: String },
+    #[error("{device}: bad data: {reason}")]
+    BadData { device: String, reason: String },
+    #[error("{device}: e-stop is latched; reset it before moving")]
+    EStopLatched { device: String },
+    #[error("{device}: {reason}")]
+    Failed { device: String, reason: String },
+}
+
+impl DeviceError {
+    /// True when the device is gone (motion must stop first, report second).
+    pub fn is_link_loss(&self) -> bool {
+        matches!(
+            self,
+            DeviceError::Disconnected { .. } | DeviceError::Timeout { .. }
+        )
+    }
+}
+
+/// Link state shown in the TUI header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkState {
+    Connecting,
+    Connected,
+    Lost,
+    Reconnecting,
+}
+
+/// One reading of the arm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ArmState {
+    /// Clock time of the reading, seconds.
+    pub time: f64,
+    /// Encoder readings, radians.
+    pub measured: JointAngles,
+    /// Last command the arm accepted, radians.
+    pub commanded: JointAngles,
+    /// Stiffness 0..1 (NAO's torque limit; 0 = limp).
+    pub stiffness: f64,
+}
+
+/// NAO's right arm (or anything that moves like it). Position targets are streamed once per
+/// [`Arm::control_period`]; the arm tracks them within its own speed and servo limits.
+pub trait Arm: Send {
+    /// Read encoders, last command and stiffness.
+    fn read(&mut self) -> Result<ArmState, DeviceError>;
+    /// Send one position target for all five joints (radians, chain order).
+    fn command(&mut self, target: &JointAngles) -> Result<(), DeviceError>;
+    /// Set the stiffness of the arm's joints, 0..1. Real drivers ramp it; they never jump.
+    fn set_stiffness(&mut self, stiffness: f64) -> Result<(), DeviceError>;
+    /// Period at which targets should be streamed, seconds (sim 10 ms; NAO 20 ms before NAOqi 2.8).
+    fn control_period(&self) -> f64;
+    /// Where the arm is: `simulator`, `nao://host:9559`, `replay:...`.
+    fn describe(&self) -> String;
+    /// Link state, for the header.
+    fn link(&self) -> LinkState {
+        LinkState::Connected
+    }
+}
+
+/// One cube seen by the camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CubeDetection {
+    pub id: u32,
+    /// Pose of the cube's frame in the camera frame (OpenCV: x right, y down, z forward).
+    pub pose: Pose,
+    /// RMS reprojection error of the corners used, pixels (0 for the simulator's ideal detector).
+    pub reprojection_px: f64,
+}
+
+/// An RGB8 image, row-major, 3 bytes a pixel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Arc<Vec<u8>>,
+}
+
+/// What the camera saw at one moment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraObservation {
+    /// Clock time at which the image was taken, seconds: a pose carries its age through this.
+    pub time: f64,
+    pub cubes: Vec<CubeDetection>,
+    pub frame: Option<Frame>,
+}
+
+impl CameraObservation {
+    pub fn cube(&self, id: u32) -> Option<&CubeDetection> {
+        self.cubes.iter().find(|c| c.id == id)
+    }
+}
+
+/// A camera that reports cube poses in its own frame.
+pub trait TargetCamera: Send {
+    fn observe(&mut self) -> Result<CameraObservation, DeviceError>;
+    fn describe(&self) -> String;
+}
+
+/// One frame of the tactile board: MPR121 filtered data and baselines, in counts (10-bit). A touch lowers
+/// the filtered count below the baseline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TactileFrame {
+    pub time: f64,
+    /// Sequence number from the board (gaps mean dropped frames).
+    pub seq: u64,
+    pub filtered: Vec<f64>,
+    /// The board's own baseline per channel, when it reports one.
+    pub baseline: Option<Vec<f64>>,
+}
+
+pub trait Tactile: Send {
+    fn read(&mut self) -> Result<TactileFrame, DeviceError>;
+    fn describe(&self) -> String;
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GripperCommand {
+    Inflate,
+    Deflate,
+    Hold,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PumpState {
+    Idle,
+    Inflating,
+    Deflating,
+    Holding,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GripperState {
+    pub time: f64,
+    pub pump: PumpState,
+    /// 0 = deflated (open), 1 = fully inflated (closed), as far as the device knows.
+    pub inflation: f64,
+}
+
+/// The soft gripper's pump.
+pub trait Gripper: Send {
+    fn command(&mut self, cmd: GripperCommand) -> Result<(), DeviceError>;
+    fn state(&mut self) -> Result<GripperState, DeviceError>;
+    fn describe(&self) -> String;
+}
+
+/// The devices an engine drives. The arm is always wrapped in the safety decorators before it lands here.
+pub struct Devices {
+    pub arm: Box<dyn Arm>,
+    pub camera: Box<dyn TargetCamera>,
+    pub tactile: Box<dyn Tactile>,
+    pub gripper: Box<dyn Gripper>,
+}

@@ -1,0 +1,777 @@
+//! The engine: owns the devices (arm behind the safety decorators), the learned models and the running
+//! job, and advances everything one control period per [`Engine::tick`]. Both front ends drive it the same
+//! way: [`Engine::submit`] a [`Command`], tick while [`Engine::is_busy`], drain [`Event`]s, draw
+//! [`Engine::state`].
+//!
+//! Long operations (babbling, training, reaching, the grasp task) are [`Job`]s that advance by one control
+//! period (or one training epoch) per step, so the e-stop, pause and the deadman act within one period and
+//! a UI thread is never blocked.
+
+use crate::clock::Clock;
+use crate::command::{Command, CompareOp};
+use crate::devices::{ArmState, DeviceError, Devices, GripperState};
+use crate::event::Event;
+use crate::joints::JointAngles;
+use crate::pose::Pose;
+use crate::safety::EStop;
+use serde::Serialize;
+use std::sync::Arc;
+
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    #[error("`{command}` refused: job `{job}` is running (pause, cancel or wait for it)")]
+    Busy { job: String, command: String },
+    #[error(transparent)]
+    Device(#[from] DeviceError),
+    #[error("`{command}` needs the simulator (no simulated scene with real devices)")]
+    NoSimulator { command: String },
+    #[error("e-stop is latched ({reason}); `reset` it first")]
+    EStopLatched { reason: String },
+    #[error("expect {path} {op} {expected}: actual value is {actual}")]
+    ExpectFailed {
+        path: String,
+        op: &'static str,
+        expected: String,
+        actual: String,
+    },
+    #[error("expect: no state field {path:?} (known top-level fields: {known})")]
+    UnknownPath { path: String, known: String },
+    #[error("{0}")]
+    NotReady(String),
+    #[error("{0}")]
+    Invalid(String),
+    #[error("{what} {path}: {reason}")]
+    File {
+        what: &'static str,
+        path: String,
+        reason: String,
+    },
+    #[error("job `{job}` failed: {reason}")]
+    JobFailed { job: String, reason: String },
+}
+
+/// What a job reports after one step.
+pub enum JobStatus {
+    Running,
+    /// Finished, with its summary for the `job_finished` event.
+    Done(serde_json::Value),
+}
+
+/// Everything a job may touch during one step.
+pub struct JobCtx<'a> {
+    pub clock: &'a dyn Clock,
+    pub devices: &'a mut Devices,
+    pub learned: &'a mut crate::learned::Learned,
+    pub events: &'a mut Vec<Event>,
+    pub scene: Option<&'a mut (dyn SceneControl + 'static)>,
+}
+
+impl JobCtx<'_> {
+    pub fn now(&self) -> f64 {
+        self.clock.now()
+    }
+    pub fn emit(&mut self, e: Event) {
+        self.events.push(e);
+    }
+}
+
+/// A long-running operation, advanced one control period (or one epoch) per step.
+pub trait Job: Send {
+    fn name(&self) -> String;
+    fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError>;
+    /// (done, total) for progress gauges; total 0 when unknown.
+    fn progress(&self) -> (u64, u64) {
+        (0, 0)
+    }
+    /// True for jobs that move the arm: they pace the clock to the control period and stop on e-stop.
+    fn moves_arm(&self) -> bool;
+    /// A command addressed to the running job (`step`, `run`, `abort` ...). Return false when the job
+    /// does not take it.
+    fn handle(&mut self, _cmd: &Command, _ctx: &mut JobCtx<'_>) -> Result<bool, EngineError> {
+        Ok(false)
+    }
+    /// A JSON snapshot of the job for the state (plans, phases ...).
+    fn snapshot(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+}
+
+/// Scene control that only a simulator offers (placing cubes, poking the gripper).
+pub trait SceneControl: Send {
+    fn place_cube(&mut self, id: u32, pose: Pose) -> Result<(), String>;
+    fn remove_cube(&mut self, id: u32) -> Result<(), String>;
+    fn poke(&mut self, position_in_hand: [f64; 3]) -> Result<(), String>;
+    fn unpoke(&mut self) -> Result<(), String>;
+}
+
+/// Where a front end sends what should be recorded. Implemented by the session recorder.
+pub trait Recorder: Send {
+    /// Record one message on `stream` at clock time `time`.
+    fn record(&mut self, stream: &str, time: f64, message: &serde_json::Value);
+    /// Close the recording cleanly.
+    fn finish(&mut self) -> Result<(), String>;
+    fn name(&self) -> String;
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct JobInfo {
+    pub name: String,
+    pub paused: bool,
+    pub done: u64,
+    pub total: u64,
+    pub detail: serde_json::Value,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DeviceSummary {
+    pub arm: String,
+    pub arm_link: crate::devices::LinkState,
+    pub camera: String,
+    pub tactile: String,
+    pub gripper: String,
+}
+
+/// A snapshot for drawing and for script `expect`s.
+#[derive(Debug, Clone, Serialize)]
+pub struct EngineState {
+    pub time: f64,
+    pub devices: DeviceSummary,
+    pub arm: Option<ArmState>,
+    pub gripper: Option<GripperState>,
+    pub estop: bool,
+    pub estop_reason: Option<String>,
+    pub job: Option<JobInfo>,
+    pub recording: Option<String>,
+    pub selected_target: Option<u32>,
+    pub learned: crate::learned::LearnedSummary,
+    /// The last finished job's summary, for `expect last.xxx`.
+    pub last: serde_json::Value,
+}
+
+pub struct Engine {
+    clock: Arc<dyn Clock>,
+    devices: Devices,
+    estop: EStop,
+    estop_seen: bool,
+    learned: crate::learned::Learned,
+    job: Option<Box<dyn Job>>,
+    paused: bool,
+    wait_until: Option<f64>,
+    next_period: f64,
+    events: Vec<Event>,
+    scene: Option<Box<dyn SceneControl>>,
+    recorder: Option<Box<dyn Recorder>>,
+    selected_target: Option<u32>,
+    last_arm: Option<ArmState>,
+    last_gripper: Option<GripperState>,
+    last_summary: serde_json::Value,
+}
+
+/// The rest pose: arm down along the body, elbow slightly bent, inside every margin.
+pub const REST_POSE: JointAngles = JointAngles([1.4, -0.15, 1.2, 0.5, 0.0]);
+
+impl Engine {
+    /// `devices.arm` must already be wrapped by [`crate::safety::safe_arm`] with the same `estop`.
+    pub fn new(
+        clock: Arc<dyn Clock>,
+        devices: Devices,
+        estop: EStop,
+        scene: Option<Box<dyn SceneControl>>,
+    ) -> Engine {
+        let next_period = clock.now();
+        Engine {
+            clock,
+            devices,
+            estop,
+            estop_seen: false,
+            learned: crate::learned::Learned::default(),
+            job: None,
+            paused: false,
+            wait_until: None,
+            next_period,
+            events: Vec::new(),
+            scene,
+            recorder: None,
+            selected_target: None,
+            last_arm: None,
+            last_gripper: None,
+            last_summary: serde_json::Value::Null,
+        }
+    }
+
+    pub fn clock(&self) -> &Arc<dyn Clock> {
+        &self.clock
+    }
+    pub fn estop_handle(&self) -> EStop {
+        self.estop.clone()
+    }
+    pub fn learned(&self) -> &crate::learned::Learned {
+        &self.learned
+    }
+    pub fn learned_mut(&mut self) -> &mut crate::learned::Learned {
+        &mut self.learned
+    }
+    pub fn devices_mut(&mut self) -> &mut Devices {
+        &mut self.devices
+    }
+    pub fn set_recorder(&mut self, recorder: Option<Box<dyn Recorder>>) -> Option<Box<dyn Recorder>> {
+        std::mem::replace(&mut self.recorder, recorder)
+    }
+
+    fn emit(&mut self, e: Event) {
+        self.events.push(e);
+    }
+
+    /// Events since the last drain, oldest first. They have already been recorded.
+    pub fn drain_events(&mut self) -> Vec<Event> {
+        std::mem::take(&mut self.events)
+    }
+
+    fn flush_to_recorder(&mut self, from: usize) {
+        if let Some(rec) = self.recorder.as_mut() {
+            for e in &self.events[from..] {
+                if let Ok(v) = serde_json::to_value(e) {
+                    let t = v
+                        .get("time")
+                        .and_then(|t| t.as_f64())
+                        .unwrap_or_else(|| self.clock.now());
+                    rec.record(e.stream(), t, &v);
+                }
+            }
+        }
+    }
+
+    /// True while a job runs (even paused) or a `wait` has time left.
+    pub fn is_busy(&self) -> bool {
+        self.job.is_some() || self.wait_until.is_some()
+    }
+
+    /// True when ticking would make progress (not paused, not held by the e-stop).
+    pub fn can_progress(&self) -> bool {
+        self.wait_until.is_some() || (self.job.is_some() && !self.paused && !self.estop.is_latched())
+    }
+
+    fn ctx(&mut self) -> JobCtx<'_> {
+        JobCtx {
+            clock: &*self.clock,
+            devices: &mut self.devices,
+            learned: &mut self.learned,
+            events: &mut self.events,
+            scene: self.scene.as_deref_mut(),
+        }
+    }
+
+    /// Take one operator command.
+    pub fn submit(&mut self, cmd: Command) -> Result<(), EngineError> {
+        let mark = self.events.len();
+        let now = self.clock.now();
+        self.emit(Event::Command {
+            time: now,
+            line: cmd.to_string(),
+        });
+        let r = self.dispatch(cmd);
+        if let Err(e) = &r {
+            self.emit(Event::Warning {
+                time: now,
+                message: e.to_string(),
+            });
+        }
+        self.flush_to_recorder(mark);
+        r
+    }
+
+    fn start(&mut self, job: Box<dyn Job>, line: &str) -> Result<(), EngineError> {
+        if let Some(j) = &self.job {
+            return Err(EngineError::Busy {
+                job: j.name(),
+                command: line.to_string(),
+            });
+        }
+        if job.moves_arm() && self.estop.is_latched() {
+            return Err(EngineError::EStopLatched {
+                reason: self.estop.reason().unwrap_or_default(),
+            });
+        }
+        let now = self.clock.now();
+        self.emit(Event::JobStarted {
+            time: now,
+            job: job.name(),
+        });
+        self.job = Some(job);
+        self.paused = false;
+        self.next_period = now;
+        Ok(())
+    }
+
+    fn dispatch(&mut self, cmd: Command) -> Result<(), EngineError> {
+        let now = self.clock.now();
+        let line = cmd.to_string();
+        // Commands addressed to the running job go to it first.
+        if matches!(
+            cmd,
+            Command::Step | Command::Run | Command::Abort | Command::Release
+        ) {
+            if let Some(mut job) = self.job.take() {
+                let taken = {
+                    let mut ctx = self.ctx();
+                    job.handle(&cmd, &mut ctx)
+                };
+                self.job = Some(job);
+                if taken? {
+                    return Ok(());
+                }
+            }
+        }
+        match cmd {
+            Command::Estop { reason } => {
+                let reason = reason.unwrap_or_else(|| "operator".to_string());
+                self.trigger_estop(&reason);
+                Ok(())
+            }
+            Command::Reset => {
+                if self.estop.is_latched() {
+                    self.estop.reset();
+                    self.estop_seen = false;
+                    self.emit(Event::EStopReset { time: now });
+                }
+                Ok(())
+            }
+            Command::Pause => match &self.job {
+                Some(j) if !self.paused => {
+                    self.paused = true;
+                    let job = j.name();
+                    self.emit(Event::JobPaused { time: now, job });
+                    Ok(())
+                }
+                Some(_) => Ok(()),
+                None => Err(EngineError::Invalid("pause: no job is running".into())),
+            },
+            Command::Resume => match &self.job {
+                Some(j) => {
+                    if self.estop.is_latched() && j.moves_arm() {
+                        return Err(EngineError::EStopLatched {
+                            reason: self.estop.reason().unwrap_or_default(),
+                        });
+                    }
+                    if self.paused {
+                        self.paused = false;
+                        self.next_period = self.clock.now();
+                        let job = j.name();
+                        self.emit(Event::JobResumed { time: now, job });
+                    }
+                    Ok(())
+                }
+                None => Err(EngineError::Invalid("resume: no job is paused".into())),
+            },
+            Command::Cancel => {
+                if let Some(j) = self.job.take() {
+                    self.emit(Event::JobCancelled {
+                        time: now,
+                        job: j.name(),
+                    });
+                    self.hold_measured();
+                }
+                self.wait_until = None;
+                Ok(())
+            }
+            Command::Stiffness { value } => {
+                self.devices.arm.set_stiffness(value)?;
+                Ok(())
+            }
+            Command::Move { joints, speed } => {
+                joints
+                    .check_limits(0.0)
+                    .map_err(|e| EngineError::Invalid(format!("move: {e}")))?;
+                self.start(Box::new(MoveJob::new(joints, speed.unwrap_or(0.2))), &line)
+            }
+            Command::Rest => self.start(Box::new(MoveJob::new(REST_POSE, 0.2).then_limp()), &line),
+            Command::Select { id } => {
+                self.selected_target = Some(id);
+                Ok(())
+            }
+            Command::Place { id, pose } => self.scene_op(&line, |s| s.place_cube(id, pose)),
+            Command::Remove { id } => self.scene_op(&line, |s| s.remove_cube(id)),
+            Command::Poke { position } => self.scene_op(&line, |s| s.poke(position)),
+            Command::Unpoke => self.scene_op(&line, |s| s.unpoke()),
+            Command::Wait { seconds } => {
+                if self.wait_until.is_some() {
+                    return Err(EngineError::Busy {
+                        job: "wait".into(),
+                        command: line,
+                    });
+                }
+                self.wait_until = Some(now + seconds);
+                self.next_period = now;
+                Ok(())
+            }
+            Command::Expect { path, op, value } => self.expect(&path, op, &value),
+            Command::Quit => Ok(()),
+            other => {
+                let job = crate::learned::job_for(&other, self.selected_target, &self.learned)?;
+                match job {
+                    Some(job) => self.start(job, &line),
+                    None => Err(EngineError::Invalid(format!(
+                        "`{line}` is not available here yet"
+                    ))),
+                }
+            }
+        }
+    }
+
+    fn scene_op(
+        &mut self,
+        line: &str,
+        f: impl FnOnce(&mut dyn SceneControl) -> Result<(), String>,
+    ) -> Result<(), EngineError> {
+        match self.scene.as_deref_mut() {
+            Some(s) => f(s).map_err(|e| EngineError::Invalid(format!("{line}: {e}"))),
+            None => Err(EngineError::NoSimulator {
+                command: line.to_string(),
+            }),
+        }
+    }
+
+    /// Latch the e-stop and hold the arm where it is now.
+    pub fn trigger_estop(&mut self, reason: &str) {
+        self.estop.trigger(reason);
+        self.observe_estop();
+    }
+
+    fn observe_estop(&mut self) {
+        if self.estop.is_latched() && !self.estop_seen {
+            self.estop_seen = true;
+            let reason = self.estop.reason().unwrap_or_else(|| "unknown".into());
+            // The latch decorator turns this command into a hold at the measured angles and refuses it.
+            self.hold_measured();
+            self.paused = self.job.as_ref().is_some_and(|j| j.moves_arm());
+            self.emit(Event::EStop {
+                time: self.clock.now(),
+                reason,
+            });
+        }
+    }
+
+    fn hold_measured(&mut self) {
+        if let Ok(s) = self.devices.arm.read() {
+            let _ = self.devices.arm.command(&s.measured);
+        }
+    }
+
+    /// Advance one control period (or one training epoch).
+    pub fn tick(&mut self) -> Result<(), EngineError> {
+        let mark = self.events.len();
+        // An e-stop latched from elsewhere (a signal, the TUI thread) is noticed here.
+        self.observe_estop();
+        let r = self.tick_inner();
+        self.flush_to_recorder(mark);
+        r
+    }
+
+    fn tick_inner(&mut self) -> Result<(), EngineError> {
+        let moving = self.job.as_ref().is_some_and(|j| j.moves_arm());
+        let pace = moving || self.wait_until.is_some();
+        if pace {
+            let period = self.devices.arm.control_period();
+            self.next_period += period;
+            self.clock.sleep_until(self.next_period);
+        }
+        let now = self.clock.now();
+        match self.devices.arm.read() {
+            Ok(state) => {
+                self.last_arm = Some(state);
+                if let Some(rec) = self.recorder.as_mut() {
+                    if let Ok(v) = serde_json::to_value(state) {
+                        rec.record("joint_readings", state.time, &v);
+                    }
+                }
+            }
+            Err(e) => {
+                // Losing a device stops motion first and reports second.
+                if e.is_link_loss() && moving {
+                    self.estop.trigger(&format!("arm lost: {e}"));
+                    self.observe_estop();
+                }
+                self.emit(Event::DeviceFault {
+                    time: now,
+                    device: "arm".into(),
+                    reason: e.to_string(),
+                });
+            }
+        }
+        if let Some(t) = self.wait_until {
+            if now >= t - 1e-9 {
+                self.wait_until = None;
+            }
+        }
+        if self.paused || (moving && self.estop.is_latched()) {
+            return Ok(());
+        }
+        let Some(mut job) = self.job.take() else {
+            return Ok(());
+        };
+        let result = {
+            let mut ctx = self.ctx();
+            job.step(&mut ctx)
+        };
+        match result {
+            Ok(JobStatus::Running) => {
+                self.job = Some(job);
+                Ok(())
+            }
+            Ok(JobStatus::Done(detail)) => {
+                self.last_summary = detail.clone();
+                self.emit(Event::JobFinished {
+                    time: self.clock.now(),
+                    job: job.name(),
+                    detail,
+                });
+                Ok(())
+            }
+            Err(EngineError::Device(DeviceError::EStopLatched { .. })) => {
+                // The job ran into the latch: keep it, paused, so the operator can resume or abort.
+                self.job = Some(job);
+                self.observe_estop();
+                Ok(())
+            }
+            Err(e) => {
+                let reason = e.to_string();
+                self.emit(Event::JobFailed {
+                    time: self.clock.now(),
+                    job: job.name(),
+                    reason: reason.clone(),
+                });
+                if job.moves_arm() {
+                    self.hold_measured();
+                }
+                Err(EngineError::JobFailed {
+                    job: job.name(),
+                    reason,
+                })
+            }
+        }
+    }
+
+    /// Tick until idle (or until `max_seconds` of clock time pass). Returns an error when a job fails or
+    /// when progress is impossible (paused or e-stopped with a job left).
+    pub fn run_until_idle(&mut self, max_seconds: f64) -> Result<(), EngineError> {
+        let start = self.clock.now();
+        while self.is_busy() {
+            if !self.can_progress() {
+                let why = if self.estop.is_latched() {
+                    "the e-stop is latched"
+                } else {
+                    "the job is paused"
+                };
+                return Err(EngineError::NotReady(format!(
+                    "job `{}` cannot go on: {why}",
+                    self.job.as_ref().map(|j| j.name()).unwrap_or_default()
+                )));
+            }
+            self.tick()?;
+            if self.clock.now() - start > max_seconds {
+                return Err(EngineError::NotReady(format!(
+                    "still busy after {max_seconds} s of clock time"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn state(&mut self) -> EngineState {
+        if let Ok(g) = self.devices.gripper.state() {
+            self.last_gripper = Some(g);
+        }
+        let job = self.job.as_ref().map(|j| {
+            let (done, total) = j.progress();
+            JobInfo {
+                name: j.name(),
+                paused: self.paused,
+                done,
+                total,
+                detail: j.snapshot(),
+            }
+        });
+        EngineState {
+            time: self.clock.now(),
+            devices: DeviceSummary {
+                arm: self.devices.arm.describe(),
+                arm_link: self.devices.arm.link(),
+                camera: self.devices.camera.describe(),
+                tactile: self.devices.tactile.describe(),
+                gripper: self.devices.gripper.describe(),
+            },
+            arm: self.last_arm.or_else(|| self.devices.arm.read().ok()),
+            gripper: self.last_gripper,
+            estop: self.estop.is_latched(),
+            estop_reason: self.estop.reason(),
+            job,
+            recording: self.recorder.as_ref().map(|r| r.name()),
+            selected_target: self.selected_target,
+            learned: self.learned.summary(),
+            last: self.last_summary.clone(),
+        }
+    }
+
+    fn expect(&mut self, path: &str, op: CompareOp, expected: &str) -> Result<(), EngineError> {
+        let state = serde_json::to_value(self.state()).map_err(|e| EngineError::Invalid(e.to_string()))?;
+        let mut cur = &state;
+        for part in path.split('.') {
+            let next = match cur {
+                serde_json::Value::Object(m) => m.get(part),
+                serde_json::Value::Array(a) => part.parse::<usize>().ok().and_then(|i| a.get(i)),
+                _ => None,
+            };
+            cur = match next {
+                Some(n) => n,
+                None => {
+                    let known = match &state {
+                        serde_json::Value::Object(m) => m.keys().cloned().collect::<Vec<_>>().join(", "),
+                        _ => String::new(),
+                    };
+                    return Err(EngineError::UnknownPath {
+                        path: path.to_string(),
+                        known,
+                    });
+                }
+            };
+        }
+        let actual_text = match cur {
+            serde_json::Value::String(s) => s.clone(),
+            other => other.to_string(),
+        };
+        let ok = match (cur.as_f64(), expected.parse::<f64>()) {
+            (Some(a), Ok(b)) => match op {
+                CompareOp::Eq => a == b,
+                CompareOp::Ne => a != b,
+                CompareOp::Lt => a < b,
+                CompareOp::Le => a <= b,
+                CompareOp::Gt => a > b,
+                CompareOp::Ge => a >= b,
+            },
+            _ => match op {
+                CompareOp::Eq => actual_text == expected,
+                CompareOp::Ne => actual_text != expected,
+                _ => false,
+            },
+        };
+        if ok {
+            let actual = cur.clone();
+            self.emit(Event::ExpectPassed {
+                time: self.clock.now(),
+                path: path.to_string(),
+                actual,
+            });
+            Ok(())
+        } else {
+            Err(EngineError::ExpectFailed {
+                path: path.to_string(),
+                op: op.symbol(),
+                expected: expected.to_string(),
+                actual: actual_text,
+            })
+        }
+    }
+
+    /// Finish the recording, if any, cleanly.
+    pub fn shutdown(&mut self) -> Result<(), EngineError> {
+        if self.job.as_ref().is_some_and(|j| j.moves_arm()) {
+            self.hold_measured();
+        }
+        if let Some(mut r) = self.recorder.take() {
+            r.finish().map_err(|e| EngineError::File {
+                what: "session",
+                path: r.name(),
+                reason: e,
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// Move to joint angles on a straight joint-space line at a fraction of each joint's max speed, then
+/// wait until the encoders settle.
+pub struct MoveJob {
+    target: JointAngles,
+    speed: f64,
+    from: Option<JointAngles>,
+    elapsed: f64,
+    duration: f64,
+    limp_after: bool,
+}
+
+impl MoveJob {
+    pub fn new(target: JointAngles, speed: f64) -> MoveJob {
+        MoveJob {
+            target,
+            speed,
+            from: None,
+            elapsed: 0.0,
+            duration: 0.0,
+            limp_after: false,
+        }
+    }
+    pub fn then_limp(mut self) -> MoveJob {
+        self.limp_after = true;
+        self
+    }
+}
+
+impl Job for MoveJob {
+    fn name(&self) -> String {
+        if self.limp_after {
+            "rest".into()
+        } else {
+            "move".into()
+        }
+    }
+    fn moves_arm(&self) -> bool {
+        true
+    }
+    fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {
+        let period = ctx.devices.arm.control_period();
+        let from = match self.from {
+            Some(f) => f,
+            None => {
+                let m = ctx.devices.arm.read()?.measured;
+                // All joints start and end together: the slowest joint sets the duration.
+                self.duration = crate::joints::RIGHT_ARM
+                    .iter()
+                    .map(|s| (self.target[s.joint] - m[s.joint]).abs() / (s.max_speed * self.speed))
+                    .fold(0.0, f64::max);
+                self.from = Some(m);
+                m
+            }
+        };
+        self.elapsed += period;
+        let s = if self.duration <= 0.0 {
+            1.0
+        } else {
+            (self.elapsed / self.duration).min(1.0)
+        };
+        // Smoothstep: zero speed at both ends.
+        let s = s * s * (3.0 - 2.0 * s);
+        let mut cmd = from;
+        for i in 0..5 {
+            cmd.0[i] = from.0[i] + (self.target.0[i] - from.0[i]) * s;
+        }
+        ctx.devices.arm.command(&cmd)?;
+        let measured = ctx.devices.arm.read()?.measured;
+        let err = (0..5)
+            .map(|i| (measured.0[i] - self.target.0[i]).abs())
+            .fold(0.0, f64::max);
+        let settle_timeout = self.duration + 2.0;
+        if (s >= 1.0 && err < 0.01) || self.elapsed > settle_timeout {
+            if self.limp_after {
+                ctx.devices.arm.set_stiffness(0.0)?;
+            }
+            return Ok(JobStatus::Done(serde_json::json!({
+                "target": self.target, "measured": measured, "max_error_rad": err,
+                "settled": err < 0.01, "seconds": self.elapsed,
+            })));
+        }
+        Ok(JobStatus::Running)
+    }
+    fn progress(&self) -> (u64, u64) {
+        ((self.elapsed * 1000.0) as u64, (self.duration * 1000.0) as u64)
+    }
+}

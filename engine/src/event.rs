@@ -1,0 +1,105 @@
+//! What the engine tells its front ends. Every event is serde-tagged by `event`, so `--json` prints one
+//! object per line and a recording stores them as they are.
+
+use crate::devices::{ArmState, CubeDetection, GripperState};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum Event {
+    /// A command was accepted (its canonical line).
+    Command {
+        time: f64,
+        line: String,
+    },
+    JobStarted {
+        time: f64,
+        job: String,
+    },
+    JobProgress {
+        time: f64,
+        job: String,
+        done: u64,
+        total: u64,
+    },
+    JobPaused {
+        time: f64,
+        job: String,
+    },
+    JobResumed {
+        time: f64,
+        job: String,
+    },
+    /// A job ended; `detail` is its own summary (samples kept, final loss, reach error ...).
+    JobFinished {
+        time: f64,
+        job: String,
+        detail: serde_json::Value,
+    },
+    JobCancelled {
+        time: f64,
+        job: String,
+    },
+    JobFailed {
+        time: f64,
+        job: String,
+        reason: String,
+    },
+    /// One training epoch (RMSE, eq. 7) on the train and test splits.
+    TrainingEpoch {
+        time: f64,
+        net: String,
+        epoch: usize,
+        train_rmse: f64,
+        test_rmse: f64,
+    },
+    EStop {
+        time: f64,
+        reason: String,
+    },
+    EStopReset {
+        time: f64,
+    },
+    ExpectPassed {
+        time: f64,
+        path: String,
+        actual: serde_json::Value,
+    },
+    Arm {
+        state: ArmState,
+    },
+    Detections {
+        time: f64,
+        cubes: Vec<CubeDetection>,
+    },
+    Gripper {
+        state: GripperState,
+    },
+    DeviceFault {
+        time: f64,
+        device: String,
+        reason: String,
+    },
+    Warning {
+        time: f64,
+        message: String,
+    },
+    Info {
+        time: f64,
+        message: String,
+    },
+}
+
+impl Event {
+    /// The stream a recording files this event under.
+    pub fn stream(&self) -> &'static str {
+        match self {
+            Event::Command { .. } => "operator_commands",
+            Event::TrainingEpoch { .. } => "training",
+            Event::Arm { .. } => "joint_readings",
+            Event::Detections { .. } => "detections",
+            Event::Gripper { .. } => "pump",
+            _ => "task_events",
+        }
+    }
+}

@@ -1,0 +1,25 @@
+//! The softgrasp engine: the whole method of the paper (MLMP-CPG, modulation and inverse-model networks,
+//! tactile servoing, the grasp task), the embedded simulator and session recording, with no terminal and
+//! no device I/O. Front ends (the TUI and the headless runner) speak to it only through [`Command`]s and
+//! read back [`Event`]s and [`EngineState`] snapshots.
+//!
+//! Rule of the house: this crate never depends on ratatui, crossterm, opencv or serialport.
+
+pub mod clock;
+pub mod command;
+pub mod devices;
+pub mod engine;
+pub mod event;
+pub mod joints;
+pub mod learned;
+pub mod pose;
+pub mod safety;
+pub mod sim;
+
+pub use clock::{Clock, SimClock, WallClock};
+pub use command::{Command, CommandParseError};
+pub use devices::{Arm, ArmState, DeviceError, Gripper, Tactile, TargetCamera};
+pub use engine::{Engine, EngineError, EngineState};
+pub use event::Event;
+pub use joints::{Joint, JointAngles, JointSpec, RIGHT_ARM};
+pub use pose::Pose;

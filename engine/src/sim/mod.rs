@@ -1,0 +1,1 @@
+//! The embedded NAO simulator: the default whenever no device is named.
