@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Install what softgrasp needs on Debian 12 and is not there yet: system libraries (OpenCV 4.6 with the
+# contrib ArUco module, clang for the opencv bindings, socat and tmux for the tests) and a Python venv at
+# .venv with the real peers the tests talk to (libqi's `qi`, the independent `mcap` reader, OpenCV's
+# Python bindings for the reference detector). Safe to run again: it only installs what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+APT_PACKAGES=(libopencv-dev libopencv-contrib-dev clang libclang-dev pkg-config socat tmux python3-venv)
+PIP_PACKAGES=(qi==3.1.5 mcap opencv-contrib-python-headless numpy)
+
+missing=()
+for p in "${APT_PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "install-deps: apt packages: ${missing[*]}"
+  SUDO=""
+  [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+if ! command -v cargo >/dev/null 2>&1; then
+  echo "install-deps: no Rust toolchain (cargo) on PATH: install Rust 1.85 or newer with rustup first" >&2
+  exit 1
+fi
+
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  echo "install-deps: creating .venv"
+  "$PY" -m venv .venv
+fi
+need_pip=0
+for p in "${PIP_PACKAGES[@]}"; do
+  name=${p%%=*}
+  .venv/bin/pip show -q "$name" >/dev/null 2>&1 || need_pip=1
+done
+if [ $need_pip -eq 1 ]; then
+  echo "install-deps: pip packages into .venv: ${PIP_PACKAGES[*]}"
+  .venv/bin/pip install -q --disable-pip-version-check "${PIP_PACKAGES[@]}"
+fi
