@@ -1,0 +1,360 @@
+//! The host link against the board emulator on real pseudo-terminals.
+
+mod common;
+
+use common::{reading, wait_for, Behaviour, Emulator};
+use softgrasp_engine::clock::{Clock, WallClock};
+use softgrasp_engine::devices::{
+    DeviceError, Gripper, GripperCommand, LinkState, PumpState, Tactile, TactileFrame,
+};
+use softgrasp_tactile::protocol::{AckStatus, PumpAction};
+use softgrasp_tactile::{BoardConfig, LinkLossAction, SerialTactile, TactileBoard, TactileError};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+fn clock() -> Arc<dyn Clock> {
+    Arc::new(WallClock::new())
+}
+
+fn test_config() -> BoardConfig {
+    BoardConfig {
+        handshake_timeout: Duration::from_secs(2),
+        ..BoardConfig::default()
+    }
+}
+
+/// Frame `f` carries exactly the emulator's reading number `f.seq`.
+fn assert_is_reading(f: &TactileFrame) {
+    let want = reading(f.seq);
+    let filtered: Vec<f64> = want.filtered.iter().map(|&v| v as f64).collect();
+    let baseline: Vec<f64> = want.baseline.iter().map(|&v| v as f64).collect();
+    assert_eq!(f.filtered, filtered, "frame {}", f.seq);
+    assert_eq!(f.baseline.as_ref(), Some(&baseline), "frame {}", f.seq);
+}
+
+fn collect(t: &mut SerialTactile, n: usize) -> Vec<TactileFrame> {
+    (0..n)
+        .map(|_| t.next_frame(Duration::from_secs(1)).expect("frame"))
+        .collect()
+}
+
+#[test]
+fn streams_every_frame_with_exact_values() {
+    let emu = Emulator::pair(Behaviour::default());
+    let (mut tactile, mut gripper) = TactileBoard::open(&emu.host_path, test_config(), clock()).unwrap();
+    assert!(
+        tactile.describe().contains("firmware 9.8.7"),
+        "{}",
+        tactile.describe()
+    );
+    let frames = collect(&mut tactile, 60);
+    for (i, f) in frames.iter().enumerate() {
+        assert_eq!(f.seq, frames[0].seq + i as u64, "no gaps");
+        assert_is_reading(f);
+    }
+    assert!(frames.windows(2).all(|w| w[1].time >= w[0].time));
+    let latest = tactile.read().unwrap();
+    assert!(latest.seq >= frames[59].seq);
+    let snap = tactile.snapshot();
+    assert_eq!(snap.link, LinkState::Connected);
+    assert_eq!(snap.stats.decoder.dropped, 0);
+    assert_eq!(snap.stats.decoder.corrupt, 0);
+    assert_eq!(emu.record(|r| r.rate_hz), 100);
+    // The handshake put the pump in the configured safe state first.
+    assert_eq!(gripper.state().unwrap().pump, PumpState::Deflating);
+    assert_eq!(
+        emu.record(|r| r.pumps_after_hello(1))[0].action,
+        PumpAction::Deflate
+    );
+}
+
+#[test]
+fn garbage_between_frames_loses_nothing() {
+    let emu = Emulator::pair(Behaviour {
+        garbage_every: Some(2),
+        ..Behaviour::default()
+    });
+    let (mut tactile, _g) = TactileBoard::open(&emu.host_path, test_config(), clock()).unwrap();
+    let frames = collect(&mut tactile, 60);
+    for (i, f) in frames.iter().enumerate() {
+        assert_eq!(f.seq, frames[0].seq + i as u64);
+        assert_is_reading(f);
+    }
+    let s = tactile.snapshot().stats.decoder;
+    assert!(s.garbage_bytes > 100, "{s:?}");
+    // The false header `A5 5A F0` is counted corrupt; no real frame is lost.
+    assert!(s.corrupt > 0, "{s:?}");
+    assert_eq!(s.dropped, 0, "{s:?}");
+}
+
+#[test]
+fn frames_split_across_reads_are_reassembled() {
+    let emu = Emulator::pair(Behaviour {
+        split_frames: true,
+        ..Behaviour::default()
+    });
+    let (mut tactile, _g) = TactileBoard::open(&emu.host_path, test_config(), clock()).unwrap();
+    let frames = collect(&mut tactile, 40);
+    for (i, f) in frames.iter().enumerate() {
+        assert_eq!(f.seq, frames[0].seq + i as u64);
+        assert_is_reading(f);
+    }
+    let s = tactile.snapshot().stats.decoder;
+    assert_eq!((s.corrupt, s.dropped, s.garbage_bytes), (0, 0, 0), "{s:?}");
+}
+
+#[test]
+fn wrong_checksums_are_counted_and_skipped() {
+    let emu = Emulator::pair(Behaviour {
+        corrupt_every: Some(5),
+        ..Behaviour::default()
+    });
+    let (mut tactile, _g) = TactileBoard::open(&emu.host_path, test_config(), clock()).unwrap();
+    let frames = collect(&mut tactile, 80);
+    // Every frame that arrives is intact; the corrupted ones show up as sequence gaps.
+    for f in &frames {
+        assert_is_reading(f);
+        assert_ne!(
+            (f.seq + 1) % 5,
+            0,
+            "frame {} was corrupted and must not be delivered",
+            f.seq
+        );
+    }
+    let s = tactile.snapshot().stats.decoder;
+    let corrupted = emu.record(|r| r.tactile_corrupted);
+    assert!(s.corrupt >= 15, "{s:?}");
+    assert!(s.corrupt <= corrupted, "{s:?} vs {corrupted}");
+    // Tactile gaps == tactile frames corrupted in between (one less at most, for one still in flight).
+    let gaps = frames.last().unwrap().seq - frames[0].seq + 1 - frames.len() as u64;
+    assert!(gaps >= 15 && s.dropped >= gaps, "gaps {gaps}, {s:?}");
+}
+
+#[test]
+fn silent_board_is_noticed_within_200_ms_and_comes_back() {
+    let emu = Emulator::pair(Behaviour::default());
+    let config = BoardConfig {
+        on_link_loss: LinkLossAction::Hold,
+        ..test_config()
+    };
+    let (mut tactile, mut gripper) = TactileBoard::open(&emu.host_path, config, clock()).unwrap();
+    tactile.read().unwrap();
+    emu.set(|b| b.silent = true);
+    let t0 = Instant::now();
+    let err = wait_for(Duration::from_secs(1), || tactile.read().err()).expect("silence noticed");
+    let noticed = t0.elapsed();
+    assert!(noticed < Duration::from_millis(200), "noticed after {noticed:?}");
+    assert!(matches!(err, DeviceError::Timeout { .. }), "{err:?}");
+    assert!(err.is_link_loss());
+    assert_eq!(tactile.snapshot().link, LinkState::Lost);
+    assert!(matches!(gripper.command(GripperCommand::Inflate), Err(e) if e.is_link_loss()));
+    assert!(gripper.state().is_err());
+    // The host told the (mute but maybe listening) board to hold as soon as it noticed.
+    let hold_on_loss = wait_for(Duration::from_millis(300), || {
+        emu.record(|r| {
+            r.received
+                .iter()
+                .any(|(t, m)| {
+                    *t >= t0 && matches!(m, softgrasp_tactile::protocol::Message::Pump(c) if c.action == PumpAction::Hold)
+                })
+                .then_some(())
+        })
+    });
+    assert!(hold_on_loss.is_some(), "safe command on loss");
+
+    emu.set(|b| b.silent = false);
+    let f = wait_for(Duration::from_secs(2), || tactile.read().ok()).expect("reconnected");
+    assert_is_reading(&f);
+    let snap = tactile.snapshot();
+    assert_eq!(snap.link, LinkState::Connected);
+    assert_eq!(
+        (snap.stats.link_losses, snap.stats.reconnects),
+        (1, 1),
+        "{:?}",
+        snap.stats
+    );
+    // After the new handshake the first pump command is the configured safe one.
+    let hellos = emu.record(|r| r.hellos) as usize;
+    assert!(hellos >= 2);
+    let after = emu.record(|r| r.pumps_after_hello(hellos));
+    assert_eq!(
+        after.first().map(|c| c.action),
+        Some(PumpAction::Hold),
+        "{after:?}"
+    );
+    gripper.command(GripperCommand::Inflate).unwrap();
+}
+
+#[test]
+fn pump_commands_are_acked_refused_or_time_out() {
+    let emu = Emulator::pair(Behaviour::default());
+    let config = BoardConfig {
+        ack_timeout: Duration::from_millis(150),
+        ..test_config()
+    };
+    let (_t, mut gripper) = TactileBoard::open(&emu.host_path, config, clock()).unwrap();
+    gripper.command(GripperCommand::Inflate).unwrap();
+    assert_eq!(
+        emu.record(|r| r.pump),
+        Some(softgrasp_tactile::protocol::PumpStatus::Inflating)
+    );
+    let s = wait_for(Duration::from_millis(500), || {
+        gripper.state().ok().filter(|s| s.pump == PumpState::Inflating)
+    })
+    .expect("state follows the command");
+    assert!((s.inflation - 200.0 / 255.0).abs() < 1e-9);
+    gripper.command(GripperCommand::Hold).unwrap();
+
+    emu.set(|b| b.pump_ack = AckStatus::OutOfRange);
+    let e = gripper.command(GripperCommand::Deflate).unwrap_err();
+    assert!(matches!(e, DeviceError::Refused { .. }), "{e:?}");
+    assert!(e.to_string().contains("OutOfRange"), "{e}");
+
+    emu.set(|b| {
+        b.pump_ack = AckStatus::Ok;
+        b.ignore_pump = true;
+    });
+    let t0 = Instant::now();
+    let e = gripper.command(GripperCommand::Deflate).unwrap_err();
+    assert!(matches!(e, DeviceError::Timeout { after_ms: 150, .. }), "{e:?}");
+    assert!(t0.elapsed() < Duration::from_millis(400));
+    let sent = emu.record(|r| r.pumps_after_hello(1));
+    let actions: Vec<PumpAction> = sent.iter().map(|c| c.action).collect();
+    assert_eq!(
+        actions,
+        [
+            PumpAction::Deflate,
+            PumpAction::Inflate,
+            PumpAction::Hold,
+            PumpAction::Deflate,
+            PumpAction::Deflate
+        ]
+    );
+}
+
+#[test]
+fn open_reports_missing_port_silent_board_and_wrong_version() {
+    let e = TactileBoard::open("/nonexistent/tty-board", test_config(), clock())
+        .err()
+        .unwrap();
+    assert!(matches!(e, TactileError::Open { .. }), "{e}");
+    assert!(e.to_string().contains("/nonexistent/tty-board"));
+
+    let mute = Emulator::pair(Behaviour {
+        silent: true,
+        ..Behaviour::default()
+    });
+    let config = BoardConfig {
+        handshake_timeout: Duration::from_millis(300),
+        ..BoardConfig::default()
+    };
+    let e = TactileBoard::open(&mute.host_path, config, clock())
+        .err()
+        .unwrap();
+    assert!(matches!(e, TactileError::Handshake { waited_ms: 300, .. }), "{e}");
+
+    let future = Emulator::pair(Behaviour {
+        protocol: 2,
+        ..Behaviour::default()
+    });
+    let e = TactileBoard::open(&future.host_path, test_config(), clock())
+        .err()
+        .unwrap();
+    assert!(
+        matches!(
+            e,
+            TactileError::VersionMismatch {
+                board: 2,
+                host: 1,
+                ..
+            }
+        ),
+        "{e}"
+    );
+}
+
+struct Socat {
+    child: Child,
+}
+
+impl Socat {
+    fn start(host: &std::path::Path, board: &std::path::Path) -> Socat {
+        let child = Command::new("socat")
+            .arg(format!("pty,link={},raw,echo=0", host.display()))
+            .arg(format!("pty,link={},raw,echo=0", board.display()))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("socat is installed (apt-get install socat)");
+        assert!(
+            wait_for(Duration::from_secs(3), || (host.exists() && board.exists())
+                .then_some(()))
+            .is_some(),
+            "socat made its links"
+        );
+        Socat { child }
+    }
+
+    /// SIGTERM to our own child, by its pid, so socat removes its links as a vanished device node would.
+    fn unplug(mut self) {
+        let status = Command::new("kill")
+            .arg("-TERM")
+            .arg(self.child.id().to_string())
+            .status()
+            .unwrap();
+        assert!(status.success());
+        self.child.wait().unwrap();
+    }
+}
+
+impl Drop for Socat {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[test]
+fn unplug_and_replug_reconnects_on_the_same_path_and_deflates() {
+    let dir = tempfile::tempdir().unwrap();
+    let host = dir.path().join("ttyHOST");
+    let board = dir.path().join("ttyBOARD");
+    let socat = Socat::start(&host, &board);
+    let emu = Emulator::on_path(&board, &host, Behaviour::default());
+    let (mut tactile, mut gripper) =
+        TactileBoard::open(&emu.host_path, test_config(), clock()).expect("open through socat");
+    gripper.command(GripperCommand::Inflate).unwrap();
+    let before = collect(&mut tactile, 20);
+    for f in &before {
+        assert_is_reading(f);
+    }
+
+    socat.unplug();
+    let t0 = Instant::now();
+    let err = wait_for(Duration::from_secs(1), || tactile.read().err()).expect("unplug noticed");
+    assert!(
+        t0.elapsed() < Duration::from_millis(200),
+        "noticed after {:?}",
+        t0.elapsed()
+    );
+    assert!(err.is_link_loss(), "{err:?}");
+    assert!(gripper.command(GripperCommand::Inflate).is_err());
+
+    std::thread::sleep(Duration::from_millis(300));
+    let _socat = Socat::start(&host, &board);
+    let f = wait_for(Duration::from_secs(4), || tactile.read().ok()).expect("reconnected after replug");
+    assert_is_reading(&f);
+    let snap = tactile.snapshot();
+    assert_eq!(snap.link, LinkState::Connected);
+    assert!(snap.stats.reconnects >= 1, "{:?}", snap.stats);
+    // The replugged board came up from reset; the first thing it was told about the pump: deflate.
+    let hellos = emu.record(|r| r.hellos) as usize;
+    let after = emu.record(|r| r.pumps_after_hello(hellos));
+    assert_eq!(
+        after.first().map(|c| c.action),
+        Some(PumpAction::Deflate),
+        "{after:?}"
+    );
+    assert_eq!(gripper.state().unwrap().pump, PumpState::Deflating);
+}
