@@ -1,1 +1,16 @@
 //! NAO right arm over NAOqi's qi messaging protocol.
+//!
+//! - [`message`]: the 28-byte header and framing, with a payload size cap.
+//! - [`signature`] and [`value`]: the type signatures and the value codec they drive.
+//! - [`client`]: a session (connect, authenticate, ServiceDirectory lookup, metaObject, calls with
+//!   timeouts and cancellation). Plain TCP only: `tcps://` (TLS) is refused with a clear error.
+//! - [`arm`]: [`NaoArm`], the engine's `Arm` for the right arm over ALMotion.
+
+pub mod arm;
+pub mod client;
+pub mod message;
+pub mod signature;
+pub mod value;
+
+pub use arm::{NaoArm, NaoConfig, NaoError};
+pub use client::{ClientError, ConnectOptions, Credentials, Endpoint, Session};
