@@ -94,6 +94,16 @@ pub trait Job: Send {
     fn snapshot(&self) -> serde_json::Value {
         serde_json::Value::Null
     }
+    /// True while the job waits for the operator (a step-by-step task showing its next plan): the
+    /// engine counts it as idle, so a script's line ends there and the next line can be `step`.
+    fn awaiting_operator(&self) -> bool {
+        false
+    }
+    /// A job that ended inside [`Job::handle`] (`abort`, `release`) returns its summary here once; the
+    /// engine then finishes it even while it is paused or held by the e-stop.
+    fn take_finished(&mut self) -> Option<serde_json::Value> {
+        None
+    }
 }
 
 /// Scene control that only a simulator offers (placing cubes, poking the gripper).
@@ -243,7 +253,7 @@ impl Engine {
 
     /// True while a job runs (even paused) or a `wait` has time left.
     pub fn is_busy(&self) -> bool {
-        self.job.is_some() || self.wait_until.is_some()
+        self.job.as_ref().is_some_and(|j| !j.awaiting_operator()) || self.wait_until.is_some()
     }
 
     /// True when ticking would make progress (not paused, not held by the e-stop).
@@ -278,6 +288,13 @@ impl Engine {
         }
         self.flush_to_recorder(mark);
         r
+    }
+
+    /// Start a job that no command names (evaluation drivers: the servo-only run of `eval servo`). The
+    /// same checks as a command's job: refused while another job runs or while the e-stop is latched.
+    pub fn start_job(&mut self, job: Box<dyn Job>) -> Result<(), EngineError> {
+        let name = job.name();
+        self.start(job, &name)
     }
 
     fn start(&mut self, job: Box<dyn Job>, line: &str) -> Result<(), EngineError> {
@@ -316,6 +333,17 @@ impl Engine {
                     let mut ctx = self.ctx();
                     job.handle(&cmd, &mut ctx)
                 };
+                if let Some(detail) = job.take_finished() {
+                    self.last_summary = detail.clone();
+                    self.paused = false;
+                    self.emit(Event::JobFinished {
+                        time: now,
+                        job: job.name(),
+                        detail,
+                    });
+                    taken?;
+                    return Ok(());
+                }
                 self.job = Some(job);
                 if taken? {
                     return Ok(());

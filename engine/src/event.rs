@@ -88,6 +88,21 @@ pub enum Event {
         time: f64,
         message: String,
     },
+    /// The grasp task entered a phase (`reach`, `servo`, `grasp`, `holding`, `released`, `aborted` ...).
+    TaskPhase {
+        time: f64,
+        phase: String,
+        detail: serde_json::Value,
+    },
+    /// The grasp task's next action, emitted BEFORE it executes (in step mode it waits for `step`):
+    /// `action` is `reach`, `servo` or `inflate`; `plan` holds Δθ and α per learned joint for CPG actions.
+    TaskPlanned {
+        time: f64,
+        step: usize,
+        phase: String,
+        action: String,
+        plan: serde_json::Value,
+    },
 }
 
 impl Event {

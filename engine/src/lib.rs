@@ -10,6 +10,7 @@ pub mod command;
 pub mod cpg;
 pub mod devices;
 pub mod engine;
+pub mod eval_grasp;
 pub mod event;
 pub mod joints;
 pub mod learned;
@@ -17,6 +18,9 @@ pub mod mlp;
 pub mod pose;
 pub mod safety;
 pub mod sim;
+pub mod servo;
+pub mod tactile;
+pub mod task;
 
 pub use clock::{Clock, SimClock, WallClock};
 pub use command::{Command, CommandParseError};

@@ -73,6 +73,14 @@ fn human(e: &Event) -> Option<String> {
         Event::DeviceFault { time, device, reason } => format!("[{time:9.3}] {device} fault: {reason}"),
         Event::Warning { time, message } => format!("[{time:9.3}] warning: {message}"),
         Event::Info { time, message } => format!("[{time:9.3}] {message}"),
+        Event::TaskPhase { time, phase, .. } => format!("[{time:9.3}] grasp: phase {phase}"),
+        Event::TaskPlanned {
+            time,
+            step,
+            phase,
+            action,
+            plan,
+        } => format!("[{time:9.3}] grasp: step {step} ({phase}) planned: {action} {plan}"),
     })
 }
 
