@@ -510,61 +510,59 @@ impl Decoder {
 
     /// The next frame or stream error, or `None` when more bytes are needed.
     pub fn next_frame(&mut self) -> Option<Result<Frame, DecodeError>> {
-        loop {
-            // Find the sync pair; bytes before it are garbage. Keep a trailing SYNC0 (it may start a frame).
-            let mut skipped = 0;
-            while !self.buf.is_empty() {
-                if self.buf[0] == SYNC0 && (self.buf.len() < 2 || self.buf[1] == SYNC1) {
-                    break;
-                }
-                self.buf.pop_front();
-                skipped += 1;
+        // Find the sync pair; bytes before it are garbage. Keep a trailing SYNC0 (it may start a frame).
+        let mut skipped = 0;
+        while !self.buf.is_empty() {
+            if self.buf[0] == SYNC0 && (self.buf.len() < 2 || self.buf[1] == SYNC1) {
+                break;
             }
-            self.stats.garbage_bytes += skipped;
-            if self.buf.len() < HEADER_LEN {
-                return None;
-            }
-            let len = self.buf[2];
-            if len as usize > MAX_PAYLOAD {
-                self.stats.corrupt += 1;
-                self.buf.pop_front();
-                return Some(Err(DecodeError::Length(len)));
-            }
-            let total = HEADER_LEN + len as usize + CRC_LEN;
-            if self.buf.len() < total {
-                return None;
-            }
-            let frame: Vec<u8> = self.buf.iter().take(total).copied().collect();
-            let kind_code = frame[3];
-            let seq = u16::from_le_bytes([frame[4], frame[5]]);
-            let computed = crc16_ccitt_false(&frame[2..total - CRC_LEN]);
-            let got = u16::from_le_bytes([frame[total - 2], frame[total - 1]]);
-            if computed != got {
-                self.stats.corrupt += 1;
-                // Only the first sync byte goes: a real frame may start inside this false one.
-                self.buf.pop_front();
-                return Some(Err(DecodeError::Crc {
-                    kind: kind_code,
-                    seq,
-                    got,
-                    computed,
-                }));
-            }
-            self.buf.drain(..total);
-            self.count_sequence(seq, kind_code);
-            return Some(
-                match Message::parse(kind_code, &frame[HEADER_LEN..total - CRC_LEN]) {
-                    Ok(message) => {
-                        self.stats.frames += 1;
-                        Ok(Frame { seq, message })
-                    }
-                    Err(source) => {
-                        self.stats.malformed += 1;
-                        Err(DecodeError::Payload { seq, source })
-                    }
-                },
-            );
+            self.buf.pop_front();
+            skipped += 1;
         }
+        self.stats.garbage_bytes += skipped;
+        if self.buf.len() < HEADER_LEN {
+            return None;
+        }
+        let len = self.buf[2];
+        if len as usize > MAX_PAYLOAD {
+            self.stats.corrupt += 1;
+            self.buf.pop_front();
+            return Some(Err(DecodeError::Length(len)));
+        }
+        let total = HEADER_LEN + len as usize + CRC_LEN;
+        if self.buf.len() < total {
+            return None;
+        }
+        let frame: Vec<u8> = self.buf.iter().take(total).copied().collect();
+        let kind_code = frame[3];
+        let seq = u16::from_le_bytes([frame[4], frame[5]]);
+        let computed = crc16_ccitt_false(&frame[2..total - CRC_LEN]);
+        let got = u16::from_le_bytes([frame[total - 2], frame[total - 1]]);
+        if computed != got {
+            self.stats.corrupt += 1;
+            // Only the first sync byte goes: a real frame may start inside this false one.
+            self.buf.pop_front();
+            return Some(Err(DecodeError::Crc {
+                kind: kind_code,
+                seq,
+                got,
+                computed,
+            }));
+        }
+        self.buf.drain(..total);
+        self.count_sequence(seq, kind_code);
+        Some(
+            match Message::parse(kind_code, &frame[HEADER_LEN..total - CRC_LEN]) {
+                Ok(message) => {
+                    self.stats.frames += 1;
+                    Ok(Frame { seq, message })
+                }
+                Err(source) => {
+                    self.stats.malformed += 1;
+                    Err(DecodeError::Payload { seq, source })
+                }
+            },
+        )
     }
 
     fn count_sequence(&mut self, seq: u16, kind_code: u8) {

@@ -301,9 +301,9 @@ fn host_link_runs_against_the_firmware_logic() {
         assert_eq!(f.seq, last.seq + 1, "no tactile frame lost");
         // The synthetic MPR121: baselines 720-4i, one electrode pressed by 60 counts, the others by 2.
         let base = f.baseline.clone().unwrap();
-        for i in 0..CHANNELS {
-            assert_eq!(base[i], 720.0 - 4.0 * i as f64);
-            let drop = base[i] - f.filtered[i];
+        for (i, (&b, &v)) in base.iter().zip(&f.filtered).enumerate() {
+            assert_eq!(b, 720.0 - 4.0 * i as f64);
+            let drop = b - v;
             assert!(drop == 2.0 || drop == 62.0, "channel {i}: {drop}");
         }
         last = f;
