@@ -1,1 +1,18 @@
-//! Camera capture and ArUco cube pose with OpenCV.
+//! Camera capture and ArUco cube pose with OpenCV: capture through videoio, intrinsics in OpenCV's
+//! FileStorage format, ChArUco calibration, cube description files, marker and cube pose detection, a
+//! [`softgrasp_engine::TargetCamera`] on top, and a renderer of synthetic cube images so the whole
+//! pipeline runs on real detection in tests.
+
+pub mod cube;
+pub mod detect;
+pub mod dictionary;
+pub mod error;
+pub mod intrinsics;
+pub mod render;
+
+pub use cube::{CubeSet, CubeSpec, Side};
+pub use detect::{CubePose, DetectedMarker, Detection, Detector, MarkerPose};
+pub use dictionary::ArucoDict;
+pub use error::{CameraError, Result};
+pub use intrinsics::Intrinsics;
+pub use render::{render_cubes, RenderOptions, Renderer};
