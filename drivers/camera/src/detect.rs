@@ -123,6 +123,7 @@ pub struct Detector {
     dicts: Vec<(ArucoDict, Ptr<aruco::Dictionary>)>,
     cubes: CubeSet,
     known: HashMap<(i32, u32), Known>,
+    edge_refine: bool,
 }
 
 /// Convert a pose (rvec, tvec) to an isometry.
@@ -177,7 +178,7 @@ impl Detector {
         known: HashMap<(i32, u32), Known>,
     ) -> Result<Detector> {
         let mut params = aruco::DetectorParameters::create().cv("detector parameters")?;
-        params.set_corner_refinement_method(aruco::CORNER_REFINE_SUBPIX);
+        params.set_corner_refinement_method(aruco::CORNER_REFINE_NONE);
         let dicts = dicts
             .into_iter()
             .map(|d| Ok((d, d.load()?)))
@@ -190,6 +191,7 @@ impl Detector {
             dicts,
             cubes,
             known,
+            edge_refine: true,
         })
     }
 
@@ -206,11 +208,23 @@ impl Detector {
         &mut self.params
     }
 
+    /// Turn the edge-based corner refinement ([`crate::refine`]) on or off (on by default; off leaves
+    /// OpenCV's sub-pixel corners as they are).
+    pub fn set_edge_refinement(&mut self, on: bool) {
+        self.edge_refine = on;
+        // The edge fit starts best from the plain contour corners: OpenCV 4.6's cornerSubPix window
+        // (5 px) spans neighbouring bits on small markers and scatters corners by 1-2 px.
+        let method = if on { aruco::CORNER_REFINE_NONE } else { aruco::CORNER_REFINE_SUBPIX };
+        self.params.set_corner_refinement_method(method);
+    }
+
     /// Markers in an 8-bit grey, BGR or BGRA image.
     pub fn detect_markers(&self, image: &Mat) -> Result<Vec<DetectedMarker>> {
         let gray = to_gray(image)?;
         let mut out = Vec::new();
+        let sampler = if self.edge_refine { Some(crate::refine::Sampler::new(&gray)?) } else { None };
         for (dict, d) in &self.dicts {
+            let cells = (d.marker_size() + 2) as f64;
             let mut corners: Vector<Vector<Point2f>> = Vector::new();
             let mut ids: Vector<i32> = Vector::new();
             let mut rejected: Vector<Vector<Point2f>> = Vector::new();
@@ -223,6 +237,9 @@ impl Detector {
                 let mut cs = [[0.0; 2]; 4];
                 for (dst, p) in cs.iter_mut().zip(c.iter()) {
                     *dst = [p.x as f64, p.y as f64];
+                }
+                if let Some(refined) = sampler.as_ref().and_then(|s| s.refine(&cs, cells)) {
+                    cs = refined;
                 }
                 out.push(DetectedMarker {
                     dictionary: dict.name,

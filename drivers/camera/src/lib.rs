@@ -8,6 +8,7 @@ pub mod detect;
 pub mod dictionary;
 pub mod error;
 pub mod intrinsics;
+pub mod refine;
 pub mod render;
 
 pub use cube::{CubeSet, CubeSpec, Side};

@@ -1,0 +1,155 @@
+//! Sub-pixel marker corners from the marker's four outer edges. OpenCV 4.6's contour corners sit about
+//! 0.7 px inside the true square on small markers, and `cornerSubPix` with its fixed window is pulled
+//! by the neighbouring bits and the face edge (its window is wider than a module at 80 cm). That inward
+//! bias shrinks every marker and pushes the cube ~2 cm too far. Here each edge is located along
+//! perpendicular intensity profiles (the gradient peak of the black-to-white step, parabola-fitted),
+//! a line is fitted to each edge, and the corners are the lines' intersections.
+
+use crate::error::{CvContext, Result};
+use opencv::core::{self, Mat};
+use opencv::prelude::*;
+
+/// Bilinear sample of a CV_32F image; None outside.
+fn sample(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
+    if x < 0.0 || y < 0.0 || x >= (w - 1) as f64 || y >= (h - 1) as f64 {
+        return None;
+    }
+    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let p = |xx: usize, yy: usize| img[yy * w + xx] as f64;
+    Some(
+        p(x0, y0) * (1.0 - fx) * (1.0 - fy)
+            + p(x0 + 1, y0) * fx * (1.0 - fy)
+            + p(x0, y0 + 1) * (1.0 - fx) * fy
+            + p(x0 + 1, y0 + 1) * fx * fy,
+    )
+}
+
+/// A grey image as f32 for sampling.
+pub struct Sampler {
+    data: Vec<f32>,
+    w: usize,
+    h: usize,
+}
+
+impl Sampler {
+    pub fn new(gray: &Mat) -> Result<Sampler> {
+        let mut f = Mat::default();
+        gray.convert_to(&mut f, core::CV_32F, 1.0, 0.0).cv("grey to float")?;
+        let data = f.data_typed::<f32>().cv("grey to float")?.to_vec();
+        Ok(Sampler {
+            data,
+            w: f.cols() as usize,
+            h: f.rows() as usize,
+        })
+    }
+
+    fn at(&self, x: f64, y: f64) -> Option<f64> {
+        sample(&self.data, self.w, self.h, x, y)
+    }
+
+    /// Refine the corners (TL, TR, BR, BL) of a marker with `cells` modules a side (bits + 2 border).
+    /// Returns None when an edge cannot be located (then keep OpenCV's corners).
+    pub fn refine(&self, corners: &[[f64; 2]; 4], cells: f64) -> Option<[[f64; 2]; 4]> {
+        let mut c = *corners;
+        for _ in 0..2 {
+            c = self.refine_once(&c, cells)?;
+        }
+        // A refinement that moves a corner by more than a module is not a refinement.
+        let side = ((corners[0][0] - corners[2][0]).hypot(corners[0][1] - corners[2][1])) / 2f64.sqrt();
+        let module = side / cells;
+        for k in 0..4 {
+            if (c[k][0] - corners[k][0]).hypot(c[k][1] - corners[k][1]) > module.max(1.0) {
+                return None;
+            }
+        }
+        Some(c)
+    }
+
+    fn refine_once(&self, c: &[[f64; 2]; 4], cells: f64) -> Option<[[f64; 2]; 4]> {
+        let centre = [(c[0][0] + c[1][0] + c[2][0] + c[3][0]) / 4.0, (c[0][1] + c[1][1] + c[2][1] + c[3][1]) / 4.0];
+        let mut lines = [([0.0; 2], [0.0; 2]); 4];
+        for i in 0..4 {
+            let a = c[i];
+            let b = c[(i + 1) % 4];
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let len = dx.hypot(dy);
+            if len < 4.0 {
+                return None;
+            }
+            let d = [dx / len, dy / len];
+            let mut n = [-d[1], d[0]];
+            let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+            if (mid[0] - centre[0]) * n[0] + (mid[1] - centre[1]) * n[1] < 0.0 {
+                n = [-n[0], -n[1]];
+            }
+            let module = len / cells;
+            // Search within half a module either side: inside is the black border (one module), outside
+            // the white quiet zone.
+            let reach = (0.6 * module).max(1.0);
+            let step = 0.1;
+            let samples = (len.ceil() as usize).clamp(6, 60);
+            let mut pts: Vec<([f64; 2], f64)> = Vec::new();
+            for s in 0..samples {
+                // The middle 70 % of the edge: corners are rounded by blur.
+                let t = 0.15 + 0.7 * (s as f64 + 0.5) / samples as f64;
+                let p = [a[0] + dx * t, a[1] + dy * t];
+                let m = (2.0 * reach / step) as i32;
+                let mut prof = Vec::with_capacity(m as usize + 1);
+                for k in 0..=m {
+                    let off = -reach + k as f64 * step;
+                    prof.push(self.at(p[0] + n[0] * off, p[1] + n[1] * off)?);
+                }
+                // Derivative along the outward normal (dark inside to bright outside: positive).
+                let g: Vec<f64> = (1..prof.len() - 1).map(|k| (prof[k + 1] - prof[k - 1]) / (2.0 * step)).collect();
+                let (kmax, gmax) = g.iter().copied().enumerate().fold((0, f64::MIN), |acc, (k, v)| if v > acc.1 { (k, v) } else { acc });
+                if gmax <= 5.0 || kmax == 0 || kmax + 1 >= g.len() {
+                    continue;
+                }
+                let (gl, gr) = (g[kmax - 1], g[kmax + 1]);
+                let denom = gl - 2.0 * gmax + gr;
+                let frac = if denom.abs() > 1e-12 { 0.5 * (gl - gr) / denom } else { 0.0 };
+                let off = -reach + (kmax as f64 + 1.0 + frac) * step;
+                pts.push(([p[0] + n[0] * off, p[1] + n[1] * off], gmax));
+            }
+            if pts.len() < 4 {
+                return None;
+            }
+            lines[i] = fit_line(&pts)?;
+        }
+        let mut out = [[0.0; 2]; 4];
+        // Corner k joins edge k-1 (into it) and edge k (out of it).
+        for k in 0..4 {
+            out[k] = intersect(lines[(k + 3) % 4], lines[k])?;
+        }
+        Some(out)
+    }
+}
+
+/// Weighted total-least-squares line: (point, direction).
+fn fit_line(pts: &[([f64; 2], f64)]) -> Option<([f64; 2], [f64; 2])> {
+    let wsum: f64 = pts.iter().map(|p| p.1).sum();
+    let mx = pts.iter().map(|p| p.0[0] * p.1).sum::<f64>() / wsum;
+    let my = pts.iter().map(|p| p.0[1] * p.1).sum::<f64>() / wsum;
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for (p, w) in pts {
+        let (x, y) = (p[0] - mx, p[1] - my);
+        sxx += w * x * x;
+        sxy += w * x * y;
+        syy += w * y * y;
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let d = [angle.cos(), angle.sin()];
+    (mx.is_finite() && my.is_finite()).then_some(([mx, my], d))
+}
+
+fn intersect(l1: ([f64; 2], [f64; 2]), l2: ([f64; 2], [f64; 2])) -> Option<[f64; 2]> {
+    let (p, r) = l1;
+    let (q, s) = l2;
+    let cross = r[0] * s[1] - r[1] * s[0];
+    if cross.abs() < 1e-6 {
+        return None;
+    }
+    let t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / cross;
+    Some([p[0] + t * r[0], p[1] + t * r[1]])
+}
