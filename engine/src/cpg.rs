@@ -812,8 +812,9 @@ mod tests {
         );
         assert!((v[v.len() - 1] - 4.5444).abs() < 1e-3);
         // Without a pulse it never leaves rest.
-        let still = run_neuron(rg, rg.rest(), 0.0, 0.0, 200.0);
-        assert!(still.iter().all(|&x| (x + 4.5444).abs() < 1e-6));
+        let rest = rg.rest();
+        let still = run_neuron(rg, rest, 0.0, 0.0, 200.0);
+        assert!(still.iter().all(|&x| (x - rest.v).abs() < 1e-9));
         // A pulse too weak to cross the fold does not flip it.
         let weak = run_neuron(rg, rg.rest(), 2.0, 2.0, 200.0);
         assert!(weak.iter().all(|&x| x < -1.0));

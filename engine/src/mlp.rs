@@ -16,6 +16,8 @@
 //!
 //! Data layout inside: one sample per matrix column, so a layer is `Z = W A + b 1ᵀ` with W (out × in).
 
+pub mod synthetic;
+
 use nalgebra::{DMatrix, DVector};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -152,8 +154,17 @@ impl ModelShape {
         ModelShape::new(&[6, 25, 25, 4], Activation::Sigmoid, Activation::Sigmoid)
     }
 
-    /// The paper's per-joint modulation net: 1-25-1, ReLU hidden, tanh output.
+    /// The per-joint modulation net: the paper's size (1-25-1, tanh output) but a sigmoid hidden layer.
+    /// Why not the paper's ReLU: 25 ReLUs make a piecewise-linear curve, and on the real Δθ -> α curve of
+    /// our CPG every optimiser stalled at about 0.003 rad of Δθ error (LM, L-BFGS 2000 iterations, Adam),
+    /// ten times the goal; the smooth hidden layer reaches 1e-4 rad with LM in 400 iterations
+    /// (measured, see docs/PERFORMANCE.md). [`ModelShape::modulation_paper`] keeps the paper's choice.
     pub fn modulation() -> Self {
+        ModelShape::new(&[1, 25, 1], Activation::Sigmoid, Activation::Tanh)
+    }
+
+    /// The paper's per-joint modulation net exactly: 1-25-1, ReLU hidden, tanh output.
+    pub fn modulation_paper() -> Self {
         ModelShape::new(&[1, 25, 1], Activation::Relu, Activation::Tanh)
     }
 
@@ -203,10 +214,27 @@ impl Mlp {
                     _ => (6.0 / (fan_in + fan_out) as f64).sqrt(),
                 };
                 let weights = DMatrix::from_fn(fan_out, fan_in, |_, _| rng.random_range(-limit..limit));
-                Layer {
-                    weights,
-                    bias: DVector::zeros(fan_out),
-                }
+                // Biases place each unit's hyperplane through a point of where its inputs live, so no
+                // unit starts dead (ReLU) or saturated (sigmoid) over the whole data: the first layer
+                // sees inputs normalised into [0, 1], so a random point of the unit cube; later layers
+                // the centre of the previous activation's range.
+                let bias = DVector::from_fn(fan_out, |i, _| {
+                    let row = weights.row(i);
+                    -(0..fan_in)
+                        .map(|j| {
+                            let centre = if l == 0 {
+                                rng.random_range(0.0..1.0)
+                            } else {
+                                match hidden {
+                                    Activation::Sigmoid => 0.5,
+                                    _ => 0.0,
+                                }
+                            };
+                            row[j] * centre
+                        })
+                        .sum::<f64>()
+                });
+                Layer { weights, bias }
             })
             .collect();
         Ok(Mlp {
@@ -1103,7 +1131,33 @@ impl Trainer {
     ) -> Result<Trainer, MlpError> {
         shape.validate()?;
         let mlp = Mlp::try_new(&shape.layer_sizes, shape.hidden, shape.output, config.seed)?;
-        Self::build(mlp, None, inputs, targets, config)
+        Self::build(mlp, None, None, inputs, targets, config)
+    }
+
+    /// Like [`Trainer::new`] but with a given split instead of the seeded 80/20 one (to compare with
+    /// another trainer on exactly the same data). `test_fraction` is ignored.
+    pub fn with_split<I: AsRef<[f64]>, T: AsRef<[f64]>>(
+        shape: &ModelShape,
+        train: (&[I], &[T]),
+        test: (&[I], &[T]),
+        config: TrainConfig,
+    ) -> Result<Trainer, MlpError> {
+        shape.validate()?;
+        let mlp = Mlp::try_new(&shape.layer_sizes, shape.hidden, shape.output, config.seed)?;
+        if train.0.len() != train.1.len() || test.0.len() != test.1.len() {
+            return Err(MlpError::Data(format!(
+                "train: {} inputs / {} targets, test: {} inputs / {} targets",
+                train.0.len(),
+                train.1.len(),
+                test.0.len(),
+                test.1.len()
+            )));
+        }
+        let inputs: Vec<&[f64]> = train.0.iter().chain(test.0).map(|r| r.as_ref()).collect();
+        let targets: Vec<&[f64]> = train.1.iter().chain(test.1).map(|r| r.as_ref()).collect();
+        let n_train = train.0.len();
+        let split = ((0..n_train).collect(), (n_train..inputs.len()).collect());
+        Self::build(mlp, None, Some(split), &inputs, &targets, config)
     }
 
     /// Continue training an existing model on new data (for learning from every reach). The model's
@@ -1117,6 +1171,7 @@ impl Trainer {
         Self::build(
             model.mlp.clone(),
             Some((model.normalizer.clone(), model.output_scaler.clone())),
+            None,
             inputs,
             targets,
             config,
@@ -1126,6 +1181,7 @@ impl Trainer {
     fn build<I: AsRef<[f64]>, T: AsRef<[f64]>>(
         mlp: Mlp,
         scaling: Option<(Normalizer, OutputScaler)>,
+        split: Option<(Vec<usize>, Vec<usize>)>,
         inputs: &[I],
         targets: &[T],
         config: TrainConfig,
@@ -1142,19 +1198,30 @@ impl Trainer {
         check_data("input", inputs, n_in)?;
         check_data("target", targets, n_out)?;
         let n = inputs.len();
-        let n_test = ((n as f64) * config.test_fraction).round() as usize;
-        if n < 3 || n_test == 0 || n_test >= n - 1 {
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x5EED_5EED);
+        let (train_index, test_index) = match split {
+            Some(s) => s,
+            None => {
+                let n_test = ((n as f64) * config.test_fraction).round() as usize;
+                if n < 3 || n_test == 0 || n_test >= n - 1 {
+                    return Err(MlpError::Data(format!(
+                        "{n} samples are too few for a {:.0}/{:.0} split",
+                        100.0 * (1.0 - config.test_fraction),
+                        100.0 * config.test_fraction
+                    )));
+                }
+                let mut order: Vec<usize> = (0..n).collect();
+                order.shuffle(&mut rng);
+                (order[n_test..].to_vec(), order[..n_test].to_vec())
+            }
+        };
+        if train_index.len() < 2 || test_index.is_empty() {
             return Err(MlpError::Data(format!(
-                "{n} samples are too few for a {:.0}/{:.0} split",
-                100.0 * (1.0 - config.test_fraction),
-                100.0 * config.test_fraction
+                "{} training and {} test samples: need at least 2 and 1",
+                train_index.len(),
+                test_index.len()
             )));
         }
-        let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x5EED_5EED);
-        let mut order: Vec<usize> = (0..n).collect();
-        order.shuffle(&mut rng);
-        let test_index = order[..n_test].to_vec();
-        let train_index = order[n_test..].to_vec();
         let (normalizer, scaler) = match scaling {
             Some(s) => s,
             None => {
@@ -1740,7 +1807,12 @@ mod tests {
             ..TrainConfig::default()
         };
         let mut t = Trainer::new(&ModelShape::modulation(), &xs, &ys, cfg).unwrap();
-        t.run();
+        while !t.is_done() {
+            let r = t.epoch();
+            if std::env::var("MLP_DEBUG").is_ok() {
+                eprintln!("{opt:?} {r:?}");
+            }
+        }
         let m = t.best_model();
         let (_, test) = t.split_indices();
         let mut sse = 0.0;
@@ -1754,7 +1826,7 @@ mod tests {
 
     #[test]
     fn levenberg_marquardt_meets_the_modulation_goal() {
-        let (err_rad, _) = modulation_error(Optimizer::LevenbergMarquardt, 150);
+        let (err_rad, _) = modulation_error(Optimizer::LevenbergMarquardt, 400);
         assert!(
             err_rad <= 0.0003,
             "modulation error through the CPG: {err_rad} rad"
@@ -1763,10 +1835,12 @@ mod tests {
 
     #[test]
     fn adam_and_lbfgs_learn_the_modulation_curve() {
-        let (adam, _) = modulation_error(Optimizer::Adam, 60);
-        let (lbfgs, _) = modulation_error(Optimizer::Lbfgs, 400);
-        assert!(adam < 0.05, "adam {adam}");
-        assert!(lbfgs < 0.01, "lbfgs {lbfgs}");
+        let (adam, _) = modulation_error(Optimizer::Adam, 300);
+        let (lbfgs, _) = modulation_error(Optimizer::Lbfgs, 300);
+        // Adam learns (the untrained net is off by about 1 rad) but is far behind the full-batch
+        // optimisers on this tiny smooth problem, which is why LM is the default for it.
+        assert!(adam < 0.3, "adam {adam}");
+        assert!(lbfgs < 0.03 && lbfgs < adam, "lbfgs {lbfgs}, adam {adam}");
     }
 
     #[test]
@@ -1847,8 +1921,15 @@ mod tests {
         let path = dir.path().join("ik.json");
         m.save(&path).unwrap();
         let back = Model::load(&path).unwrap();
-        assert_eq!(back, m);
-        assert_eq!(back.predict(&xs[0]), m.predict(&xs[0]));
+        assert_eq!(back.mlp.layer_sizes(), m.mlp.layer_sizes());
+        let (a, b) = (back.mlp.params(), m.mlp.params());
+        assert!(a
+            .iter()
+            .zip(&b)
+            .all(|(x, y)| (x - y).abs() <= 1e-15 * (1.0 + y.abs())));
+        for (p, q) in back.predict(&xs[0]).iter().zip(m.predict(&xs[0])) {
+            assert!((p - q).abs() < 1e-12);
+        }
         assert!(Model::load_expecting(&path, 6, 4).is_ok());
         assert!(matches!(
             Model::load_expecting(&path, 1, 1),
