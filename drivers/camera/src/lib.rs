@@ -3,6 +3,8 @@
 //! [`softgrasp_engine::TargetCamera`] on top, and a renderer of synthetic cube images so the whole
 //! pipeline runs on real detection in tests.
 
+pub mod camera;
+pub mod capture;
 pub mod cube;
 pub mod detect;
 pub mod dictionary;
@@ -11,6 +13,8 @@ pub mod intrinsics;
 pub mod refine;
 pub mod render;
 
+pub use camera::{CubeCamera, RenderedCamera};
+pub use capture::{Capture, Source};
 pub use cube::{CubeSet, CubeSpec, Side};
 pub use detect::{CubePose, DetectedMarker, Detection, Detector, MarkerPose};
 pub use dictionary::ArucoDict;

@@ -1,0 +1,107 @@
+//! [`TargetCamera`]s built on the detector: [`CubeCamera`] on a real capture, and [`RenderedCamera`],
+//! which renders the cubes a pose source (the simulator's camera) reports and detects them again, so
+//! the pipeline runs on real detection in simulation.
+
+use crate::capture::Capture;
+use crate::cube::CubeSet;
+use crate::detect::{CubePose, Detector};
+use crate::error::{CvContext, Result};
+use crate::render::{RenderOptions, Renderer};
+use opencv::core::Mat;
+use opencv::imgproc;
+use opencv::prelude::*;
+use softgrasp_engine::devices::{CameraObservation, CubeDetection, Frame};
+use softgrasp_engine::{DeviceError, TargetCamera};
+use std::sync::Arc;
+
+/// A BGR Mat as the engine's RGB8 frame.
+pub fn to_frame(bgr: &Mat) -> Result<Frame> {
+    let mut rgb = Mat::default();
+    imgproc::cvt_color_def(bgr, &mut rgb, imgproc::COLOR_BGR2RGB).cv("BGR to RGB")?;
+    let rgb = if rgb.is_continuous() { rgb } else { rgb.try_clone().cv("copy")? };
+    Ok(Frame {
+        width: rgb.cols() as u32,
+        height: rgb.rows() as u32,
+        rgb: Arc::new(rgb.data_bytes().cv("frame bytes")?.to_vec()),
+    })
+}
+
+fn detection(c: &CubePose) -> CubeDetection {
+    CubeDetection { id: c.id, pose: c.pose(), reprojection_px: c.reprojection_px }
+}
+
+fn failed(device: &str, e: crate::error::CameraError) -> DeviceError {
+    DeviceError::Failed { device: device.to_string(), reason: e.to_string() }
+}
+
+pub struct CubeCamera {
+    capture: Capture,
+    detector: Detector,
+    with_frames: bool,
+}
+
+impl CubeCamera {
+    pub fn new(capture: Capture, detector: Detector, with_frames: bool) -> CubeCamera {
+        CubeCamera { capture, detector, with_frames }
+    }
+}
+
+impl TargetCamera for CubeCamera {
+    fn observe(&mut self) -> std::result::Result<CameraObservation, DeviceError> {
+        let (img, time) = self.capture.frame()?;
+        let dev = self.describe();
+        let det = self.detector.detect(&img).map_err(|e| failed(&dev, e))?;
+        let frame = if self.with_frames { Some(to_frame(&img).map_err(|e| failed(&dev, e))?) } else { None };
+        Ok(CameraObservation { time, cubes: det.cubes.iter().map(detection).collect(), frame })
+    }
+    fn describe(&self) -> String {
+        format!("camera {}", self.capture.describe())
+    }
+}
+
+/// Renders what `source` reports and detects it again.
+pub struct RenderedCamera {
+    source: Box<dyn TargetCamera>,
+    renderer: Renderer,
+    detector: Detector,
+    cubes: CubeSet,
+    seed: u64,
+}
+
+impl RenderedCamera {
+    pub fn new(
+        source: Box<dyn TargetCamera>,
+        detector: Detector,
+        options: RenderOptions,
+        seed: u64,
+    ) -> Result<RenderedCamera> {
+        let intr = detector.intrinsics().clone();
+        let renderer = Renderer::new(&intr, intr.width, intr.height, options)?;
+        let cubes = detector.cubes().clone();
+        Ok(RenderedCamera { source, renderer, detector, cubes, seed })
+    }
+}
+
+impl TargetCamera for RenderedCamera {
+    fn observe(&mut self) -> std::result::Result<CameraObservation, DeviceError> {
+        let truth = self.source.observe()?;
+        let dev = self.describe();
+        // Cubes the source knows but the cube file does not describe cannot be drawn; they are not seen.
+        let scene: Vec<_> = truth
+            .cubes
+            .iter()
+            .filter_map(|c| self.cubes.get(c.id).map(|spec| (spec.clone(), c.pose)))
+            .collect();
+        self.seed = self.seed.wrapping_add(1);
+        let img = self.renderer.render(&scene, self.seed).map_err(|e| failed(&dev, e))?;
+        let det = self.detector.detect(&img).map_err(|e| failed(&dev, e))?;
+        Ok(CameraObservation {
+            time: truth.time,
+            cubes: det.cubes.iter().map(detection).collect(),
+            frame: Some(to_frame(&img).map_err(|e| failed(&dev, e))?),
+        })
+    }
+    fn describe(&self) -> String {
+        format!("rendered({})", self.source.describe())
+    }
+}
