@@ -13,41 +13,25 @@
 //!   move toward the stimulus: the gripper centre's displacement along the stimulus direction at least
 //!   2 mm, and within 60° of it.
 
-use crate::clock::{Clock, SimClock};
 use crate::command::Command;
-use crate::devices::Devices;
 use crate::engine::{Engine, EngineError};
 use crate::event::Event;
 use crate::joints::{JointAngles, LEARNED_JOINTS};
 use crate::learned::Learned;
 use crate::pose::Pose;
-use crate::safety::{safe_arm, EStop, SafetyConfig};
-use crate::sim::{kinematics, SimConfig, SimHandle, Simulator};
+use crate::sim::{kinematics, SimConfig, SimHandle};
 use crate::tactile::SensorLayout;
 use crate::task::{GraspTask, TaskConfig};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use std::sync::Arc;
 
 /// Id the evaluation gives its target cube.
 pub const TARGET_ID: u32 = 1;
 
-/// An engine on a fresh simulated world with a simulated clock, and the world's ground truth.
-pub fn sim_engine(config: &SimConfig, seed: u64) -> (Engine, SimHandle) {
-    let clock: Arc<dyn Clock> = Arc::new(SimClock::new());
-    let estop = EStop::new();
-    let sim = Simulator::new(config.clone(), seed, clock.clone());
-    let parts = sim.parts();
-    let devices = Devices {
-        arm: safe_arm(parts.arm, &SafetyConfig::default(), estop.clone()),
-        camera: parts.camera,
-        tactile: parts.tactile,
-        gripper: parts.gripper,
-    };
-    (Engine::new(clock, devices, estop, Some(parts.scene)), sim.handle())
-}
+/// The evaluation engine on a fresh simulated world (babble's helper, shared by every eval).
+pub use crate::eval::sim_engine;
 
 /// A random configuration inside the trained workspace, `inset` (fraction) in from every edge.
 pub fn random_configuration(learned: &Learned, rng: &mut ChaCha8Rng, inset: f64) -> JointAngles {
@@ -71,7 +55,7 @@ pub fn cube_pose_at(handle: &SimHandle, q: &JointAngles) -> Pose {
 }
 
 /// True offset of a cube's centre from the gripper centre, in the hand frame, metres.
-fn true_offset_in_hand(handle: &SimHandle, id: u32) -> Option<Vector3<f64>> {
+pub fn true_offset_in_hand(handle: &SimHandle, id: u32) -> Option<Vector3<f64>> {
     let cube = handle.cube_in_camera(id)?;
     let cube_torso = handle.camera_to_torso(cube.position);
     let centre = handle.gripper_centre_in_torso();
@@ -212,7 +196,11 @@ pub fn grasp_trial(learned: &mut Learned, eval: &GraspEval, index: usize) -> Gra
         lateral_cm: None,
         depth_cm: None,
         tactile_cm: None,
-        seconds: PhaseSeconds { reach: 0.0, servo: 0.0, grasp: 0.0 },
+        seconds: PhaseSeconds {
+            reach: 0.0,
+            servo: 0.0,
+            grasp: 0.0,
+        },
         error: None,
     };
     let result = run_grasp(&mut engine, &handle, eval, cube, &mut trial);
@@ -231,7 +219,10 @@ fn run_grasp(
     cube: Pose,
     trial: &mut GraspTrial,
 ) -> Result<(), EngineError> {
-    engine.submit(Command::Place { id: TARGET_ID, pose: cube })?;
+    engine.submit(Command::Place {
+        id: TARGET_ID,
+        pose: cube,
+    })?;
     let job = GraspTask::with_layout(
         engine.learned(),
         Some(TARGET_ID),
@@ -266,7 +257,10 @@ fn run_grasp(
         }
     }
     match failure {
-        Some(f) => Err(EngineError::JobFailed { job: "grasp".into(), reason: f }),
+        Some(f) => Err(EngineError::JobFailed {
+            job: "grasp".into(),
+            reason: f,
+        }),
         None => Ok(()),
     }
 }
@@ -291,7 +285,11 @@ fn read_summary(detail: &serde_json::Value, trial: &mut GraspTrial) {
 }
 
 /// Run the whole grasp evaluation. `progress` is called after each trial.
-pub fn eval_grasp(learned: &mut Learned, eval: &GraspEval, mut progress: impl FnMut(&GraspTrial)) -> GraspReport {
+pub fn eval_grasp(
+    learned: &mut Learned,
+    eval: &GraspEval,
+    mut progress: impl FnMut(&GraspTrial),
+) -> GraspReport {
     let wall = std::time::Instant::now();
     let mut trials = Vec::with_capacity(eval.trials);
     for i in 0..eval.trials {
@@ -306,7 +304,11 @@ pub fn eval_grasp(learned: &mut Learned, eval: &GraspEval, mut progress: impl Fn
     let summary = GraspSummary {
         trials: trials.len(),
         successes,
-        success_rate: if trials.is_empty() { 0.0 } else { successes as f64 / trials.len() as f64 },
+        success_rate: if trials.is_empty() {
+            0.0
+        } else {
+            successes as f64 / trials.len() as f64
+        },
         alignment_cm_mean: mean(&align),
         alignment_cm_max: align.iter().copied().fold(f64::NAN, f64::max),
         lateral_cm_mean: mean(&lateral),
@@ -321,12 +323,19 @@ pub fn eval_grasp(learned: &mut Learned, eval: &GraspEval, mut progress: impl Fn
         },
         wall_seconds: wall.elapsed().as_secs_f64(),
     };
-    GraspReport { seed: eval.seed, summary, trials }
+    GraspReport {
+        seed: eval.seed,
+        summary,
+        trials,
+    }
 }
 
 /// The three stimulations of Fig. 8, as directions in the hand frame.
-pub const STIMULI: [(&str, [f64; 3]); 3] =
-    [("above", [0.0, 0.0, 1.0]), ("right", [0.0, -1.0, 0.0]), ("left", [0.0, 1.0, 0.0])];
+pub const STIMULI: [(&str, [f64; 3]); 3] = [
+    ("above", [0.0, 0.0, 1.0]),
+    ("right", [0.0, -1.0, 0.0]),
+    ("left", [0.0, 1.0, 0.0]),
+];
 
 #[derive(Debug, Clone, Serialize)]
 pub struct ServoRun {
@@ -395,7 +404,9 @@ pub fn servo_run(
     let dir_torso = handle.hand_pose().rotation * d;
     std::mem::swap(engine.learned_mut(), learned);
     let result = (|| -> Result<usize, EngineError> {
-        engine.submit(Command::Poke { position: [tip.x, tip.y, tip.z] })?;
+        engine.submit(Command::Poke {
+            position: [tip.x, tip.y, tip.z],
+        })?;
         let job = GraspTask::servo_only(engine.learned(), layout.clone(), TaskConfig::default(), actions)?;
         engine.start_job(Box::new(job))?;
         let mut steps = 0;
@@ -420,7 +431,11 @@ pub fn servo_run(
     }
     let moved = Vector3::from(handle.gripper_centre_in_torso()) - start_centre;
     out.toward_mm = 1000.0 * moved.dot(&dir_torso);
-    out.cosine = if moved.norm() > 1e-9 { moved.dot(&dir_torso) / moved.norm() } else { 0.0 };
+    out.cosine = if moved.norm() > 1e-9 {
+        moved.dot(&dir_torso) / moved.norm()
+    } else {
+        0.0
+    };
     out.moved_toward = out.error.is_none() && out.toward_mm >= 2.0 && out.cosine >= 0.5;
     out
 }
@@ -454,5 +469,51 @@ pub fn eval_servo(
         });
         all.extend(these);
     }
-    ServoReport { seed, summary, runs: all }
+    ServoReport {
+        seed,
+        summary,
+        runs: all,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The evaluations on the small test models (trained once by the task tests' helper). Prints the
+    /// reports; `cargo test -p softgrasp-engine --lib measure_small -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn measure_small() {
+        let mut learned = Learned::default();
+        learned.load(crate::task::tests_support::models()).unwrap();
+        let trials: usize = std::env::var("GRASP_TRIALS")
+            .ok()
+            .and_then(|t| t.parse().ok())
+            .unwrap_or(20);
+        let mut eval = GraspEval::new(trials, 1);
+        eval.sim = crate::task::tests_support::ready_arm();
+        let r = eval_grasp(&mut learned, &eval, |t| {
+            println!(
+                "trial {} ok {} phase {} steps {} reaches {} align {:?} lateral {:?} tactile {:?} err {:?}",
+                t.index,
+                t.success,
+                t.phase,
+                t.servo_steps,
+                t.reaches,
+                t.alignment_cm,
+                t.lateral_cm,
+                t.tactile_cm,
+                t.error
+            )
+        });
+        println!("GRASP SUMMARY {}", serde_json::to_string(&r.summary).unwrap());
+        let s = eval_servo(&mut learned, &eval.sim, &eval.layout, 20, 1, |r| {
+            println!(
+                "{} run {} toward {:.1} mm cos {:.2} ok {} {:?}",
+                r.direction, r.run, r.toward_mm, r.cosine, r.moved_toward, r.error
+            )
+        });
+        println!("SERVO SUMMARY {}", serde_json::to_string(&s.summary).unwrap());
+    }
 }

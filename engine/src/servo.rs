@@ -219,6 +219,88 @@ pub fn decide(
     }
 }
 
+/// What the servo learns while it runs, from the camera and the tactile centre only:
+/// - `response`: how far the hand actually moved (camera, along the asked direction) per metre asked.
+///   The inverse model's local slope is never exact; dividing the next step by the measured response
+///   makes the step land where it was aimed, whatever the slope error;
+/// - per-axis `scale`: halved whenever the centre changes sign on that axis (the step overshot the
+///   middle), so the loop converges instead of oscillating between the fingers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ServoAdapt {
+    pub response: f64,
+    pub scale: [f64; 3],
+    last_sign: [f64; 3],
+    /// (hand cube position before the step, translation asked in the camera frame).
+    #[serde(skip)]
+    pending: Option<(Vector3<f64>, Vector3<f64>)>,
+}
+
+impl Default for ServoAdapt {
+    fn default() -> Self {
+        ServoAdapt {
+            response: 1.0,
+            scale: [1.0; 3],
+            last_sign: [0.0; 3],
+            pending: None,
+        }
+    }
+}
+
+impl ServoAdapt {
+    /// Fold in what the last step did, seen from the hand cube now, and the centre now.
+    pub fn observe(&mut self, hand_now: &Pose, centre: Option<&Centre>) {
+        if let Some((before, asked)) = self.pending.take() {
+            let n = asked.norm();
+            if n > 0.002 {
+                let moved = (hand_now.position_vec() - before).dot(&asked) / n;
+                let ratio = (moved / n).clamp(0.3, 3.0);
+                self.response = (0.5 * self.response + 0.5 * ratio).clamp(0.3, 3.0);
+            }
+        }
+        if let Some(c) = centre {
+            for (i, v) in [c.x_c, c.y_c, c.z_c].into_iter().enumerate() {
+                let sign = if v.abs() < 1e-6 { 0.0 } else { v.signum() };
+                if sign != 0.0 && self.last_sign[i] != 0.0 && sign != self.last_sign[i] {
+                    self.scale[i] = (self.scale[i] * 0.5).max(0.125);
+                }
+                if sign != 0.0 {
+                    self.last_sign[i] = sign;
+                }
+            }
+        }
+    }
+
+    /// Adapt a planned move: scale it per axis (gripper frame) and by the measured response, and
+    /// remember it to measure its response next time.
+    pub fn adapt(&mut self, decision: ServoDecision, hand: &Pose, mount: &Mount) -> ServoDecision {
+        match decision {
+            ServoDecision::Move {
+                alignment,
+                translation_gripper,
+                ..
+            } => {
+                let t_g = Vector3::new(
+                    translation_gripper[0] * self.scale[0],
+                    translation_gripper[1] * self.scale[1],
+                    translation_gripper[2] * self.scale[2],
+                );
+                let t_c = mount.camera_from_gripper(hand) * t_g;
+                // Aim so that the expected motion (response × asked) is the wanted one.
+                let asked = t_c / self.response;
+                self.pending = Some((hand.position_vec(), asked));
+                let p = hand.position_vec() + asked;
+                ServoDecision::Move {
+                    alignment,
+                    translation_gripper: [t_g.x, t_g.y, t_g.z],
+                    translation_camera: [t_c.x, t_c.y, t_c.z],
+                    goal: Pose::new([p.x, p.y, p.z], hand.rotvec),
+                }
+            }
+            other => other,
+        }
+    }
+}
+
 /// Average several processed frames into one (normalised readings averaged; statuses must all be ok,
 /// else the first untrusted frame is returned as it is, so the decision refuses to move).
 pub fn average_frames(frames: &[ProcessedFrame], layout: &SensorLayout) -> Option<ProcessedFrame> {
@@ -254,7 +336,13 @@ mod tests {
         let base: Vec<f64> = (0..12).map(|c| 640.0 + c as f64).collect();
         for s in 0..5u64 {
             let f: Vec<f64> = base.iter().map(|b| b + (s % 2) as f64).collect();
-            p.process(&TactileFrame { time: 0.0, seq: s, filtered: f, baseline: None }).unwrap();
+            p.process(&TactileFrame {
+                time: 0.0,
+                seq: s,
+                filtered: f,
+                baseline: None,
+            })
+            .unwrap();
         }
         let mut f = base.clone();
         for &(c, d) in presses {
@@ -263,12 +351,25 @@ mod tests {
         if let Some((c, v)) = bad {
             f[c] = v;
         }
-        let out = p.process(&TactileFrame { time: 0.1, seq: 9, filtered: f, baseline: None }).unwrap();
+        let out = p
+            .process(&TactileFrame {
+                time: 0.1,
+                seq: 9,
+                filtered: f,
+                baseline: None,
+            })
+            .unwrap();
         (out, layout)
     }
 
     fn channel(layout: &SensorLayout, finger: &str, k: usize) -> usize {
-        layout.sensors.iter().filter(|s| s.finger == finger).nth(k).unwrap().channel
+        layout
+            .sensors
+            .iter()
+            .filter(|s| s.finger == finger)
+            .nth(k)
+            .unwrap()
+            .channel
     }
 
     /// With an identity mount and an identity hand cube, the camera frame is the gripper frame: a touch
@@ -277,17 +378,35 @@ mod tests {
     #[test]
     fn step_moves_toward_the_stimulus() {
         let hand = Pose::new([0.1, 0.0, 0.6], [0.0; 3]);
-        let mount = Mount { gripper_centre_in_cube: [0.0; 3], gripper_rotvec_in_cube: [0.0; 3] };
+        let mount = Mount {
+            gripper_centre_in_cube: [0.0; 3],
+            gripper_rotvec_in_cube: [0.0; 3],
+        };
         let cfg = ServoConfig::default();
-        for (finger, axis, sign) in [("top", 2, 1.0), ("inner", 1, 1.0), ("outer", 1, -1.0), ("palm", 2, -1.0)] {
+        for (finger, axis, sign) in [
+            ("top", 2, 1.0),
+            ("inner", 1, 1.0),
+            ("outer", 1, -1.0),
+            ("palm", 2, -1.0),
+        ] {
             let layout = SensorLayout::default_layout();
             let c = channel(&layout, finger, 1);
             let (f, layout) = processed(&[(c, 80.0)], None);
             match decide(&f, &layout, &hand, &mount, &cfg) {
-                ServoDecision::Move { translation_camera, goal, .. } => {
-                    assert!(translation_camera[axis] * sign > 0.001, "{finger}: {translation_camera:?}");
+                ServoDecision::Move {
+                    translation_camera,
+                    goal,
+                    ..
+                } => {
+                    assert!(
+                        translation_camera[axis] * sign > 0.001,
+                        "{finger}: {translation_camera:?}"
+                    );
                     let other = 3 - axis;
-                    assert!(translation_camera[other].abs() < 1e-12, "{finger}: {translation_camera:?}");
+                    assert!(
+                        translation_camera[other].abs() < 1e-12,
+                        "{finger}: {translation_camera:?}"
+                    );
                     assert!((goal.position[axis] - hand.position[axis]) * sign > 0.0);
                 }
                 d => panic!("{finger}: {d:?}"),
@@ -301,11 +420,16 @@ mod tests {
         let layout = SensorLayout::default_layout();
         let c = channel(&layout, "top", 1);
         let (f, layout) = processed(&[(c, 80.0)], None);
-        let mount = Mount { gripper_centre_in_cube: [0.0; 3], gripper_rotvec_in_cube: [0.0; 3] };
+        let mount = Mount {
+            gripper_centre_in_cube: [0.0; 3],
+            gripper_rotvec_in_cube: [0.0; 3],
+        };
         // Cube turned 90° about camera x: its +z points along camera -y.
         let hand = Pose::new([0.0, 0.0, 0.6], [std::f64::consts::FRAC_PI_2, 0.0, 0.0]);
-        let ServoDecision::Move { translation_camera: t, .. } =
-            decide(&f, &layout, &hand, &mount, &ServoConfig::default())
+        let ServoDecision::Move {
+            translation_camera: t,
+            ..
+        } = decide(&f, &layout, &hand, &mount, &ServoConfig::default())
         else {
             panic!()
         };
@@ -334,11 +458,18 @@ mod tests {
         let layout = SensorLayout::default_layout();
         let c = channel(&layout, "top", 1);
         let hand = Pose::new([0.0, 0.0, 0.6], [0.0; 3]);
-        for (bad, want) in [((4, f64::NAN), "not a finite"), ((7, 1023.0), "saturated"), ((2, 0.0), "saturated")] {
+        for (bad, want) in [
+            ((4, f64::NAN), "not a finite"),
+            ((7, 1023.0), "saturated"),
+            ((2, 0.0), "saturated"),
+        ] {
             let (f, layout) = processed(&[(c, 80.0)], Some(bad));
             match decide(&f, &layout, &hand, &Mount::default(), &ServoConfig::default()) {
                 ServoDecision::Untrusted { reason } => {
-                    assert!(reason.contains(want) && reason.contains(&format!("channel {}", bad.0)), "{reason}")
+                    assert!(
+                        reason.contains(want) && reason.contains(&format!("channel {}", bad.0)),
+                        "{reason}"
+                    )
                 }
                 d => panic!("{bad:?}: moved on an untrusted frame: {d:?}"),
             }
@@ -350,23 +481,52 @@ mod tests {
             let mut f: Vec<f64> = (0..12).map(|c| 640.0 + c as f64 + (s % 2) as f64).collect();
             f[c] = 560.0;
             f[5] = 655.0;
-            last = Some(p.process(&TactileFrame { time: 0.0, seq: s, filtered: f, baseline: None }).unwrap());
+            last = Some(
+                p.process(&TactileFrame {
+                    time: 0.0,
+                    seq: s,
+                    filtered: f,
+                    baseline: None,
+                })
+                .unwrap(),
+            );
         }
-        let d = decide(&last.unwrap(), &layout, &hand, &Mount::default(), &ServoConfig::default());
-        assert!(matches!(&d, ServoDecision::Untrusted { reason } if reason.contains("dead")), "{d:?}");
+        let d = decide(
+            &last.unwrap(),
+            &layout,
+            &hand,
+            &Mount::default(),
+            &ServoConfig::default(),
+        );
+        assert!(
+            matches!(&d, ServoDecision::Untrusted { reason } if reason.contains("dead")),
+            "{d:?}"
+        );
     }
 
     #[test]
     fn step_is_capped_and_shrinks_with_strength() {
         let cfg = ServoConfig::default();
-        let strong = Centre { y_c: 0.03, z_c: 0.0, f_y: 5.0, f_z: 0.0, x_c: 0.0 };
+        let strong = Centre {
+            y_c: 0.03,
+            z_c: 0.0,
+            f_y: 5.0,
+            f_z: 0.0,
+            x_c: 0.0,
+        };
         let weak = Centre { f_y: 0.5, ..strong };
-        assert!(cfg.gain * strong.f_y * strong.y_c > cfg.max_step, "the strong case must hit the cap");
+        assert!(
+            cfg.gain * strong.f_y * strong.y_c > cfg.max_step,
+            "the strong case must hit the cap"
+        );
         let ts = translation_in_gripper(&strong, &cfg);
         let tw = translation_in_gripper(&weak, &cfg);
         assert!((ts.norm() - cfg.max_step).abs() < 1e-12);
         assert!(tw.y > 0.0 && tw.y < ts.y);
-        let tiny = Centre { y_c: 0.0005, ..strong };
+        let tiny = Centre {
+            y_c: 0.0005,
+            ..strong
+        };
         assert_eq!(translation_in_gripper(&tiny, &cfg).y, 0.0);
     }
 
@@ -390,8 +550,52 @@ mod tests {
     }
 
     #[test]
+    fn adaptation_measures_the_response_and_damps_overshoot() {
+        let mount = Mount {
+            gripper_centre_in_cube: [0.0; 3],
+            gripper_rotvec_in_cube: [0.0; 3],
+        };
+        let hand = Pose::new([0.0, 0.0, 0.6], [0.0; 3]);
+        let mut a = ServoAdapt::default();
+        let centre = Centre {
+            y_c: 0.03,
+            z_c: 0.0,
+            f_y: 2.0,
+            f_z: 0.0,
+            x_c: 0.0,
+        };
+        let d = ServoDecision::Move {
+            alignment: alignment(&centre, &ServoConfig::default()),
+            translation_gripper: [0.0, 0.01, 0.0],
+            translation_camera: [0.0, 0.01, 0.0],
+            goal: hand,
+        };
+        a.observe(&hand, Some(&centre));
+        let ServoDecision::Move { goal, .. } = a.adapt(d.clone(), &hand, &mount) else {
+            panic!()
+        };
+        assert!((goal.position[1] - 0.01).abs() < 1e-12);
+        // The hand moved twice as far as asked, and the centre flipped to the other side.
+        let after = Pose::new([0.0, 0.02, 0.6], [0.0; 3]);
+        a.observe(&after, Some(&Centre { y_c: -0.03, ..centre }));
+        assert!((a.response - 1.5).abs() < 1e-9, "{a:?}");
+        assert_eq!(a.scale[1], 0.5);
+        let ServoDecision::Move { goal, .. } = a.adapt(d, &after, &mount) else {
+            panic!()
+        };
+        // Half the step (scale) divided by the response 1.5.
+        assert!(
+            (goal.position[1] - 0.02 - 0.01 * 0.5 / 1.5).abs() < 1e-12,
+            "{goal:?}"
+        );
+    }
+
+    #[test]
     fn hand_goal_puts_the_gripper_centre_on_the_point() {
-        let mount = Mount { gripper_centre_in_cube: [0.03, -0.01, 0.02], gripper_rotvec_in_cube: [0.0, 0.3, 0.0] };
+        let mount = Mount {
+            gripper_centre_in_cube: [0.03, -0.01, 0.02],
+            gripper_rotvec_in_cube: [0.0, 0.3, 0.0],
+        };
         let point = [0.05, -0.02, 0.55];
         let rv = [0.1, -0.4, 0.2];
         let goal = mount.hand_goal_for(&point, &rv);

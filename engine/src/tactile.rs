@@ -29,7 +29,11 @@ pub enum TactileError {
     #[error("tactile frame {seq}: time {time} is not finite")]
     BadTime { seq: u64, time: f64 },
     #[error("{path}: {field}: {reason}")]
-    Layout { path: String, field: String, reason: String },
+    Layout {
+        path: String,
+        field: String,
+        reason: String,
+    },
 }
 
 /// Which axis of the gripper frame a finger lies on, i.e. which coordinate of the centre its sensors vote
@@ -225,7 +229,10 @@ impl SensorLayout {
             if !s.position.iter().all(|v| v.is_finite() && v.abs() < 1.0) {
                 return Err(bad(
                     format!("sensor[{i}].position"),
-                    format!("{:?} must be three finite metres within 1 m of the centre", s.position),
+                    format!(
+                        "{:?} must be three finite metres within 1 m of the centre",
+                        s.position
+                    ),
                 ));
             }
             by_channel[s.channel] = Some(s.clone());
@@ -615,7 +622,11 @@ mod tests {
     #[test]
     fn two_touches_weighted_between() {
         let layout = SensorLayout::default_layout();
-        let y_sensors: Vec<&SensorSpec> = layout.sensors.iter().filter(|s| s.axis == FingerAxis::Y).collect();
+        let y_sensors: Vec<&SensorSpec> = layout
+            .sensors
+            .iter()
+            .filter(|s| s.axis == FingerAxis::Y)
+            .collect();
         let a = y_sensors.iter().find(|s| s.position[1] > 0.0).unwrap();
         let b = y_sensors.iter().find(|s| s.position[1] < 0.0).unwrap();
         let (mut p, seq) = warmed();
@@ -625,7 +636,11 @@ mod tests {
         assert!((out.y_c - expect).abs() < 2e-4, "{out:?} vs {expect}");
         assert!(out.y_c > 0.0 && out.y_c < a.position[1]);
         // A touch on a z finger moves only z_c.
-        let zs = layout.sensors.iter().find(|s| s.axis == FingerAxis::Z && s.position[2] > 0.0).unwrap();
+        let zs = layout
+            .sensors
+            .iter()
+            .find(|s| s.axis == FingerAxis::Z && s.position[2] > 0.0)
+            .unwrap();
         let out = contact(&touch(&mut p, seq + 1, &[(zs.channel, 60.0)]));
         assert_eq!(out.y_c, 0.0);
         assert!((out.z_c - zs.position[2]).abs() < 1e-12);
@@ -681,7 +696,10 @@ mod tests {
         assert_eq!(p.baselines(), before);
         let mut bad = frame(seq, vec![600.0; 12]);
         bad.baseline = Some(vec![600.0; 13]);
-        assert!(matches!(p.process(&bad), Err(TactileError::BaselineCount { got: 13, .. })));
+        assert!(matches!(
+            p.process(&bad),
+            Err(TactileError::BaselineCount { got: 13, .. })
+        ));
     }
 
     #[test]
@@ -700,7 +718,10 @@ mod tests {
         assert_eq!(out.status[5], ChannelStatus::Saturated { value: 1023.0 });
         assert_eq!(out.normalised[2], 0.0);
         let why = out.distrust_reason(&layout).unwrap();
-        assert!(why.contains("channel 2") && why.contains("saturated at 1023"), "{why}");
+        assert!(
+            why.contains("channel 2") && why.contains("saturated at 1023"),
+            "{why}"
+        );
         // A saturated touch-like reading must not vote in eq. 9.
         assert_eq!(out.normalised[7], 0.0);
     }
@@ -715,22 +736,32 @@ mod tests {
             last = Some(p.process(&frame(s, f)).unwrap());
         }
         let out = last.unwrap();
-        assert!(matches!(out.status[4], ChannelStatus::Dead { value, frames } if value == 512.0 && frames >= 50));
+        assert!(
+            matches!(out.status[4], ChannelStatus::Dead { value, frames } if value == 512.0 && frames >= 50)
+        );
         assert_eq!(out.excluded(), vec![4]);
     }
 
     #[test]
     fn layout_errors_name_file_and_field() {
-        let e = SensorLayout::parse("[[sensor]]\nchannel = 0\n", "my.toml").unwrap_err().to_string();
+        let e = SensorLayout::parse("[[sensor]]\nchannel = 0\n", "my.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("my.toml:"), "{e}");
         let dup = DEFAULT_LAYOUT_TOML.replacen("channel = 1\n", "channel = 0\n", 1);
         let e = SensorLayout::parse(&dup, "g.toml").unwrap_err().to_string();
         assert!(e.contains("g.toml") && e.contains("listed twice"), "{e}");
-        let e = SensorLayout::parse("[processing]\nfull_scale = -1\n", "p.toml").unwrap_err().to_string();
+        let e = SensorLayout::parse("[processing]\nfull_scale = -1\n", "p.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("processing.full_scale"), "{e}");
-        let e = SensorLayout::parse("[processing]\nfull_scal = 3\n", "p.toml").unwrap_err().to_string();
+        let e = SensorLayout::parse("[processing]\nfull_scal = 3\n", "p.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("p.toml") && e.contains("full_scal"), "{e}");
-        let e = SensorLayout::load(Path::new("/nonexistent/layout.toml")).unwrap_err().to_string();
+        let e = SensorLayout::load(Path::new("/nonexistent/layout.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("/nonexistent/layout.toml"), "{e}");
     }
 }

@@ -52,7 +52,8 @@ pub struct TaskConfig {
     pub warmup_frames: usize,
     /// Untrusted servo decisions in a row before the task fails.
     pub untrusted_limit: usize,
-    /// Inflation (0..1) at which the gripper counts as closed.
+    /// Inflation (0..1) at which the gripper counts as closed (the simulated pump grasps at full
+    /// inflation, so the default waits for it).
     pub inflated_at: f64,
     /// Longest wait for the inflation, seconds.
     pub inflate_timeout: f64,
@@ -69,7 +70,7 @@ impl Default for TaskConfig {
             camera_frames: 10,
             warmup_frames: 20,
             untrusted_limit: 20,
-            inflated_at: 0.99,
+            inflated_at: 1.0,
             inflate_timeout: 5.0,
             grasp_when_step_limit: true,
         }
@@ -172,15 +173,32 @@ pub struct JointPlan {
 
 enum Stage {
     /// Warm the tactile baselines, look at the target.
-    Start { frames: usize, target_views: Vec<Pose> },
+    Start {
+        frames: usize,
+        target_views: Vec<Pose>,
+    },
     /// A plan is published; it runs at the next step (at once, or after `step` in step mode).
     Ready(Planned),
-    Moving { motion: Box<CpgMotion>, last_cmd: Option<JointAngles>, servo: bool },
+    Moving {
+        motion: Box<CpgMotion>,
+        last_cmd: Option<JointAngles>,
+        servo: bool,
+    },
     /// After a move: read tactile and camera frames, then decide.
-    Sensing { tactile: Vec<ProcessedFrame>, hand: Vec<Pose>, tries: usize, after_reach: bool },
+    Sensing {
+        tactile: Vec<ProcessedFrame>,
+        hand: Vec<Pose>,
+        tries: usize,
+        after_reach: bool,
+    },
     /// A new reach: look at the object again.
-    Looking { views: Vec<Pose>, tries: usize },
-    Inflating { since: f64 },
+    Looking {
+        views: Vec<Pose>,
+        tries: usize,
+    },
+    Inflating {
+        since: f64,
+    },
     Done,
 }
 
@@ -204,6 +222,7 @@ pub struct GraspTask {
     actions: usize,
     untrusted_in_row: usize,
     alignment: Option<Alignment>,
+    adapt: crate::servo::ServoAdapt,
     last_centre: Option<Stimulation>,
     aligned: bool,
     history: Vec<serde_json::Value>,
@@ -217,7 +236,13 @@ pub struct GraspTask {
 
 impl GraspTask {
     pub fn new(learned: &Learned, target: Option<u32>, step_mode: bool) -> Result<GraspTask, EngineError> {
-        GraspTask::with_layout(learned, target, step_mode, current_layout()?, TaskConfig::default())
+        GraspTask::with_layout(
+            learned,
+            target,
+            step_mode,
+            current_layout()?,
+            TaskConfig::default(),
+        )
     }
 
     pub fn with_layout(
@@ -239,7 +264,9 @@ impl GraspTask {
             ));
         }
         if layout.sensors.len() != crate::devices::TACTILE_CHANNELS {
-            return Err(EngineError::Invalid("grasp: the gripper layout has no sensors".into()));
+            return Err(EngineError::Invalid(
+                "grasp: the gripper layout has no sensors".into(),
+            ));
         }
         Ok(GraspTask {
             servo_only: None,
@@ -262,6 +289,7 @@ impl GraspTask {
             actions: 0,
             untrusted_in_row: 0,
             alignment: None,
+            adapt: Default::default(),
             last_centre: None,
             aligned: false,
             history: Vec::new(),
@@ -328,7 +356,11 @@ impl GraspTask {
         let state = ctx.devices.arm.read()?;
         let tol = ctx.learned.config.settle_tolerance;
         let on_command = (0..5).all(|i| (state.measured.0[i] - state.commanded.0[i]).abs() < tol);
-        let mut start = if on_command { state.commanded } else { state.measured };
+        let mut start = if on_command {
+            state.commanded
+        } else {
+            state.measured
+        };
         start[Joint::RWristYaw] = ctx.learned.config.wrist_yaw;
         Ok(start)
     }
@@ -383,7 +415,9 @@ impl GraspTask {
             goal,
         } = decision
         else {
-            return Err(EngineError::Invalid("grasp: internal: servo plan without a move".into()));
+            return Err(EngineError::Invalid(
+                "grasp: internal: servo plan without a move".into(),
+            ));
         };
         let start = Self::start_angles(ctx)?;
         let here = plan(ctx.learned, hand, &start, 0)?;
@@ -408,7 +442,8 @@ impl GraspTask {
 
     fn execute(&mut self, ctx: &mut JobCtx<'_>, planned: Planned) -> Result<(), EngineError> {
         self.actions += 1;
-        self.history.push(serde_json::to_value(&planned).unwrap_or(serde_json::Value::Null));
+        self.history
+            .push(serde_json::to_value(&planned).unwrap_or(serde_json::Value::Null));
         match planned {
             Planned::Reach { plan, .. } | Planned::Servo { plan, .. } => {
                 let servo = matches!(planned, Planned::Servo { .. });
@@ -451,7 +486,12 @@ impl GraspTask {
     fn target_view(&mut self, ctx: &mut JobCtx<'_>) -> Result<Option<Pose>, EngineError> {
         let obs = ctx.devices.camera.observe()?;
         if self.target_id.is_none() {
-            self.target_id = obs.cubes.iter().map(|c| c.id).filter(|id| *id != HAND_CUBE_ID).min();
+            self.target_id = obs
+                .cubes
+                .iter()
+                .map(|c| c.id)
+                .filter(|id| *id != HAND_CUBE_ID)
+                .min();
         }
         Ok(self
             .target_id
@@ -520,7 +560,12 @@ impl GraspTask {
     }
 
     /// The servo's decision after a move (or a new reach when the contact is lost).
-    fn decide(&mut self, ctx: &mut JobCtx<'_>, frame: &ProcessedFrame, hand: Option<Pose>) -> Result<(), EngineError> {
+    fn decide(
+        &mut self,
+        ctx: &mut JobCtx<'_>,
+        frame: &ProcessedFrame,
+        hand: Option<Pose>,
+    ) -> Result<(), EngineError> {
         self.last_centre = Some(frame.stimulation);
         let Some(hand) = hand else {
             self.untrusted_in_row += 1;
@@ -531,10 +576,23 @@ impl GraspTask {
                 ));
             }
             self.warn(ctx, "grasp: hand cube not seen; sensing again".into());
-            self.stage = Stage::Sensing { tactile: Vec::new(), hand: Vec::new(), tries: 0, after_reach: false };
+            self.stage = Stage::Sensing {
+                tactile: Vec::new(),
+                hand: Vec::new(),
+                tries: 0,
+                after_reach: false,
+            };
             return Ok(());
         };
         let d = crate::servo::decide(frame, &self.layout, &hand, &self.layout.mount, &self.layout.servo);
+        if !matches!(d, ServoDecision::Untrusted { .. }) {
+            let centre = match frame.stimulation {
+                Stimulation::Contact(c) => Some(c),
+                Stimulation::NoContact => None,
+            };
+            self.adapt.observe(&hand, centre.as_ref());
+        }
+        let d = self.adapt.adapt(d, &hand, &self.layout.mount);
         if let Some(n) = self.servo_only {
             let end = match &d {
                 ServoDecision::NoContact => true,
@@ -565,8 +623,16 @@ impl GraspTask {
                         self.untrusted_in_row
                     )));
                 }
-                self.warn(ctx, format!("grasp: not moving on an untrusted tactile frame: {reason}"));
-                self.stage = Stage::Sensing { tactile: Vec::new(), hand: Vec::new(), tries: 0, after_reach: false };
+                self.warn(
+                    ctx,
+                    format!("grasp: not moving on an untrusted tactile frame: {reason}"),
+                );
+                self.stage = Stage::Sensing {
+                    tactile: Vec::new(),
+                    hand: Vec::new(),
+                    tries: 0,
+                    after_reach: false,
+                };
                 Ok(())
             }
             ServoDecision::NoContact => {
@@ -577,9 +643,15 @@ impl GraspTask {
                         self.reaches
                     )));
                 }
-                self.warn(ctx, "grasp: no tactile contact; reaching again from the camera's view".into());
+                self.warn(
+                    ctx,
+                    "grasp: no tactile contact; reaching again from the camera's view".into(),
+                );
                 self.set_phase(ctx, Phase::Reach);
-                self.stage = Stage::Looking { views: Vec::new(), tries: 0 };
+                self.stage = Stage::Looking {
+                    views: Vec::new(),
+                    tries: 0,
+                };
                 Ok(())
             }
             ServoDecision::Aligned { alignment } => {
@@ -587,7 +659,12 @@ impl GraspTask {
                 self.alignment = Some(alignment);
                 self.aligned = true;
                 self.set_phase(ctx, Phase::Servo);
-                self.publish(ctx, Planned::Inflate { alignment: Some(alignment) });
+                self.publish(
+                    ctx,
+                    Planned::Inflate {
+                        alignment: Some(alignment),
+                    },
+                );
                 Ok(())
             }
             ServoDecision::Move { alignment, .. } => {
@@ -605,7 +682,12 @@ impl GraspTask {
                         return Err(EngineError::Invalid(msg));
                     }
                     self.warn(ctx, format!("{msg}; grasping anyway"));
-                    self.publish(ctx, Planned::Inflate { alignment: Some(alignment) });
+                    self.publish(
+                        ctx,
+                        Planned::Inflate {
+                            alignment: Some(alignment),
+                        },
+                    );
                     return Ok(());
                 }
                 self.plan_servo(ctx, &hand, d)
@@ -673,6 +755,7 @@ impl Job for GraspTask {
             "alignment": self.alignment,
             "aligned": self.aligned,
             "centre": self.last_centre,
+            "servo_adapt": self.adapt,
             "plan": plan,
             "cpg": cpg,
         })
@@ -682,7 +765,9 @@ impl Job for GraspTask {
         match cmd {
             Command::Step => {
                 if !self.step_mode {
-                    return Err(EngineError::Invalid("step: the grasp runs straight through (`grasp step` to step)".into()));
+                    return Err(EngineError::Invalid(
+                        "step: the grasp runs straight through (`grasp step` to step)".into(),
+                    ));
                 }
                 match self.stage {
                     Stage::Ready(_) => {
@@ -732,7 +817,10 @@ impl Job for GraspTask {
         }
         let stage = std::mem::replace(&mut self.stage, Stage::Done);
         match stage {
-            Stage::Start { mut frames, mut target_views } => {
+            Stage::Start {
+                mut frames,
+                mut target_views,
+            } => {
                 // Keep the processor's baselines fed while the gripper is still free.
                 self.read_tactile(ctx)?;
                 frames += 1;
@@ -745,7 +833,12 @@ impl Job for GraspTask {
                     if frames < self.config.warmup_frames {
                         self.stage = Stage::Start { frames, target_views };
                     } else {
-                        self.stage = Stage::Sensing { tactile: Vec::new(), hand: Vec::new(), tries: 0, after_reach: false };
+                        self.stage = Stage::Sensing {
+                            tactile: Vec::new(),
+                            hand: Vec::new(),
+                            tries: 0,
+                            after_reach: false,
+                        };
                     }
                     return Ok(JobStatus::Running);
                 }
@@ -760,7 +853,8 @@ impl Job for GraspTask {
                     self.stage = Stage::Start { frames, target_views };
                     return Ok(JobStatus::Running);
                 }
-                let target = mean_pose(&target_views).ok_or_else(|| EngineError::Invalid("grasp: no target".into()))?;
+                let target = mean_pose(&target_views)
+                    .ok_or_else(|| EngineError::Invalid("grasp: no target".into()))?;
                 self.target = Some(target);
                 self.reaches = 1;
                 let goal = self.reach_goal(ctx.learned, &target);
@@ -782,15 +876,27 @@ impl Job for GraspTask {
                 self.execute(ctx, planned)?;
                 Ok(JobStatus::Running)
             }
-            Stage::Moving { mut motion, last_cmd, servo } => {
+            Stage::Moving {
+                mut motion,
+                last_cmd,
+                servo,
+            } => {
                 // Cut short by the e-stop (the latch replaced our command by a hold): drop the rest of
                 // this action and sense again from where the arm is.
                 let state = ctx.devices.arm.read()?;
-                let interrupted = last_cmd
-                    .is_some_and(|c| (0..5).any(|i| (c.0[i] - state.commanded.0[i]).abs() > 1e-9));
+                let interrupted =
+                    last_cmd.is_some_and(|c| (0..5).any(|i| (c.0[i] - state.commanded.0[i]).abs() > 1e-9));
                 if interrupted {
-                    self.warn(ctx, "grasp: the action was interrupted; sensing and planning again".into());
-                    self.stage = Stage::Sensing { tactile: Vec::new(), hand: Vec::new(), tries: 0, after_reach: !servo };
+                    self.warn(
+                        ctx,
+                        "grasp: the action was interrupted; sensing and planning again".into(),
+                    );
+                    self.stage = Stage::Sensing {
+                        tactile: Vec::new(),
+                        hand: Vec::new(),
+                        tries: 0,
+                        after_reach: !servo,
+                    };
                     return Ok(JobStatus::Running);
                 }
                 let config = ctx.learned.config.clone();
@@ -799,16 +905,30 @@ impl Job for GraspTask {
                 self.read_tactile(ctx)?;
                 match settled {
                     Some(_) => {
-                        self.stage = Stage::Sensing { tactile: Vec::new(), hand: Vec::new(), tries: 0, after_reach: !servo };
+                        self.stage = Stage::Sensing {
+                            tactile: Vec::new(),
+                            hand: Vec::new(),
+                            tries: 0,
+                            after_reach: !servo,
+                        };
                     }
                     None => {
                         let cmd = ctx.devices.arm.read()?.commanded;
-                        self.stage = Stage::Moving { motion, last_cmd: Some(cmd), servo };
+                        self.stage = Stage::Moving {
+                            motion,
+                            last_cmd: Some(cmd),
+                            servo,
+                        };
                     }
                 }
                 Ok(JobStatus::Running)
             }
-            Stage::Sensing { mut tactile, mut hand, mut tries, after_reach } => {
+            Stage::Sensing {
+                mut tactile,
+                mut hand,
+                mut tries,
+                after_reach,
+            } => {
                 tries += 1;
                 if let Some(f) = self.read_tactile(ctx)? {
                     tactile.push(f);
@@ -819,7 +939,12 @@ impl Job for GraspTask {
                 let need_t = self.layout.servo.frames_per_decision;
                 let need_c = self.config.camera_frames;
                 if (tactile.len() < need_t || hand.len() < need_c) && tries < 3 * need_t.max(need_c) {
-                    self.stage = Stage::Sensing { tactile, hand, tries, after_reach };
+                    self.stage = Stage::Sensing {
+                        tactile,
+                        hand,
+                        tries,
+                        after_reach,
+                    };
                     return Ok(JobStatus::Running);
                 }
                 let hand_pose = mean_pose(&hand);
@@ -842,7 +967,12 @@ impl Job for GraspTask {
                     if self.untrusted_in_row >= self.config.untrusted_limit {
                         return Err(EngineError::Invalid("grasp: no usable tactile frame".into()));
                     }
-                    self.stage = Stage::Sensing { tactile: Vec::new(), hand: Vec::new(), tries: 0, after_reach: false };
+                    self.stage = Stage::Sensing {
+                        tactile: Vec::new(),
+                        hand: Vec::new(),
+                        tries: 0,
+                        after_reach: false,
+                    };
                     return Ok(JobStatus::Running);
                 };
                 self.decide(ctx, &frame, hand_pose)?;
@@ -866,7 +996,8 @@ impl Job for GraspTask {
                     self.stage = Stage::Looking { views, tries };
                     return Ok(JobStatus::Running);
                 }
-                let target = mean_pose(&views).ok_or_else(|| EngineError::Invalid("grasp: no target".into()))?;
+                let target =
+                    mean_pose(&views).ok_or_else(|| EngineError::Invalid("grasp: no target".into()))?;
                 self.target = Some(target);
                 self.reaches += 1;
                 self.corrections = 0;
@@ -876,7 +1007,7 @@ impl Job for GraspTask {
             }
             Stage::Inflating { since } => {
                 let g = ctx.devices.gripper.state()?;
-                if g.inflation >= self.config.inflated_at || g.pump == PumpState::Holding {
+                if g.inflation >= self.config.inflated_at - 1e-9 || g.pump == PumpState::Holding {
                     return Ok(JobStatus::Done(self.finish(ctx, Phase::Holding)));
                 }
                 if ctx.now() - since > self.config.inflate_timeout {
@@ -963,7 +1094,11 @@ impl Job for ReleaseJob {
 }
 
 /// The job for `grasp` and for `release` when no task runs (called from [`crate::learned::job_for`]).
-pub fn job_for(cmd: &Command, selected: Option<u32>, learned: &Learned) -> Result<Option<Box<dyn Job>>, EngineError> {
+pub fn job_for(
+    cmd: &Command,
+    selected: Option<u32>,
+    learned: &Learned,
+) -> Result<Option<Box<dyn Job>>, EngineError> {
     match cmd {
         Command::Grasp { target, step } => Ok(Some(Box::new(GraspTask::new(
             learned,
@@ -976,17 +1111,16 @@ pub fn job_for(cmd: &Command, selected: Option<u32>, learned: &Learned) -> Resul
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
+pub(crate) mod tests_support {
+    pub use super::*;
     use crate::command::{BabbleKind, NetKind};
-    use crate::devices::{Tactile, TactileFrame};
     use crate::eval_grasp::{cube_pose_at, sim_engine, TARGET_ID};
     use crate::sim::{SimConfig, SimHandle};
-    use crate::Engine;
+    pub use crate::Engine;
     use std::sync::OnceLock;
 
     /// The default simulator with the arm starting in front of the robot, in the trained workspace.
-    fn ready_arm() -> SimConfig {
+    pub fn ready_arm() -> SimConfig {
         let mut sim = SimConfig::default();
         sim.arm.initial_joints = crate::sim::kinematics::workspace_centre().0;
         sim
@@ -994,16 +1128,30 @@ mod tests {
 
     /// Small models, trained once for all tests of this module (babbling on the simulator, as an
     /// operator would), saved to a temporary folder that every test loads.
-    fn models() -> &'static Path {
+    pub fn models() -> &'static Path {
         static DIR: OnceLock<PathBuf> = OnceLock::new();
         DIR.get_or_init(|| {
             let dir = tempfile::tempdir().unwrap().keep();
             let (mut e, _h) = sim_engine(&ready_arm(), 11);
             for cmd in [
-                Command::Babble { kind: BabbleKind::Modulation, samples: Some(80), seed: Some(11) },
-                Command::Train { net: NetKind::Modulation, epochs: None },
-                Command::Babble { kind: BabbleKind::Ik, samples: Some(1500), seed: Some(11) },
-                Command::Train { net: NetKind::Ik, epochs: None },
+                Command::Babble {
+                    kind: BabbleKind::Modulation,
+                    samples: Some(80),
+                    seed: Some(11),
+                },
+                Command::Train {
+                    net: NetKind::Modulation,
+                    epochs: None,
+                },
+                Command::Babble {
+                    kind: BabbleKind::Ik,
+                    samples: Some(1500),
+                    seed: Some(11),
+                },
+                Command::Train {
+                    net: NetKind::Ik,
+                    epochs: None,
+                },
             ] {
                 e.submit(cmd.clone()).unwrap();
                 e.run_until_idle(1e6).unwrap_or_else(|err| panic!("{cmd}: {err}"));
@@ -1015,7 +1163,7 @@ mod tests {
 
     /// A fresh simulated world with the test models and one cube at a reachable pose near the middle of
     /// the workspace, gripper at rest.
-    fn setup(seed: u64) -> (Engine, SimHandle) {
+    pub fn setup(seed: u64) -> (Engine, SimHandle) {
         let mut sim = ready_arm();
         sim.scene.cubes.clear();
         let (mut e, h) = sim_engine(&sim, seed);
@@ -1024,9 +1172,20 @@ mod tests {
         q[Joint::RShoulderPitch] += 0.1;
         q[Joint::RElbowRoll] -= 0.1;
         let cube = cube_pose_at(&h, &q);
-        e.submit(Command::Place { id: TARGET_ID, pose: cube }).unwrap();
+        e.submit(Command::Place {
+            id: TARGET_ID,
+            pose: cube,
+        })
+        .unwrap();
         (e, h)
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tests_support::*;
+    use crate::devices::{Tactile, TactileFrame};
+    use crate::eval_grasp::TARGET_ID;
 
     fn events(e: &mut Engine) -> Vec<Event> {
         e.drain_events()
@@ -1039,7 +1198,11 @@ mod tests {
     #[test]
     fn grasps_a_cube_straight_through() {
         let (mut e, h) = setup(21);
-        e.submit(Command::Grasp { target: Some(TARGET_ID), step: false }).unwrap();
+        e.submit(Command::Grasp {
+            target: Some(TARGET_ID),
+            step: false,
+        })
+        .unwrap();
         e.run_until_idle(120.0).unwrap();
         let last = e.state().last;
         assert_eq!(last["phase"], "holding", "{last:#}");
@@ -1055,11 +1218,18 @@ mod tests {
     #[test]
     fn step_mode_shows_each_plan_before_it_moves() {
         let (mut e, h) = setup(22);
-        e.submit(Command::Grasp { target: Some(TARGET_ID), step: true }).unwrap();
+        e.submit(Command::Grasp {
+            target: Some(TARGET_ID),
+            step: true,
+        })
+        .unwrap();
         // The script-style wait returns once the task waits for the operator.
         e.run_until_idle(60.0).unwrap();
         let ev = events(&mut e);
-        let planned: Vec<&Event> = ev.iter().filter(|x| matches!(x, Event::TaskPlanned { .. })).collect();
+        let planned: Vec<&Event> = ev
+            .iter()
+            .filter(|x| matches!(x, Event::TaskPlanned { .. }))
+            .collect();
         assert_eq!(planned.len(), 1, "{ev:?}");
         let detail = job_detail(&mut e);
         assert_eq!(detail["stage"], "waiting_for_step", "{detail:#}");
@@ -1071,7 +1241,10 @@ mod tests {
             e.tick().unwrap();
         }
         let after = h.joints();
-        assert!((0..5).all(|i| (before.0[i] - after.0[i]).abs() < 1e-6), "{before:?} -> {after:?}");
+        assert!(
+            (0..5).all(|i| (before.0[i] - after.0[i]).abs() < 1e-6),
+            "{before:?} -> {after:?}"
+        );
         // `step` runs exactly that action, then the next plan waits.
         e.submit(Command::Step).unwrap();
         e.run_until_idle(60.0).unwrap();
@@ -1090,7 +1263,11 @@ mod tests {
     #[test]
     fn abort_leaves_the_gripper_as_it_is() {
         let (mut e, h) = setup(23);
-        e.submit(Command::Grasp { target: Some(TARGET_ID), step: true }).unwrap();
+        e.submit(Command::Grasp {
+            target: Some(TARGET_ID),
+            step: true,
+        })
+        .unwrap();
         e.run_until_idle(60.0).unwrap();
         e.submit(Command::Abort).unwrap();
         assert!(e.state().job.is_none());
@@ -1101,7 +1278,11 @@ mod tests {
     #[test]
     fn estop_interrupts_and_the_task_resumes() {
         let (mut e, h) = setup(24);
-        e.submit(Command::Grasp { target: Some(TARGET_ID), step: false }).unwrap();
+        e.submit(Command::Grasp {
+            target: Some(TARGET_ID),
+            step: false,
+        })
+        .unwrap();
         // Run into the reach's motion, then e-stop.
         let mut moving = false;
         for _ in 0..2000 {
@@ -1115,13 +1296,19 @@ mod tests {
             }
         }
         assert!(moving);
-        e.submit(Command::Estop { reason: Some("test".into()) }).unwrap();
+        e.submit(Command::Estop {
+            reason: Some("test".into()),
+        })
+        .unwrap();
         let held = h.joints();
         for _ in 0..100 {
             e.tick().unwrap();
         }
         let still = h.joints();
-        assert!((0..5).all(|i| (held.0[i] - still.0[i]).abs() < 0.01), "{held:?} -> {still:?}");
+        assert!(
+            (0..5).all(|i| (held.0[i] - still.0[i]).abs() < 0.01),
+            "{held:?} -> {still:?}"
+        );
         assert!(e.state().job.as_ref().is_some_and(|j| j.paused));
         assert!(e.submit(Command::Resume).is_err(), "resume must wait for reset");
         e.submit(Command::Reset).unwrap();
@@ -1134,7 +1321,11 @@ mod tests {
     #[test]
     fn estop_while_holding_deflates_nothing_and_abort_ends_it() {
         let (mut e, h) = setup(25);
-        e.submit(Command::Grasp { target: Some(TARGET_ID), step: true }).unwrap();
+        e.submit(Command::Grasp {
+            target: Some(TARGET_ID),
+            step: true,
+        })
+        .unwrap();
         // Step until the inflate plan waits, run it, and e-stop during the inflation.
         for _ in 0..12 {
             e.run_until_idle(60.0).unwrap();
@@ -1185,7 +1376,10 @@ mod tests {
     struct Unplugged;
     impl Tactile for Unplugged {
         fn read(&mut self) -> Result<TactileFrame, crate::DeviceError> {
-            Err(crate::DeviceError::Disconnected { device: "tactile".into(), reason: "test".into() })
+            Err(crate::DeviceError::Disconnected {
+                device: "tactile".into(),
+                reason: "test".into(),
+            })
         }
         fn describe(&self) -> String {
             "unplugged".into()
@@ -1195,14 +1389,26 @@ mod tests {
     fn bad_frames_never_servo(fault: fn(&mut TactileFrame), want: &str) {
         let (mut e, h) = setup(26);
         let inner = std::mem::replace(&mut e.devices_mut().tactile, Box::new(Unplugged));
-        e.devices_mut().tactile = Box::new(Broken { inner, reads: 0, fault });
-        e.submit(Command::Grasp { target: Some(TARGET_ID), step: false }).unwrap();
+        e.devices_mut().tactile = Box::new(Broken {
+            inner,
+            reads: 0,
+            fault,
+        });
+        e.submit(Command::Grasp {
+            target: Some(TARGET_ID),
+            step: false,
+        })
+        .unwrap();
         let r = e.run_until_idle(120.0);
         let ev = events(&mut e);
         let err = r.unwrap_err().to_string();
         assert!(err.contains(want), "{err}");
         // Only reach actions ran: no servo action and no inflation.
-        assert!(!ev.iter().any(|x| matches!(x, Event::TaskPlanned { action, .. } if action != "reach")), "{ev:?}");
+        assert!(
+            !ev.iter()
+                .any(|x| matches!(x, Event::TaskPlanned { action, .. } if action != "reach")),
+            "{ev:?}"
+        );
         assert_eq!(h.inflation(), 0.0);
     }
 
@@ -1234,6 +1440,52 @@ mod tests {
             for b in &s[i + 1..] {
                 assert!(a.angle_to(b) > 0.1);
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod diagnose {
+    use super::tests_support::*;
+    use crate::eval_grasp::{true_offset_in_hand, TARGET_ID};
+
+    /// Prints, for each planned action, what the task saw and the true offset of the cube from the
+    /// gripper centre (hand frame). `cargo test -p softgrasp-engine --lib diagnose -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn diagnose_servo() {
+        for seed in [21u64, 22, 23] {
+            let (mut e, h) = setup(seed);
+            e.submit(Command::Grasp {
+                target: Some(TARGET_ID),
+                step: false,
+            })
+            .unwrap();
+            let mut n = 0;
+            while e.is_busy() && n < 20000 {
+                n += 1;
+                let _ = e.tick();
+                for ev in e.drain_events() {
+                    match ev {
+                        Event::TaskPlanned {
+                            step, action, plan, ..
+                        } => {
+                            let d = true_offset_in_hand(&h, TARGET_ID).unwrap() * 1000.0;
+                            println!(
+                                "seed {seed} step {step} {action}: true offset (mm, hand) [{:+.1} {:+.1} {:+.1}] alignment {} move {}",
+                                d.x, d.y, d.z, plan["alignment"], plan["translation_gripper"]
+                            );
+                        }
+                        Event::JobFinished { detail, .. } => {
+                            println!("seed {seed} done: {} {}", detail["phase"], detail["servo_adapt"])
+                        }
+                        Event::JobFailed { reason, .. } => println!("seed {seed} failed: {reason}"),
+                        Event::Warning { message, .. } => println!("seed {seed} warning: {message}"),
+                        _ => {}
+                    }
+                }
+            }
+            println!("seed {seed}: grasped {:?}", h.grasped());
         }
     }
 }

@@ -1,0 +1,293 @@
+//! `softgrasp grasp` (the reach -> servo -> grasp task, headless on the simulator) and the grasp side of
+//! `softgrasp eval`: `eval grasp` (success rate over random reachable cubes) and `eval servo` (Fig. 8).
+//!
+//! The task needs trained models: `--session DIR` loads them, else the simulator babbles and trains first
+//! with the global `--seed` (the `eval` commands' own helper, [`crate::cli_eval::prepared`]).
+
+use crate::cli_eval::Models;
+use crate::setup::{build_engine, DeviceArgs, Pace};
+use anyhow::{bail, Context, Result};
+use softgrasp_engine::eval_grasp::{self, GraspEval, GraspReport, ServoReport};
+use softgrasp_engine::learned::Learned;
+use softgrasp_engine::tactile::SensorLayout;
+use softgrasp_engine::{Command, Engine, Event};
+use std::io::{BufRead, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct GraspArgs {
+    /// Target cube id (default: the selected cube, else the first target cube the camera sees).
+    #[arg(long)]
+    pub target: Option<u32>,
+    /// One CPG action per step: each plan is printed, then stdin says `step` (or an empty line), `run`,
+    /// `abort` or `release`.
+    #[arg(long)]
+    pub step: bool,
+    /// Gripper layout file (sensors, mount, servo gains); default config/gripper_layout.toml when present,
+    /// else the built-in copy of it.
+    #[arg(long)]
+    pub layout: Option<PathBuf>,
+    /// Models: `--session DIR`, else babble and train first; `--json` prints one JSON object per event.
+    #[command(flatten)]
+    pub models: Models,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct EvalGraspArgs {
+    /// Trials (the global --seed seeds the cube placements, the simulated worlds and the training).
+    #[arg(long, default_value_t = 100)]
+    pub trials: usize,
+    /// Gripper layout file (default as for `softgrasp grasp`).
+    #[arg(long)]
+    pub layout: Option<PathBuf>,
+    #[command(flatten)]
+    pub models: Models,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct EvalServoArgs {
+    /// Runs per direction (the global --seed seeds them).
+    #[arg(long, default_value_t = 20)]
+    pub runs: usize,
+    /// Gripper layout file (default as for `softgrasp grasp`).
+    #[arg(long)]
+    pub layout: Option<PathBuf>,
+    #[command(flatten)]
+    pub models: Models,
+}
+
+fn layout(path: &Option<PathBuf>) -> Result<SensorLayout> {
+    softgrasp_engine::task::set_layout_path(path.clone());
+    softgrasp_engine::task::current_layout().map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// The models of `--session`, or babbled and trained first (the `eval` commands' own helper), handed
+/// back out of that engine.
+fn trained_models(devices: &DeviceArgs, models: &Models) -> Result<Learned> {
+    let (mut engine, _handle) = crate::cli_eval::prepared(devices, models)?;
+    Ok(std::mem::take(engine.learned_mut()))
+}
+
+fn print_events(engine: &mut Engine, json: bool, quiet: bool) -> Result<()> {
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    for e in engine.drain_events() {
+        if json {
+            if !quiet {
+                writeln!(out, "{}", serde_json::to_string(&e)?)?;
+            }
+            continue;
+        }
+        let text = match &e {
+            Event::TaskPhase { time, phase, .. } => format!("[{time:9.3}] grasp: phase {phase}"),
+            Event::TaskPlanned {
+                time,
+                step,
+                phase,
+                action,
+                plan,
+            } => {
+                let mut s = format!("[{time:9.3}] grasp: step {step} ({phase}): {action}");
+                if let (Some(d), Some(a)) =
+                    (plan["plan"]["delta"].as_array(), plan["plan"]["alpha"].as_array())
+                {
+                    let f = |v: &Vec<serde_json::Value>| {
+                        v.iter()
+                            .map(|x| format!("{:+.4}", x.as_f64().unwrap_or(f64::NAN)))
+                            .collect::<Vec<_>>()
+                            .join(" ")
+                    };
+                    s.push_str(&format!("  Δθ [{}] rad  α [{}]", f(d), f(a)));
+                }
+                if let Some(t) = plan["translation_gripper"].as_array() {
+                    let mm: Vec<String> = t
+                        .iter()
+                        .map(|x| format!("{:+.1}", 1000.0 * x.as_f64().unwrap_or(f64::NAN)))
+                        .collect();
+                    s.push_str(&format!("  move [{}] mm (gripper frame)", mm.join(" ")));
+                }
+                s
+            }
+            Event::JobFinished { time, job, detail } if !quiet => {
+                let brief = serde_json::json!({
+                    "phase": detail["phase"], "servo_steps": detail["servo_steps"], "reaches": detail["reaches"],
+                    "aligned": detail["aligned"], "alignment_cm": detail["alignment_cm"], "seconds": detail["seconds"],
+                });
+                format!("[{time:9.3}] {job}: done {brief}")
+            }
+            Event::JobFailed { time, job, reason } => format!("[{time:9.3}] {job}: FAILED {reason}"),
+            Event::Warning { time, message } if !quiet => format!("[{time:9.3}] warning: {message}"),
+            Event::EStop { time, reason } => format!("[{time:9.3}] E-STOP: {reason}"),
+            _ => continue,
+        };
+        writeln!(out, "{text}")?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// `softgrasp grasp`.
+pub fn run_grasp(devices: &DeviceArgs, args: &GraspArgs) -> Result<ExitCode> {
+    let _ = layout(&args.layout)?;
+    let learned = trained_models(devices, &args.models)?;
+    let mut engine = build_engine(devices, Pace::AsFastAsPossible)?;
+    let _quit = crate::setup::watch_signals(engine.estop_handle())?;
+    *engine.learned_mut() = learned;
+    let json = args.models.json;
+    let grasp = Command::Grasp {
+        target: args.target,
+        step: args.step,
+    };
+    engine.submit(grasp)?;
+    let stdin = std::io::stdin();
+    let mut lines = stdin.lock().lines();
+    loop {
+        let r = engine.run_until_idle(600.0);
+        print_events(&mut engine, json, false)?;
+        r?;
+        let state = engine.state();
+        let Some(job) = state.job else { break };
+        // The task waits for the operator: its plan is printed above.
+        if !json {
+            eprint!("step / run / abort / release > ");
+        }
+        let line = match lines.next() {
+            Some(l) => l.context("reading stdin")?,
+            None => "abort".to_string(),
+        };
+        let word = line.trim();
+        let cmd = match word {
+            "" | "step" | "s" => Command::Step,
+            "run" | "r" => Command::Run,
+            "abort" | "a" | "q" => Command::Abort,
+            "release" => Command::Release,
+            other => {
+                eprintln!(
+                    "softgrasp: {other:?}: type step, run, abort or release (job {})",
+                    job.name
+                );
+                continue;
+            }
+        };
+        if let Err(e) = engine.submit(cmd) {
+            eprintln!("softgrasp: {e}");
+        }
+    }
+    let last = engine.state().last;
+    engine.shutdown()?;
+    Ok(if last["phase"] == "holding" {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+/// `softgrasp eval grasp`.
+pub fn run_eval_grasp(devices: &DeviceArgs, args: &EvalGraspArgs) -> Result<ExitCode> {
+    if args.trials == 0 {
+        bail!("--trials must be at least 1");
+    }
+    let layout = layout(&args.layout)?;
+    let mut learned = trained_models(devices, &args.models)?;
+    let mut eval = GraspEval::new(args.trials, devices.seed);
+    eval.layout = layout;
+    if let Some(p) = &devices.sim_config {
+        eval.sim = softgrasp_engine::sim::SimConfig::load(p)
+            .with_context(|| format!("--sim-config {}", p.display()))?;
+    }
+    let json = args.models.json;
+    let report = eval_grasp::eval_grasp(&mut learned, &eval, |t| {
+        if !json {
+            eprintln!(
+                "trial {:3}: {} phase {:8} servo steps {} reaches {} alignment {} {}",
+                t.index,
+                if t.success { "ok  " } else { "FAIL" },
+                t.phase,
+                t.servo_steps,
+                t.reaches,
+                t.alignment_cm
+                    .map(|a| format!("{a:.2} cm"))
+                    .unwrap_or_else(|| "-".into()),
+                t.error.as_deref().unwrap_or("")
+            );
+        }
+    });
+    print_grasp_report(&report, json)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_grasp_report(r: &GraspReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(r)?);
+        return Ok(());
+    }
+    let s = &r.summary;
+    println!("grasp evaluation, seed {}: {} trials", r.seed, s.trials);
+    println!(
+        "  success rate      {:.1} % ({} of {})",
+        100.0 * s.success_rate,
+        s.successes,
+        s.trials
+    );
+    println!(
+        "  alignment         mean {:.2} cm, max {:.2} cm (lateral mean {:.2} cm)",
+        s.alignment_cm_mean, s.alignment_cm_max, s.lateral_cm_mean
+    );
+    println!(
+        "  servo steps       median {}, mean {:.2}, max {}",
+        s.servo_steps_median, s.servo_steps_mean, s.servo_steps_max
+    );
+    println!("  reaches           mean {:.2}", s.reaches_mean);
+    println!(
+        "  time per phase    reach {:.2} s, servo {:.2} s, grasp {:.2} s (simulated); wall {:.1} s in all",
+        s.seconds_mean.reach, s.seconds_mean.servo, s.seconds_mean.grasp, s.wall_seconds
+    );
+    Ok(())
+}
+
+/// `softgrasp eval servo`.
+pub fn run_eval_servo(devices: &DeviceArgs, args: &EvalServoArgs) -> Result<ExitCode> {
+    if args.runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let layout = layout(&args.layout)?;
+    let mut learned = trained_models(devices, &args.models)?;
+    let sim = match &devices.sim_config {
+        Some(p) => softgrasp_engine::sim::SimConfig::load(p)
+            .with_context(|| format!("--sim-config {}", p.display()))?,
+        None => softgrasp_engine::sim::SimConfig::default(),
+    };
+    let json = args.models.json;
+    let report = eval_grasp::eval_servo(&mut learned, &sim, &layout, args.runs, devices.seed, |r| {
+        if !json {
+            eprintln!(
+                "{:5} run {:2}: {} toward {:+.1} mm cos {:.2} steps {} {}",
+                r.direction,
+                r.run,
+                if r.moved_toward { "ok  " } else { "FAIL" },
+                r.toward_mm,
+                r.cosine,
+                r.servo_steps,
+                r.error.as_deref().unwrap_or("")
+            );
+        }
+    });
+    print_servo_report(&report, json)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_servo_report(r: &ServoReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(r)?);
+        return Ok(());
+    }
+    println!("tactile servoing (Fig. 8), seed {}", r.seed);
+    for d in &r.summary {
+        println!(
+            "  {:6} moved toward the stimulus in {} of {} runs; along it mean {:.1} mm, min {:.1} mm; cos min {:.2}",
+            d.direction, d.moved_toward, d.runs, d.toward_mm_mean, d.toward_mm_min, d.cosine_min
+        );
+    }
+    Ok(())
+}
