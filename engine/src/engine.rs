@@ -9,7 +9,7 @@
 
 use crate::clock::Clock;
 use crate::command::{Command, CompareOp};
-use crate::devices::{ArmState, DeviceError, Devices, GripperState};
+use crate::devices::{ArmState, CubeDetection, DeviceError, Devices, GripperState, TactileFrame};
 use crate::event::Event;
 use crate::joints::JointAngles;
 use crate::pose::Pose;
@@ -156,6 +156,10 @@ pub struct EngineState {
     pub learned: crate::learned::LearnedSummary,
     /// The last finished job's summary, for `expect last.xxx`.
     pub last: serde_json::Value,
+    /// Latest tactile frame, when monitoring (TUI) or a job read one.
+    pub tactile: Option<TactileFrame>,
+    /// Latest camera detections (time, cubes), when monitoring or a job looked.
+    pub cubes: Option<(f64, Vec<CubeDetection>)>,
 }
 
 pub struct Engine {
@@ -171,10 +175,37 @@ pub struct Engine {
     events: Vec<Event>,
     scene: Option<Box<dyn SceneControl>>,
     recorder: Option<Box<dyn Recorder>>,
+    /// The device taps feeding the recording (installed by whoever built the devices), and where
+    /// `record NAME` puts sessions.
+    tap: Option<crate::session::tap::Tap>,
+    session_settings: crate::session::SessionSettings,
     selected_target: Option<u32>,
     last_arm: Option<ArmState>,
     last_gripper: Option<GripperState>,
     last_summary: serde_json::Value,
+    monitor: Option<Monitor>,
+    last_tactile: Option<TactileFrame>,
+    last_cubes: Option<(f64, Vec<CubeDetection>)>,
+}
+
+/// How often a front end wants the sensors polled while nothing else reads them.
+#[derive(Debug, Clone, Copy)]
+pub struct Monitor {
+    pub camera_period: f64,
+    pub tactile_period: f64,
+    next_camera: f64,
+    next_tactile: f64,
+}
+
+impl Monitor {
+    pub fn new(camera_period: f64, tactile_period: f64) -> Monitor {
+        Monitor {
+            camera_period,
+            tactile_period,
+            next_camera: 0.0,
+            next_tactile: 0.0,
+        }
+    }
 }
 
 /// The rest pose: arm down along the body, elbow slightly bent, inside every margin.
@@ -202,11 +233,53 @@ impl Engine {
             events: Vec::new(),
             scene,
             recorder: None,
+            tap: None,
+            session_settings: crate::session::SessionSettings::default(),
             selected_target: None,
             last_arm: None,
             last_gripper: None,
             last_summary: serde_json::Value::Null,
+            monitor: None,
+            last_tactile: None,
+            last_cubes: None,
         }
+    }
+
+    /// Poll camera and tactile board at these periods for display (the TUI). Off by default, so headless
+    /// runs read sensors only when a job does and a seeded run stays the same with or without a screen.
+    pub fn set_monitor(&mut self, monitor: Option<Monitor>) {
+        self.monitor = monitor;
+    }
+
+    fn poll_monitor(&mut self) {
+        let Some(mut m) = self.monitor else { return };
+        let now = self.clock.now();
+        if now >= m.next_tactile {
+            m.next_tactile = now + m.tactile_period;
+            match self.devices.tactile.read() {
+                Ok(frame) => self.emit(Event::Tactile { frame }),
+                Err(e) => self.emit(Event::DeviceFault {
+                    time: now,
+                    device: "tactile".into(),
+                    reason: e.to_string(),
+                }),
+            }
+        }
+        if now >= m.next_camera {
+            m.next_camera = now + m.camera_period;
+            match self.devices.camera.observe() {
+                Ok(o) => self.emit(Event::Detections {
+                    time: o.time,
+                    cubes: o.cubes,
+                }),
+                Err(e) => self.emit(Event::DeviceFault {
+                    time: now,
+                    device: "camera".into(),
+                    reason: e.to_string(),
+                }),
+            }
+        }
+        self.monitor = Some(m);
     }
 
     pub fn clock(&self) -> &Arc<dyn Clock> {
@@ -225,7 +298,80 @@ impl Engine {
         &mut self.devices
     }
     pub fn set_recorder(&mut self, recorder: Option<Box<dyn Recorder>>) -> Option<Box<dyn Recorder>> {
+        if let Some(tap) = &self.tap {
+            tap.set_active(recorder.is_some());
+        }
         std::mem::replace(&mut self.recorder, recorder)
+    }
+
+    /// The taps around the devices (see [`crate::session::tap`]): with them a recording holds every
+    /// device answer, and replays reproduce runs exactly.
+    pub fn set_device_tap(&mut self, tap: crate::session::tap::Tap) {
+        tap.set_active(self.recorder.is_some());
+        self.tap = Some(tap);
+    }
+
+    /// Where `record NAME` writes and what it puts in the file's metadata.
+    pub fn set_session_settings(&mut self, settings: crate::session::SessionSettings) {
+        self.session_settings = settings;
+    }
+
+    /// Start recording to `<sessions root>/<name>/` (the `record NAME` command).
+    pub fn start_recording(&mut self, name: &str) -> Result<(), EngineError> {
+        if let Some(r) = &self.recorder {
+            return Err(EngineError::Invalid(format!(
+                "record {name}: already recording session {:?}; `record stop` first",
+                r.name()
+            )));
+        }
+        let dir = self.session_settings.root.join(name);
+        let d = &self.devices;
+        let devices = [
+            ("arm", d.arm.describe()),
+            ("camera", d.camera.describe()),
+            ("tactile", d.tactile.describe()),
+            ("gripper", d.gripper.describe()),
+            ("arm_control_period", d.arm.control_period().to_string()),
+        ]
+        .map(|(k, v)| (k.to_string(), v));
+        let clock = if self.clock.is_simulated() { "simulated" } else { "wall" };
+        let rec = crate::session::record::McapRecorder::create(&dir, &self.session_settings, &devices, clock)
+            .map_err(|e| EngineError::File {
+                what: "session",
+                path: dir.display().to_string(),
+                reason: e.to_string(),
+            })?;
+        self.set_recorder(Some(Box::new(rec)));
+        Ok(())
+    }
+
+    /// Finish the recording (the `record stop` command); the learned models go into the session folder.
+    pub fn stop_recording(&mut self) -> Result<(), EngineError> {
+        self.flush_taps();
+        let Some(mut r) = self.set_recorder(None) else {
+            return Err(EngineError::Invalid("record stop: nothing is being recorded".into()));
+        };
+        let name = r.name();
+        r.finish().map_err(|e| EngineError::File {
+            what: "session",
+            path: name.clone(),
+            reason: e,
+        })?;
+        let dir = self.session_settings.root.join(&name);
+        let learned = self.learned.summary();
+        let anything = learned.modulation_samples > 0 || learned.ik_samples > 0;
+        if dir.is_dir() && anything {
+            self.learned.save(&dir)?;
+        }
+        Ok(())
+    }
+
+    fn flush_taps(&mut self) {
+        if let (Some(tap), Some(rec)) = (&self.tap, self.recorder.as_mut()) {
+            for e in tap.drain() {
+                rec.record(e.stream, e.time, &e.message);
+            }
+        }
     }
 
     fn emit(&mut self, e: Event) {
@@ -238,8 +384,22 @@ impl Engine {
     }
 
     fn flush_to_recorder(&mut self, from: usize) {
+        // Sensor events a job emitted also feed the display state.
+        for e in &self.events[from..] {
+            match e {
+                Event::Tactile { frame } => self.last_tactile = Some(frame.clone()),
+                Event::Detections { time, cubes } => self.last_cubes = Some((*time, cubes.clone())),
+                _ => {}
+            }
+        }
+        self.flush_taps();
+        let tapped = self.tap.is_some();
         if let Some(rec) = self.recorder.as_mut() {
             for e in &self.events[from..] {
+                // The taps already recorded what the devices answered; these events are views of it.
+                if tapped && crate::session::tap::TAP_STREAMS.contains(&e.stream()) {
+                    continue;
+                }
                 if let Ok(v) = serde_json::to_value(e) {
                     let t = v
                         .get("time")
@@ -254,6 +414,11 @@ impl Engine {
     /// True while a job runs (even paused) or a `wait` has time left.
     pub fn is_busy(&self) -> bool {
         self.job.as_ref().is_some_and(|j| !j.awaiting_operator()) || self.wait_until.is_some()
+    }
+
+    /// True while a job that moves the arm runs (paused or not).
+    pub fn state_moving(&self) -> bool {
+        self.job.as_ref().is_some_and(|j| j.moves_arm()) && !self.paused
     }
 
     /// True when ticking would make progress (not paused, not held by the e-stop).
@@ -433,6 +598,8 @@ impl Engine {
                 Ok(())
             }
             Command::Expect { path, op, value } => self.expect(&path, op, &value),
+            Command::Record { name } => self.start_recording(&name),
+            Command::StopRecording => self.stop_recording(),
             Command::Quit => Ok(()),
             other => {
                 let job = crate::learned::job_for(&other, self.selected_target, &self.learned)?;
@@ -491,6 +658,7 @@ impl Engine {
         // An e-stop latched from elsewhere (a signal, the TUI thread) is noticed here.
         self.observe_estop();
         let r = self.tick_inner();
+        self.poll_monitor();
         self.flush_to_recorder(mark);
         r
     }
@@ -507,7 +675,7 @@ impl Engine {
         match self.devices.arm.read() {
             Ok(state) => {
                 self.last_arm = Some(state);
-                if let Some(rec) = self.recorder.as_mut() {
+                if let (Some(rec), None) = (self.recorder.as_mut(), &self.tap) {
                     if let Ok(v) = serde_json::to_value(state) {
                         rec.record("joint_readings", state.time, &v);
                     }
@@ -637,6 +805,8 @@ impl Engine {
             selected_target: self.selected_target,
             learned: self.learned.summary(),
             last: self.last_summary.clone(),
+            tactile: self.last_tactile.clone(),
+            cubes: self.last_cubes.clone(),
         }
     }
 
@@ -705,12 +875,8 @@ impl Engine {
         if self.job.as_ref().is_some_and(|j| j.moves_arm()) {
             self.hold_measured();
         }
-        if let Some(mut r) = self.recorder.take() {
-            r.finish().map_err(|e| EngineError::File {
-                what: "session",
-                path: r.name(),
-                reason: e,
-            })?;
+        if self.recorder.is_some() {
+            self.stop_recording()?;
         }
         Ok(())
     }

@@ -5,24 +5,30 @@
 //!
 //! Rule of the house: this crate never depends on ratatui, crossterm, opencv or serialport.
 
+pub mod babble;
 pub mod clock;
+pub mod collision;
 pub mod command;
 pub mod cpg;
+pub mod dataset;
 pub mod devices;
 pub mod engine;
+pub mod eval;
 pub mod eval_grasp;
 pub mod event;
 pub mod joints;
 pub mod learned;
 pub mod mlp;
 pub mod pose;
+pub mod reach;
 pub mod safety;
+pub mod session;
 pub mod sim;
 pub mod servo;
 pub mod tactile;
 pub mod task;
 
-pub use clock::{Clock, SimClock, WallClock};
+pub use clock::{Clock, ScaledClock, SimClock, WallClock};
 pub use command::{Command, CommandParseError};
 pub use devices::{Arm, ArmState, DeviceError, Gripper, Tactile, TargetCamera};
 pub use engine::{Engine, EngineError, EngineState};

@@ -2,6 +2,13 @@
 //! embedded simulator; `run SCRIPT` drives the same engine headless.
 
 mod app;
+mod cli_arm;
+mod cli_eval;
+mod cli_grasp;
+mod cli_sessions;
+mod cli_sim;
+mod cli_tactile;
+mod cli_vision;
 mod headless;
 mod setup;
 
@@ -19,6 +26,8 @@ use std::process::ExitCode;
 pub struct Cli {
     #[command(flatten)]
     pub devices: setup::DeviceArgs,
+    #[command(flatten)]
+    pub app: app::AppArgs,
     #[command(subcommand)]
     pub command: Option<Cmd>,
 }
@@ -31,6 +40,45 @@ pub enum Cmd {
         /// Print one JSON object per event on stdout.
         #[arg(long)]
         json: bool,
+    },
+    /// The reach -> tactile servo -> grasp task, headless on the simulator (`--step`: one CPG action per
+    /// step, each plan printed first; stdin says step, run, abort or release).
+    Grasp(cli_grasp::GraspArgs),
+    /// Evaluate on the simulator and print the paper's figures beside ours (`--json` for JSON).
+    Eval {
+        #[command(subcommand)]
+        what: cli_eval::EvalCmd,
+    },
+    /// Motor babbling into a session folder (every sample appended as it is taken).
+    Babble(cli_eval::BabbleArgs),
+    /// Train a network on a session folder's data and save it there.
+    Train(cli_eval::TrainArgs),
+    /// Reach a pose or a cube with a session folder's models.
+    Reach(cli_eval::ReachArgs),
+    /// Look inside the embedded simulator: `sim fk --joints a,b,c,d,e`, `sim observe`.
+    Sim(cli_sim::SimArgs),
+    /// The tactile board on a serial port (`tactile monitor --port PATH`).
+    Tactile {
+        #[command(subcommand)]
+        command: cli_tactile::TactileCmd,
+    },
+    /// The arm of any --robot: `arm read [--json]`, `arm move --joints a,b,c,d,e [--speed F]`, `arm rest`.
+    Arm {
+        #[command(subcommand)]
+        command: cli_arm::ArmCmd,
+    },
+    /// Recorded sessions under --sessions-dir: `sessions list`, `sessions inspect SESSION [--json]`.
+    Sessions {
+        #[command(subcommand)]
+        command: cli_sessions::SessionsCmd,
+    },
+    /// Replay a recorded session (`--headless` prints it; `--rerun` re-runs and compares commands).
+    Replay(cli_sessions::ReplayArgs),
+    /// ArUco markers and cube poses in an image: `vision markers IMAGE --camera FILE --marker-length M`,
+    /// `vision detect IMAGE --camera FILE [--cubes FILE]... [--json]`.
+    Vision {
+        #[command(subcommand)]
+        command: cli_vision::VisionCmd,
     },
 }
 
@@ -48,7 +96,18 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        None => app::run(&cli.devices).map(|_| ExitCode::SUCCESS),
+        None => app::run(&cli.devices, &cli.app).map(|_| ExitCode::SUCCESS),
         Some(Cmd::Run { script, json }) => headless::run_script(&cli.devices, &script, json),
+        Some(Cmd::Eval { what }) => cli_eval::run_eval(&cli.devices, &what),
+        Some(Cmd::Grasp(args)) => cli_grasp::run_grasp(&cli.devices, &args),
+        Some(Cmd::Babble(args)) => cli_eval::run_babble(&cli.devices, &args),
+        Some(Cmd::Train(args)) => cli_eval::run_train(&cli.devices, &args),
+        Some(Cmd::Reach(args)) => cli_eval::run_reach(&cli.devices, &args),
+        Some(Cmd::Sim(args)) => cli_sim::run(&cli.devices, &args),
+        Some(Cmd::Tactile { command }) => cli_tactile::run(&command),
+        Some(Cmd::Arm { command }) => cli_arm::run(&cli.devices, &command),
+        Some(Cmd::Sessions { command }) => cli_sessions::run(&cli.devices.sessions_dir, &command),
+        Some(Cmd::Replay(args)) => cli_sessions::replay(&cli.devices.sessions_dir, &args),
+        Some(Cmd::Vision { command }) => cli_vision::run(&command),
     }
 }

@@ -19,6 +19,16 @@ pub struct DeviceArgs {
     /// Simulator configuration file (TOML); defaults are built in.
     #[arg(long, global = true)]
     pub sim_config: Option<PathBuf>,
+    /// Serial port of the tactile board (MPR121 + pump, docs/tactile-protocol.md): replaces the
+    /// simulator's tactile sensor and gripper.
+    #[arg(long, global = true, value_name = "PATH")]
+    pub tactile: Option<String>,
+    /// Record the run to `SESSIONS_DIR/NAME/session.mcap` from the start (like the `record NAME` command).
+    #[arg(long, global = true, value_name = "NAME")]
+    pub record: Option<String>,
+    /// Where sessions are recorded and looked up.
+    #[arg(long, global = true, value_name = "DIR", default_value = "sessions")]
+    pub sessions_dir: PathBuf,
 }
 
 /// Which clock: simulated time runs as fast as it can headless; the TUI watches the simulator at wall time.
@@ -26,18 +36,32 @@ pub struct DeviceArgs {
 pub enum Pace {
     AsFastAsPossible,
     WallTime,
+    /// Wall time sped up by a factor (the simulator only).
+    Scaled(f64),
 }
 
 pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
+    // A real robot runs on wall time whatever pace the front end asked for: simulated time would not
+    // wait for it.
+    let real_robot = args.robot != "sim";
     let clock: Arc<dyn Clock> = match pace {
+        _ if real_robot => Arc::new(WallClock::new()),
         Pace::AsFastAsPossible => Arc::new(SimClock::new()),
         Pace::WallTime => Arc::new(WallClock::new()),
+        Pace::Scaled(k) => Arc::new(softgrasp_engine::clock::ScaledClock::new(k)),
     };
     let estop = EStop::new();
     let safety = SafetyConfig::default();
-    if args.robot != "sim" {
-        anyhow::bail!("--robot {}: only `sim` is available in this build", args.robot);
-    }
+    let nao_arm: Option<Box<dyn softgrasp_engine::Arm>> = match args.robot.as_str() {
+        "sim" => None,
+        url if url.starts_with("nao://") || url.starts_with("tcp://") || url.starts_with("tcps://") => {
+            let config = softgrasp_nao::NaoConfig::new(url).with_env_credentials();
+            let arm = softgrasp_nao::NaoArm::connect(config, clock.clone())
+                .with_context(|| format!("--robot {url}"))?;
+            Some(Box::new(arm))
+        }
+        other => anyhow::bail!("--robot {other}: expected `sim` or nao://HOST[:PORT]"),
+    };
     let config = match &args.sim_config {
         Some(p) => softgrasp_engine::sim::SimConfig::load(p)
             .with_context(|| format!("--sim-config {}", p.display()))?,
@@ -45,13 +69,44 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     };
     let sim = softgrasp_engine::sim::Simulator::new(config, args.seed, clock.clone());
     let parts = sim.parts();
+    let (tactile, gripper): (Box<dyn softgrasp_engine::Tactile>, Box<dyn softgrasp_engine::Gripper>) =
+        match &args.tactile {
+            Some(path) => {
+                let (t, g) = softgrasp_tactile::TactileBoard::open(
+                    path,
+                    softgrasp_tactile::BoardConfig::default(),
+                    clock.clone(),
+                )
+                .with_context(|| format!("--tactile {path}"))?;
+                (Box::new(t), Box::new(g))
+            }
+            None => (parts.tactile, parts.gripper),
+        };
+    // Recording taps sit right around the devices, under the safety decorators: a recording then holds
+    // every device answer, and a replay (which puts its devices in the same place) reruns exactly.
+    let tap = softgrasp_engine::session::tap::Tap::new(clock.clone());
     let devices = Devices {
-        arm: safe_arm(parts.arm, &safety, estop.clone()),
-        camera: parts.camera,
-        tactile: parts.tactile,
-        gripper: parts.gripper,
+        // Only the arm is real with --robot nao://; the camera, tactile and gripper stay simulated
+        // unless their own options name devices.
+        arm: safe_arm(tap.arm(nao_arm.unwrap_or(parts.arm)), &safety, estop.clone()),
+        camera: tap.camera(parts.camera),
+        tactile: tap.tactile(tactile),
+        gripper: tap.gripper(gripper),
     };
-    Ok(Engine::new(clock, devices, estop, Some(parts.scene)))
+    let mut engine = Engine::new(clock, devices, estop, Some(parts.scene));
+    engine.set_device_tap(tap);
+    engine.set_session_settings(softgrasp_engine::session::SessionSettings {
+        root: args.sessions_dir.clone(),
+        seed: (!real_robot).then_some(args.seed),
+        extra: vec![("robot".to_string(), args.robot.clone())],
+    });
+    if let Some(name) = &args.record {
+        let cmd: softgrasp_engine::Command = format!("record {name}")
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--record {name}: {e}"))?;
+        engine.submit(cmd).with_context(|| format!("--record {name}"))?;
+    }
+    Ok(engine)
 }
 
 /// Log with tracing to a file, never to the terminal the TUI draws on. Level from `SOFTGRASP_LOG`
@@ -74,4 +129,32 @@ pub fn init_logging() -> Option<tracing_appender::non_blocking::WorkerGuard> {
         .try_init()
         .ok()?;
     Some(guard)
+}
+
+/// Latch the e-stop on SIGINT, SIGTERM or SIGHUP (which an SSH drop sends), and raise the returned flag
+/// so the front end finishes cleanly (holding the arm, closing the recording) instead of dying mid-move.
+pub fn watch_signals(
+    estop: softgrasp_engine::safety::EStop,
+) -> Result<Arc<std::sync::atomic::AtomicBool>> {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    let quit = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut signals =
+        signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP]).context("installing signal handlers")?;
+    let flag = quit.clone();
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            for sig in signals.forever() {
+                let name = match sig {
+                    SIGINT => "SIGINT",
+                    SIGTERM => "SIGTERM",
+                    _ => "SIGHUP",
+                };
+                estop.trigger(&format!("{name} received"));
+                tracing::warn!(signal = name, "e-stop latched by signal");
+                flag.store(true, std::sync::atomic::Ordering::SeqCst);
+            }
+        })
+        .context("starting the signal thread")?;
+    Ok(quit)
 }

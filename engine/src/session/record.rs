@@ -1,0 +1,238 @@
+//! The MCAP session recorder: one channel per stream (JSON schema, JSON messages), zstd chunks, log times
+//! in nanoseconds of the engine clock. The file is written in place as the run goes: a chunk is closed
+//! and flushed to the OS as soon as it holds [`CHUNK_SECONDS`] of clock time (or [`CHUNK_MESSAGES`]
+//! messages), so a crash or `kill -9` loses at most the open chunk; [`McapRecorder::finish`] writes the
+//! summary (chunk indexes, statistics) that makes seeking fast.
+
+use super::schemas::schema_for;
+use super::{to_ns, SessionError, SessionSettings, CHUNK_SECONDS, METADATA_NAME, SESSION_FILE};
+use crate::engine::Recorder;
+use serde_json::Value;
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+/// A chunk is also closed after this many messages, whatever the clock says.
+pub const CHUNK_MESSAGES: usize = 20_000;
+
+/// Events that also go to a foxglove.Log channel, with their Foxglove log level.
+fn log_level(event: &str) -> Option<u8> {
+    match event {
+        "info" => Some(2),
+        "warning" => Some(3),
+        "device_fault" | "job_failed" => Some(4),
+        "e_stop" => Some(5),
+        _ => None,
+    }
+}
+
+pub struct McapRecorder {
+    name: String,
+    path: PathBuf,
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    channels: HashMap<String, u16>,
+    sequences: HashMap<u16, u32>,
+    /// Log time of the first message in the open chunk.
+    chunk_start: Option<u64>,
+    chunk_messages: usize,
+    /// The first write error; recording stops there and `finish` reports it.
+    error: Option<String>,
+    counts: BTreeMap<String, u64>,
+    buf: Vec<u8>,
+}
+
+impl McapRecorder {
+    /// Start `dir/session.mcap` (the folder is created; an existing recording is never overwritten).
+    /// `devices` and `clock` go into the metadata record with the seed and the softgrasp version.
+    pub fn create(
+        dir: &Path,
+        settings: &SessionSettings,
+        devices: &[(String, String)],
+        clock: &str,
+    ) -> Result<McapRecorder, SessionError> {
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_else(|| dir.display().to_string());
+        let path = dir.join(SESSION_FILE);
+        if path.exists() {
+            return Err(SessionError::Invalid {
+                name,
+                reason: format!(
+                    "{} already exists; pick another name or remove the old session",
+                    path.display()
+                ),
+            });
+        }
+        std::fs::create_dir_all(dir).map_err(|e| SessionError::io(dir, e))?;
+        let file = File::create(&path).map_err(|e| SessionError::io(&path, e))?;
+        let write_err = |e: mcap::McapError| SessionError::Write {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        };
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            // Compress on the engine's thread: worker threads would compete with the control loop.
+            .compression_threads(0)
+            .profile("")
+            .create(BufWriter::with_capacity(1 << 16, file))
+            .map_err(write_err)?;
+        let mut meta = BTreeMap::new();
+        meta.insert("session".to_string(), name.clone());
+        meta.insert(
+            "softgrasp_version".to_string(),
+            env!("CARGO_PKG_VERSION").to_string(),
+        );
+        meta.insert("clock".to_string(), clock.to_string());
+        meta.insert("chunk_seconds".to_string(), CHUNK_SECONDS.to_string());
+        if let Some(seed) = settings.seed {
+            meta.insert("seed".to_string(), seed.to_string());
+        }
+        for (k, v) in devices {
+            meta.insert(format!("device.{k}"), v.clone());
+        }
+        for (k, v) in &settings.extra {
+            meta.insert(k.clone(), v.clone());
+        }
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: METADATA_NAME.to_string(),
+                metadata: meta,
+            })
+            .map_err(write_err)?;
+        // Header and metadata reach the file at once: a run killed in its first second still leaves a
+        // file that says what it is.
+        writer.flush().map_err(write_err)?;
+        Ok(McapRecorder {
+            name,
+            path,
+            writer: Some(writer),
+            channels: HashMap::new(),
+            sequences: HashMap::new(),
+            chunk_start: None,
+            chunk_messages: 0,
+            error: None,
+            counts: BTreeMap::new(),
+            buf: Vec::with_capacity(512),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Messages written so far, per stream.
+    pub fn counts(&self) -> &BTreeMap<String, u64> {
+        &self.counts
+    }
+
+    fn channel(&mut self, stream: &str) -> Result<u16, mcap::McapError> {
+        if let Some(id) = self.channels.get(stream) {
+            return Ok(*id);
+        }
+        let Some(w) = self.writer.as_mut() else {
+            return Err(mcap::McapError::UnexpectedEof);
+        };
+        let (schema_name, schema) = schema_for(stream);
+        let data = serde_json::to_vec(&schema).unwrap_or_default();
+        let schema_id = w.add_schema(&schema_name, "jsonschema", &data)?;
+        let id = w.add_channel(schema_id, stream, "json", &BTreeMap::new())?;
+        self.channels.insert(stream.to_string(), id);
+        Ok(id)
+    }
+
+    fn write(&mut self, stream: &str, time: f64, message: &Value) -> Result<(), mcap::McapError> {
+        let log_time = to_ns(time);
+        if let Some(start) = self.chunk_start {
+            if log_time.saturating_sub(start) >= to_ns(CHUNK_SECONDS) || self.chunk_messages >= CHUNK_MESSAGES
+            {
+                if let Some(w) = self.writer.as_mut() {
+                    // Closes the chunk and flushes the buffered file: from here on it survives a crash.
+                    w.flush()?;
+                }
+                self.chunk_start = None;
+                self.chunk_messages = 0;
+            }
+        }
+        let channel_id = self.channel(stream)?;
+        let seq = self.sequences.entry(channel_id).or_insert(0);
+        *seq = seq.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: *seq,
+            log_time,
+            publish_time: log_time,
+        };
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, message).map_err(|e| mcap::McapError::Io(e.into()))?;
+        let Some(w) = self.writer.as_mut() else {
+            return Err(mcap::McapError::UnexpectedEof);
+        };
+        w.write_to_known_channel(&header, &self.buf)?;
+        self.chunk_start.get_or_insert(log_time);
+        self.chunk_messages += 1;
+        *self.counts.entry(stream.to_string()).or_insert(0) += 1;
+        Ok(())
+    }
+}
+
+impl Recorder for McapRecorder {
+    fn record(&mut self, stream: &str, time: f64, message: &Value) {
+        if self.error.is_some() || self.writer.is_none() {
+            return;
+        }
+        let mut r = self.write(stream, time, message);
+        if r.is_ok() {
+            let event = message.get("event").and_then(|e| e.as_str());
+            if let Some(level) = event.and_then(log_level) {
+                let text = message
+                    .get("message")
+                    .or_else(|| message.get("reason"))
+                    .and_then(|m| m.as_str())
+                    .map(|m| m.to_string())
+                    .unwrap_or_else(|| message.to_string());
+                let log = serde_json::json!({
+                    "timestamp": super::schemas::foxglove_stamp(time), "level": level,
+                    "message": text, "name": event.unwrap_or("softgrasp"), "file": "", "line": 0,
+                });
+                r = self.write("log", time, &log);
+            }
+        }
+        if let Err(e) = r {
+            tracing::error!(session = %self.name, error = %e, "recording stopped");
+            self.error = Some(e.to_string());
+        }
+    }
+
+    fn finish(&mut self) -> Result<(), String> {
+        if let Some(mut w) = self.writer.take() {
+            let r = w.finish().map(|_| ());
+            // into_inner hands back the BufWriter; dropping it flushes, but flush explicitly to see errors.
+            let mut inner = w.into_inner();
+            r.map_err(|e| format!("{}: {e}", self.path.display()))?;
+            std::io::Write::flush(&mut inner).map_err(|e| format!("{}: {e}", self.path.display()))?;
+            inner
+                .get_ref()
+                .sync_all()
+                .map_err(|e| format!("{}: {e}", self.path.display()))?;
+        }
+        match &self.error {
+            Some(e) => Err(format!("{}: recording stopped early: {e}", self.path.display())),
+            None => Ok(()),
+        }
+    }
+
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+}
+
+impl Drop for McapRecorder {
+    fn drop(&mut self) {
+        // An engine dropped without shutdown still leaves a finished file.
+        if self.writer.is_some() {
+            let _ = self.finish();
+        }
+    }
+}
