@@ -49,6 +49,44 @@ impl Clock for WallClock {
     }
 }
 
+/// Wall time sped up by a constant factor, for watching the simulator babble faster than real time in
+/// the TUI: `now()` runs `scale` times faster than the wall, and `sleep_until` sleeps accordingly.
+#[derive(Debug, Clone)]
+pub struct ScaledClock {
+    start: Instant,
+    scale: f64,
+}
+
+impl ScaledClock {
+    /// `scale` is clamped to 0.01..=1000.
+    pub fn new(scale: f64) -> ScaledClock {
+        let scale = if scale.is_finite() {
+            scale.clamp(0.01, 1000.0)
+        } else {
+            1.0
+        };
+        ScaledClock {
+            start: Instant::now(),
+            scale,
+        }
+    }
+}
+
+impl Clock for ScaledClock {
+    fn now(&self) -> f64 {
+        self.start.elapsed().as_secs_f64() * self.scale
+    }
+    fn sleep_until(&self, t: f64) {
+        let dt = (t - self.now()) / self.scale;
+        if dt > 0.0 {
+            std::thread::sleep(Duration::from_secs_f64(dt));
+        }
+    }
+    fn is_simulated(&self) -> bool {
+        false
+    }
+}
+
 /// Simulated time: `sleep_until` moves time forward at once. Stored as f64 bits so the clock can be
 /// shared between the engine and the simulated devices without a lock.
 #[derive(Debug, Default)]
@@ -97,5 +135,16 @@ mod tests {
         assert_eq!(c.now(), 2.5);
         c.advance(0.5);
         assert_eq!(c.now(), 3.0);
+    }
+
+    #[test]
+    fn scaled_clock_runs_faster_than_the_wall() {
+        let c = ScaledClock::new(50.0);
+        let wall = Instant::now();
+        c.sleep_until(0.5);
+        let waited = wall.elapsed().as_secs_f64();
+        assert!(c.now() >= 0.5, "clock at {}", c.now());
+        // 0.5 s of scaled time is 10 ms of wall time; allow a loaded machine plenty of slack.
+        assert!(waited < 0.4, "waited {waited} s of wall time");
     }
 }

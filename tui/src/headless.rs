@@ -25,6 +25,8 @@ pub fn run_script(args: &DeviceArgs, script: &Path, json: bool) -> Result<ExitCo
         Box::new(std::io::BufReader::new(f))
     };
     let mut engine = build_engine(args, Pace::AsFastAsPossible)?;
+    // A signal latches the e-stop; the running line then fails cleanly and the session is finished.
+    let _quit = crate::setup::watch_signals(engine.estop_handle())?;
     let name = script.display().to_string();
     let code = run_lines(&mut engine, reader, &name, json)?;
     engine.shutdown().context("finishing the session")?;
@@ -47,9 +49,11 @@ fn human(e: &Event) -> Option<String> {
     Some(match e {
         Event::Command { time, line } => format!("[{time:9.3}] > {line}"),
         Event::JobStarted { time, job } => format!("[{time:9.3}] {job}: started"),
-        Event::JobProgress { .. } | Event::Arm { .. } | Event::Detections { .. } | Event::Gripper { .. } => {
-            return None
-        }
+        Event::JobProgress { .. }
+        | Event::Arm { .. }
+        | Event::Detections { .. }
+        | Event::Gripper { .. }
+        | Event::Tactile { .. } => return None,
         Event::JobPaused { time, job } => format!("[{time:9.3}] {job}: paused"),
         Event::JobResumed { time, job } => format!("[{time:9.3}] {job}: resumed"),
         Event::JobFinished { time, job, detail } => format!("[{time:9.3}] {job}: done {detail}"),
@@ -81,6 +85,26 @@ fn human(e: &Event) -> Option<String> {
             action,
             plan,
         } => format!("[{time:9.3}] grasp: step {step} ({phase}) planned: {action} {plan}"),
+        Event::BabbleSample { .. } => return None,
+        Event::ReachPlanned {
+            time,
+            iteration,
+            delta,
+            alpha,
+            nearest_sample,
+            ..
+        } => format!(
+            "[{time:9.3}] reach: plan {iteration}: Δθ {delta:.4?} α {alpha:.4?} (nearest sample {nearest_sample:.3})"
+        ),
+        Event::ReachResult {
+            time,
+            iteration,
+            error_cm,
+            ..
+        } => match error_cm {
+            Some(e) => format!("[{time:9.3}] reach: result {iteration}: camera sees the hand {e:.3} cm from the target"),
+            None => format!("[{time:9.3}] reach: result {iteration}: hand cube not seen"),
+        },
     })
 }
 

@@ -32,7 +32,7 @@ pub struct DeviceArgs {
 }
 
 /// Which clock: simulated time runs as fast as it can headless; the TUI watches the simulator at wall time.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Pace {
     AsFastAsPossible,
     WallTime,

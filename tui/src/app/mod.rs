@@ -1,39 +1,178 @@
-//! The ratatui operator app. This first screen shows the engine state and quits cleanly on `q`.
+//! The ratatui operator app. The engine runs in its own thread ([`host`]); this loop only turns keys and
+//! mouse clicks into [`Command`]s or UI actions, drains the engine's snapshots and redraws at a capped
+//! rate, so a slow device or a training epoch never freezes the screen.
+
+pub mod host;
+pub mod keymap;
+pub mod model;
+pub mod view;
 
 use crate::setup::{build_engine, DeviceArgs, Pace};
-use anyhow::Result;
-use crossterm::event::{self, Event as TermEvent, KeyCode, KeyEventKind};
-use ratatui::widgets::{Block, Borders, Paragraph};
-use std::time::Duration;
+use anyhow::{Context, Result};
+use crossterm::event::{self, Event as TermEvent, KeyEventKind, MouseButton, MouseEventKind};
+use host::{EngineHost, Request};
+use keymap::{Binding, KeyMap, UiAction};
+use model::{LogLevel, Tab, UiModel};
+use softgrasp_engine::Command;
+use std::time::{Duration, Instant};
 
-pub fn run(args: &DeviceArgs) -> Result<()> {
-    let mut engine = build_engine(args, Pace::WallTime)?;
+/// Options of the interactive app.
+#[derive(clap::Args, Debug, Clone)]
+pub struct AppArgs {
+    /// Key map file (TOML, `[keys]` table of key = command line or ui:action).
+    #[arg(long)]
+    pub keys: Option<std::path::PathBuf>,
+    /// Simulator time runs this many times faster than the wall clock (to watch babbling quickly).
+    #[arg(long, default_value_t = 1.0)]
+    pub sim_speed: f64,
+    /// Redraws per second at most (default 30, 15 over SSH).
+    #[arg(long)]
+    pub fps: Option<u32>,
+}
+
+pub fn run(devices: &DeviceArgs, app: &AppArgs) -> Result<()> {
+    let keys = match &app.keys {
+        Some(p) => KeyMap::load(p).map_err(anyhow::Error::msg)?,
+        None => KeyMap::default(),
+    };
+    let pace = if (app.sim_speed - 1.0).abs() < f64::EPSILON {
+        Pace::WallTime
+    } else {
+        Pace::Scaled(app.sim_speed)
+    };
+    let engine = build_engine(devices, pace).context("starting the engine")?;
+    let over_ssh = std::env::var_os("SSH_CONNECTION").is_some();
+    let fps = app.fps.unwrap_or(if over_ssh { 15 } else { 30 }).clamp(1, 60);
+    let quit = crate::setup::watch_signals(engine.estop_handle())?;
+    let host = EngineHost::spawn(engine);
     let mut terminal = ratatui::init();
-    let result = (|| -> Result<()> {
-        loop {
-            let state = engine.state();
-            terminal.draw(|f| {
-                let text = format!(
-                    "softgrasp: arm {} | e-stop {}\n\nq quits",
-                    state.devices.arm,
-                    if state.estop { "LATCHED" } else { "clear" }
-                );
-                f.render_widget(
-                    Paragraph::new(text).block(Block::default().borders(Borders::ALL)),
-                    f.area(),
-                );
-            })?;
-            if event::poll(Duration::from_millis(33))? {
-                if let TermEvent::Key(k) = event::read()? {
-                    if k.kind == KeyEventKind::Press && k.code == KeyCode::Char('q') {
-                        return Ok(());
-                    }
-                }
-            }
-            engine.tick()?;
-        }
-    })();
+    let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
+    let result = ui_loop(&mut terminal, &host, &keys, fps, &quit);
+    let _ = crossterm::execute!(std::io::stdout(), crossterm::event::DisableMouseCapture);
     ratatui::restore();
-    engine.shutdown()?;
+    host.shutdown();
     result
 }
+
+/// Apply one binding to the model (UI actions) or forward it to the engine. Returns true to quit.
+pub fn apply_binding(b: &Binding, m: &mut UiModel, send: &mut dyn FnMut(Command)) -> bool {
+    match b {
+        Binding::Engine(cmd) => send(cmd.clone()),
+        Binding::Ui(a) => match a {
+            UiAction::Quit => return true,
+            UiAction::Help => m.help = !m.help,
+            UiAction::NextTab => m.tab = Tab::ALL[(m.tab.index() + 1) % Tab::ALL.len()],
+            UiAction::PrevTab => m.tab = Tab::ALL[(m.tab.index() + Tab::ALL.len() - 1) % Tab::ALL.len()],
+            UiAction::Tab(n) => m.tab = Tab::ALL[*n],
+            UiAction::SelectPrev => m.selected_cube = m.selected_cube.saturating_sub(1),
+            UiAction::SelectNext => m.selected_cube += 1,
+            UiAction::PickTarget => match m.highlighted_target() {
+                Some(id) => send(Command::Select { id }),
+                None => m.push_log(0.0, LogLevel::Warn, "no target cube in view to pick".into()),
+            },
+        },
+    }
+    false
+}
+
+fn ui_loop(
+    terminal: &mut ratatui::DefaultTerminal,
+    host: &EngineHost,
+    keys: &KeyMap,
+    fps: u32,
+    quit: &std::sync::atomic::AtomicBool,
+) -> Result<()> {
+    let mut m = UiModel::default();
+    let frame_time = Duration::from_secs_f64(1.0 / fps as f64);
+    let mut last_draw = Instant::now() - frame_time;
+    let mut dirty = true;
+    let mut size = terminal.size()?;
+    loop {
+        if quit.load(std::sync::atomic::Ordering::SeqCst) {
+            // A signal latched the e-stop; leave cleanly so the engine holds the arm and closes files.
+            return Ok(());
+        }
+        host.send(Request::Heartbeat);
+        // Drain every snapshot before drawing: the latest state wins, every event is kept.
+        while let Ok(snap) = host.rx.try_recv() {
+            for e in &snap.events {
+                m.apply_event(e);
+            }
+            for err in snap.errors {
+                m.push_log(snap.state.time, LogLevel::Warn, err);
+            }
+            m.apply_state(snap.state);
+            dirty = true;
+        }
+        if !host.is_alive() && m.engine_alive {
+            m.engine_alive = false;
+            dirty = true;
+        }
+        if dirty && last_draw.elapsed() >= frame_time {
+            terminal.draw(|f| view::draw(f, &m, keys))?;
+            last_draw = Instant::now();
+            dirty = false;
+        }
+        let wait = frame_time
+            .saturating_sub(last_draw.elapsed())
+            .max(Duration::from_millis(5));
+        if !event::poll(wait)? {
+            continue;
+        }
+        let mut send = |c: Command| host.send(Request::Submit(c));
+        match event::read()? {
+            TermEvent::Key(k) if k.kind != KeyEventKind::Release => {
+                match keys.lookup(&k) {
+                    Some(b) => {
+                        if apply_binding(b, &mut m, &mut send) {
+                            return Ok(());
+                        }
+                    }
+                    None => {
+                        if let Some(name) = keymap::key_name(&k) {
+                            m.status = format!("key {name} is not bound (? lists the keys)");
+                        }
+                    }
+                }
+                dirty = true;
+            }
+            TermEvent::Mouse(me) if me.kind == MouseEventKind::Down(MouseButton::Left) => {
+                // Row 2 holds the tabs: a click picks the tab under the pointer.
+                if me.row == 2 {
+                    let mut x = 0u16;
+                    for (i, t) in Tab::ALL.iter().enumerate() {
+                        let w = format!("{} {}", i + 1, t.title()).len() as u16 + 3;
+                        if me.column < x + w {
+                            m.tab = *t;
+                            break;
+                        }
+                        x += w;
+                    }
+                    dirty = true;
+                }
+            }
+            TermEvent::Resize(w, h) => {
+                size = ratatui::layout::Size { width: w, height: h };
+                terminal.autoresize()?;
+                dirty = true;
+            }
+            _ => {}
+        }
+        let _ = size;
+    }
+}
+
+/// Used by the snapshot tests and the render benchmark: draw a model into a TestBackend.
+pub fn render_to_buffer(
+    m: &UiModel,
+    keys: &KeyMap,
+    width: u16,
+    height: u16,
+) -> Result<ratatui::buffer::Buffer> {
+    let mut t = ratatui::Terminal::new(ratatui::backend::TestBackend::new(width, height))?;
+    t.draw(|f| view::draw(f, m, keys))?;
+    Ok(t.backend().buffer().clone())
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,129 @@
+//! End-to-end tests of the TUI: the real binary in a real pseudo-terminal (tmux), driven by keys, with
+//! the screen read back through `capture-pane`.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+struct Tmux {
+    session: String,
+    _logs: tempfile::TempDir,
+}
+
+fn tmux(args: &[&str]) -> std::process::Output {
+    Command::new("tmux")
+        .args(args)
+        .output()
+        .expect("tmux must be installed (scripts/install-deps.sh)")
+}
+
+impl Tmux {
+    fn start(name: &str, width: u16, height: u16, extra: &str) -> Tmux {
+        let logs = tempfile::tempdir().unwrap();
+        let session = format!("sg-{name}-{}", std::process::id());
+        let cmd = format!(
+            "SOFTGRASP_LOG_DIR={} {} {extra}; sleep 30",
+            logs.path().display(),
+            env!("CARGO_BIN_EXE_softgrasp")
+        );
+        let out = tmux(&[
+            "new-session",
+            "-d",
+            "-s",
+            &session,
+            "-x",
+            &width.to_string(),
+            "-y",
+            &height.to_string(),
+            &cmd,
+        ]);
+        assert!(
+            out.status.success(),
+            "tmux new-session: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        Tmux { session, _logs: logs }
+    }
+
+    fn screen(&self) -> String {
+        String::from_utf8_lossy(&tmux(&["capture-pane", "-p", "-t", &self.session]).stdout).into_owned()
+    }
+
+    fn keys(&self, keys: &[&str]) {
+        let mut args = vec!["send-keys", "-t", &self.session];
+        args.extend_from_slice(keys);
+        assert!(tmux(&args).status.success());
+    }
+
+    /// Wait until the screen shows `text`, or fail with what it shows.
+    fn wait_for(&self, text: &str, timeout: Duration) -> String {
+        let start = Instant::now();
+        loop {
+            let s = self.screen();
+            if s.contains(text) {
+                return s;
+            }
+            if start.elapsed() > timeout {
+                panic!("screen never showed {text:?} within {timeout:?}; it shows:\n{s}");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn resize(&self, w: u16, h: u16) {
+        assert!(tmux(&[
+            "resize-window",
+            "-t",
+            &self.session,
+            "-x",
+            &w.to_string(),
+            "-y",
+            &h.to_string()
+        ])
+        .status
+        .success());
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = tmux(&["kill-session", "-t", &self.session]);
+    }
+}
+
+const T: Duration = Duration::from_secs(20);
+
+#[test]
+fn starts_on_the_simulator_estops_resets_and_quits_cleanly() {
+    let t = Tmux::start("basic", 100, 30, "");
+    let s = t.wait_for("e-stop ready", T);
+    assert!(s.contains("arm simulator"), "{s}");
+    // Space latches the e-stop from any screen.
+    t.keys(&["3"]);
+    t.wait_for("camera view", T);
+    t.keys(&["Space"]);
+    let s = t.wait_for("E-STOP LATCHED", T);
+    assert!(s.contains("E-STOP: operator pressed space"), "{s}");
+    t.keys(&["R"]);
+    t.wait_for("e-stop ready", T);
+    t.keys(&["?"]);
+    t.wait_for("keys (? closes)", T);
+    t.keys(&["?"]);
+    t.keys(&["q"]);
+    // The app is gone and the shell's `sleep` runs: the screen is restored (no header left).
+    let start = Instant::now();
+    while t.screen().contains("e-stop ready") {
+        assert!(start.elapsed() < T, "the app did not quit on q:\n{}", t.screen());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn resizing_to_40x12_says_too_small_and_recovers() {
+    let t = Tmux::start("resize", 100, 30, "");
+    t.wait_for("e-stop ready", T);
+    t.resize(40, 12);
+    t.wait_for("terminal too small", T);
+    t.resize(100, 30);
+    t.wait_for("e-stop ready", T);
+    t.keys(&["q"]);
+}

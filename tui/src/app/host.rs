@@ -1,0 +1,139 @@
+//! The engine in its own thread: the UI sends [`Request`]s and receives [`Snapshot`]s, so drawing never
+//! waits on a device or a training epoch. The host also runs the deadman: when the front end stops
+//! sending heartbeats while the arm moves, it latches the e-stop.
+
+use softgrasp_engine::engine::Monitor;
+use softgrasp_engine::{Command, Engine, EngineState, Event};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// A heartbeat older than this stops motion (issue: deadman within 200 ms).
+pub const DEADMAN_TIMEOUT: Duration = Duration::from_millis(200);
+/// How often snapshots are published at most.
+const SNAPSHOT_PERIOD: Duration = Duration::from_millis(30);
+
+pub enum Request {
+    Submit(Command),
+    Heartbeat,
+    Quit,
+}
+
+pub struct Snapshot {
+    pub state: EngineState,
+    pub events: Vec<Event>,
+    /// Errors from commands this front end submitted (already also in `events` as warnings).
+    pub errors: Vec<String>,
+}
+
+pub struct EngineHost {
+    pub tx: Sender<Request>,
+    pub rx: Receiver<Snapshot>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl EngineHost {
+    pub fn spawn(mut engine: Engine) -> EngineHost {
+        let (tx, req_rx) = mpsc::channel::<Request>();
+        let (snap_tx, rx) = mpsc::channel::<Snapshot>();
+        engine.set_monitor(Some(Monitor::new(0.1, 0.05)));
+        let thread = std::thread::Builder::new()
+            .name("engine".into())
+            .spawn(move || host_loop(engine, req_rx, snap_tx))
+            .ok();
+        EngineHost { tx, rx, thread }
+    }
+
+    pub fn send(&self, r: Request) {
+        // A closed channel means the engine thread ended; the UI notices through `is_alive`.
+        let _ = self.tx.send(r);
+    }
+
+    pub fn is_alive(&self) -> bool {
+        self.thread.as_ref().is_some_and(|t| !t.is_finished())
+    }
+
+    pub fn shutdown(mut self) {
+        let _ = self.tx.send(Request::Quit);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn host_loop(mut engine: Engine, rx: Receiver<Request>, tx: Sender<Snapshot>) {
+    let mut last_heartbeat = Instant::now();
+    let mut last_publish = Instant::now() - SNAPSHOT_PERIOD;
+    let mut errors = Vec::new();
+    let mut deadman_fired = false;
+    loop {
+        // Drain every request before ticking, so an e-stop is never queued behind work.
+        loop {
+            let req = if engine.can_progress() {
+                match rx.try_recv() {
+                    Ok(r) => r,
+                    Err(mpsc::TryRecvError::Empty) => break,
+                    Err(mpsc::TryRecvError::Disconnected) => {
+                        finish(&mut engine);
+                        return;
+                    }
+                }
+            } else {
+                // Idle: wait a little for the UI instead of spinning (sensors are still polled below).
+                match rx.recv_timeout(Duration::from_millis(10)) {
+                    Ok(r) => r,
+                    Err(RecvTimeoutError::Timeout) => break,
+                    Err(RecvTimeoutError::Disconnected) => {
+                        finish(&mut engine);
+                        return;
+                    }
+                }
+            };
+            match req {
+                Request::Submit(cmd) => {
+                    if cmd == Command::Quit {
+                        finish(&mut engine);
+                        return;
+                    }
+                    if let Err(e) = engine.submit(cmd) {
+                        errors.push(e.to_string());
+                    }
+                }
+                Request::Heartbeat => {
+                    last_heartbeat = Instant::now();
+                    deadman_fired = false;
+                }
+                Request::Quit => {
+                    finish(&mut engine);
+                    return;
+                }
+            }
+        }
+        let state_moving = engine.state_moving();
+        if state_moving && last_heartbeat.elapsed() > DEADMAN_TIMEOUT && !deadman_fired {
+            deadman_fired = true;
+            engine.trigger_estop("deadman: the front end stopped answering");
+        }
+        if let Err(e) = engine.tick() {
+            errors.push(e.to_string());
+        }
+        if last_publish.elapsed() >= SNAPSHOT_PERIOD {
+            last_publish = Instant::now();
+            let snap = Snapshot {
+                state: engine.state(),
+                events: engine.drain_events(),
+                errors: std::mem::take(&mut errors),
+            };
+            if tx.send(snap).is_err() {
+                finish(&mut engine);
+                return;
+            }
+        }
+    }
+}
+
+fn finish(engine: &mut Engine) {
+    if let Err(e) = engine.shutdown() {
+        tracing::error!(%e, "engine shutdown");
+    }
+}

@@ -1,0 +1,222 @@
+//! One key map from key names to bindings: an engine [`Command`] (the same line a script would hold) or a
+//! UI action. The defaults below can be changed by a TOML file:
+//!
+//! ```toml
+//! [keys]
+//! "space" = "estop"
+//! "g" = "grasp"
+//! "?" = "ui:help"
+//! ```
+
+use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use softgrasp_engine::Command;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UiAction {
+    Quit,
+    Help,
+    NextTab,
+    PrevTab,
+    Tab(usize),
+    SelectPrev,
+    SelectNext,
+    /// Make the highlighted cube the grasp target (`select ID`).
+    PickTarget,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Binding {
+    Engine(Command),
+    Ui(UiAction),
+}
+
+impl Binding {
+    pub fn parse(text: &str) -> Result<Binding, String> {
+        if let Some(ui) = text.strip_prefix("ui:") {
+            let a = match ui {
+                "quit" => UiAction::Quit,
+                "help" => UiAction::Help,
+                "next-tab" => UiAction::NextTab,
+                "prev-tab" => UiAction::PrevTab,
+                "select-prev" => UiAction::SelectPrev,
+                "select-next" => UiAction::SelectNext,
+                "pick-target" => UiAction::PickTarget,
+                t if t.starts_with("tab-") => match t[4..].parse::<usize>() {
+                    Ok(n) if (1..=super::model::Tab::ALL.len()).contains(&n) => UiAction::Tab(n - 1),
+                    _ => return Err(format!("{text:?}: no such tab")),
+                },
+                _ => return Err(format!("{text:?}: unknown UI action")),
+            };
+            Ok(Binding::Ui(a))
+        } else {
+            text.parse::<Command>()
+                .map(Binding::Engine)
+                .map_err(|e| format!("{text:?}: {e}"))
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            Binding::Engine(c) => c.to_string(),
+            Binding::Ui(a) => match a {
+                UiAction::Quit => "quit".into(),
+                UiAction::Help => "help".into(),
+                UiAction::NextTab => "next screen".into(),
+                UiAction::PrevTab => "previous screen".into(),
+                UiAction::Tab(n) => format!("screen {}", super::model::Tab::ALL[*n].title()),
+                UiAction::SelectPrev => "previous cube".into(),
+                UiAction::SelectNext => "next cube".into(),
+                UiAction::PickTarget => "pick highlighted cube as target".into(),
+            },
+        }
+    }
+}
+
+/// A key in the map's text form: `q`, `G`, `space`, `enter`, `tab`, `backtab`, `up`, `ctrl-r`, `f1` ...
+pub fn key_name(k: &KeyEvent) -> Option<String> {
+    let base = match k.code {
+        KeyCode::Char(' ') => "space".to_string(),
+        KeyCode::Char(c) => c.to_string(),
+        KeyCode::Enter => "enter".into(),
+        KeyCode::Tab => "tab".into(),
+        KeyCode::BackTab => "backtab".into(),
+        KeyCode::Esc => "esc".into(),
+        KeyCode::Up => "up".into(),
+        KeyCode::Down => "down".into(),
+        KeyCode::Left => "left".into(),
+        KeyCode::Right => "right".into(),
+        KeyCode::F(n) => format!("f{n}"),
+        _ => return None,
+    };
+    if k.modifiers.contains(KeyModifiers::CONTROL) {
+        Some(format!("ctrl-{base}"))
+    } else {
+        Some(base)
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct KeyMap {
+    pub keys: BTreeMap<String, Binding>,
+}
+
+const DEFAULTS: &[(&str, &str)] = &[
+    ("space", "estop operator pressed space"),
+    ("R", "reset"),
+    ("q", "ui:quit"),
+    ("?", "ui:help"),
+    ("tab", "ui:next-tab"),
+    ("backtab", "ui:prev-tab"),
+    ("1", "ui:tab-1"),
+    ("2", "ui:tab-2"),
+    ("3", "ui:tab-3"),
+    ("4", "ui:tab-4"),
+    ("5", "ui:tab-5"),
+    ("6", "ui:tab-6"),
+    ("up", "ui:select-prev"),
+    ("down", "ui:select-next"),
+    ("enter", "ui:pick-target"),
+    ("m", "babble modulation"),
+    ("i", "babble ik"),
+    ("p", "pause"),
+    ("c", "resume"),
+    ("x", "cancel"),
+    ("M", "train modulation"),
+    ("I", "train ik"),
+    ("g", "grasp"),
+    ("G", "grasp step"),
+    ("n", "step"),
+    ("r", "run"),
+    ("a", "abort"),
+    ("l", "release"),
+    ("s", "stiffness 1"),
+    ("z", "rest"),
+];
+
+impl Default for KeyMap {
+    fn default() -> Self {
+        let keys = DEFAULTS
+            .iter()
+            // The defaults are literals checked by `defaults_parse` below; a bad one would be dropped, not panic.
+            .filter_map(|(k, v)| Binding::parse(v).ok().map(|b| (k.to_string(), b)))
+            .collect();
+        KeyMap { keys }
+    }
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct KeyFile {
+    keys: BTreeMap<String, String>,
+}
+
+impl KeyMap {
+    /// The defaults, overridden by the bindings of a TOML file. `""` unbinds a key.
+    pub fn load(path: &Path) -> Result<KeyMap, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("key map {}: {e}", path.display()))?;
+        let file: KeyFile = toml::from_str(&text).map_err(|e| format!("key map {}: {e}", path.display()))?;
+        let mut map = KeyMap::default();
+        for (k, v) in file.keys {
+            if v.is_empty() {
+                map.keys.remove(&k);
+                continue;
+            }
+            let b = Binding::parse(&v).map_err(|e| format!("key map {}: key {k:?}: {e}", path.display()))?;
+            map.keys.insert(k, b);
+        }
+        // The e-stop must stay reachable whatever the file says.
+        if !map
+            .keys
+            .values()
+            .any(|b| matches!(b, Binding::Engine(Command::Estop { .. })))
+        {
+            return Err(format!("key map {}: no key is bound to `estop`", path.display()));
+        }
+        Ok(map)
+    }
+
+    pub fn lookup(&self, k: &KeyEvent) -> Option<&Binding> {
+        key_name(k).and_then(|n| self.keys.get(&n))
+    }
+
+    /// The key bound to a binding, for the footer.
+    pub fn key_for(&self, b: &Binding) -> Option<&str> {
+        self.keys.iter().find(|(_, v)| *v == b).map(|(k, _)| k.as_str())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_parse() {
+        for (k, v) in DEFAULTS {
+            assert!(Binding::parse(v).is_ok(), "default {k} = {v}");
+        }
+        assert_eq!(KeyMap::default().keys.len(), DEFAULTS.len());
+    }
+
+    #[test]
+    fn file_overrides_and_errors_name_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("keys.toml");
+        std::fs::write(&p, "[keys]\n\"g\" = \"grasp step\"\n\"z\" = \"\"\n").unwrap();
+        let m = KeyMap::load(&p).unwrap();
+        assert_eq!(
+            m.keys["g"],
+            Binding::Engine(Command::Grasp {
+                target: None,
+                step: true
+            })
+        );
+        assert!(!m.keys.contains_key("z"));
+        std::fs::write(&p, "[keys]\n\"g\" = \"fly away\"\n").unwrap();
+        let e = KeyMap::load(&p).unwrap_err();
+        assert!(e.contains("\"g\"") && e.contains("unknown command"), "{e}");
+        std::fs::write(&p, "[keys]\n\"space\" = \"\"\n").unwrap();
+        assert!(KeyMap::load(&p).unwrap_err().contains("estop"));
+    }
+}

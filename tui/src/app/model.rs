@@ -1,0 +1,191 @@
+//! What the UI knows: the latest engine snapshot plus what it accumulates from events (loss curves, joint
+//! traces, the log), and UI-only state (screen, selection, help). Pure data: the view draws it, tests
+//! build it by hand.
+
+use softgrasp_engine::{EngineState, Event};
+use std::collections::{BTreeMap, VecDeque};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tab {
+    Babble,
+    Train,
+    Camera,
+    Tactile,
+    Task,
+    Replay,
+}
+
+impl Tab {
+    pub const ALL: [Tab; 6] = [
+        Tab::Babble,
+        Tab::Train,
+        Tab::Camera,
+        Tab::Tactile,
+        Tab::Task,
+        Tab::Replay,
+    ];
+    pub fn title(self) -> &'static str {
+        match self {
+            Tab::Babble => "Babbling",
+            Tab::Train => "Training",
+            Tab::Camera => "Camera",
+            Tab::Tactile => "Tactile",
+            Tab::Task => "Task",
+            Tab::Replay => "Replay",
+        }
+    }
+    pub fn index(self) -> usize {
+        Tab::ALL.iter().position(|t| *t == self).unwrap_or(0)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Epoch {
+    pub epoch: usize,
+    pub train: f64,
+    pub test: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum LogLevel {
+    Info,
+    Warn,
+    Error,
+}
+
+#[derive(Debug, Clone)]
+pub struct LogLine {
+    pub time: f64,
+    pub level: LogLevel,
+    pub text: String,
+}
+
+/// Seconds of joint history kept for the traces.
+const TRACE_SECONDS: f64 = 20.0;
+const LOG_LINES: usize = 200;
+
+pub struct UiModel {
+    pub state: Option<EngineState>,
+    pub tab: Tab,
+    pub help: bool,
+    pub selected_cube: usize,
+    pub loss: BTreeMap<String, Vec<Epoch>>,
+    /// (time, measured angles) for the traces.
+    pub joints: VecDeque<(f64, [f64; 5])>,
+    pub log: VecDeque<LogLine>,
+    pub status: String,
+    pub engine_alive: bool,
+}
+
+impl Default for UiModel {
+    fn default() -> Self {
+        UiModel {
+            state: None,
+            tab: Tab::Babble,
+            help: false,
+            selected_cube: 0,
+            loss: BTreeMap::new(),
+            joints: VecDeque::new(),
+            log: VecDeque::new(),
+            status: "starting the engine".into(),
+            engine_alive: true,
+        }
+    }
+}
+
+impl UiModel {
+    pub fn push_log(&mut self, time: f64, level: LogLevel, text: String) {
+        if level != LogLevel::Info {
+            self.status = text.clone();
+        }
+        self.log.push_back(LogLine { time, level, text });
+        while self.log.len() > LOG_LINES {
+            self.log.pop_front();
+        }
+    }
+
+    pub fn apply_state(&mut self, state: EngineState) {
+        if let Some(a) = &state.arm {
+            let t = a.time;
+            if self.joints.back().is_none_or(|(last, _)| t > *last) {
+                self.joints.push_back((t, a.measured.0));
+            }
+            while self.joints.front().is_some_and(|(t0, _)| t - t0 > TRACE_SECONDS) {
+                self.joints.pop_front();
+            }
+        }
+        if self.status == "starting the engine" {
+            self.status = "ready".into();
+        }
+        self.state = Some(state);
+    }
+
+    pub fn apply_event(&mut self, e: &Event) {
+        match e {
+            Event::TrainingEpoch {
+                net,
+                epoch,
+                train_rmse,
+                test_rmse,
+                ..
+            } => {
+                let curve = self.loss.entry(net.clone()).or_default();
+                if *epoch <= curve.last().map(|c| c.epoch).unwrap_or(0) && *epoch <= 1 {
+                    curve.clear(); // a new training run of the same net
+                }
+                curve.push(Epoch {
+                    epoch: *epoch,
+                    train: *train_rmse,
+                    test: *test_rmse,
+                });
+            }
+            Event::Command { time, line } => self.push_log(*time, LogLevel::Info, format!("> {line}")),
+            Event::JobStarted { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} started")),
+            Event::JobFinished { time, job, .. } => {
+                self.push_log(*time, LogLevel::Info, format!("{job} done"))
+            }
+            Event::JobCancelled { time, job } => {
+                self.push_log(*time, LogLevel::Info, format!("{job} cancelled"))
+            }
+            Event::JobPaused { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} paused")),
+            Event::JobResumed { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} resumed")),
+            Event::JobFailed { time, job, reason } => {
+                self.push_log(*time, LogLevel::Error, format!("{job} failed: {reason}"))
+            }
+            Event::EStop { time, reason } => {
+                self.push_log(*time, LogLevel::Error, format!("E-STOP: {reason}"))
+            }
+            Event::EStopReset { time } => self.push_log(*time, LogLevel::Info, "e-stop reset".into()),
+            Event::DeviceFault { time, device, reason } => {
+                self.push_log(*time, LogLevel::Error, format!("{device}: {reason}"))
+            }
+            Event::Warning { time, message } => self.push_log(*time, LogLevel::Warn, message.clone()),
+            Event::Info { time, message } => self.push_log(*time, LogLevel::Info, message.clone()),
+            _ => {}
+        }
+    }
+
+    /// The cubes the camera sees now, in id order, for selection.
+    pub fn cubes(&self) -> Vec<softgrasp_engine::devices::CubeDetection> {
+        let mut v = self
+            .state
+            .as_ref()
+            .and_then(|s| s.cubes.as_ref())
+            .map(|c| c.1.clone())
+            .unwrap_or_default();
+        v.sort_by_key(|c| c.id);
+        v
+    }
+
+    pub fn highlighted_target(&self) -> Option<u32> {
+        let targets: Vec<u32> = self
+            .cubes()
+            .into_iter()
+            .filter(|c| c.id != softgrasp_engine::devices::HAND_CUBE_ID)
+            .map(|c| c.id)
+            .collect();
+        targets
+            .get(self.selected_cube.min(targets.len().saturating_sub(1)))
+            .copied()
+    }
+}
