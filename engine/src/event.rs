@@ -1,7 +1,7 @@
 //! What the engine tells its front ends. Every event is serde-tagged by `event`, so `--json` prints one
 //! object per line and a recording stores them as they are.
 
-use crate::devices::{ArmState, CubeDetection, GripperState};
+use crate::devices::{ArmState, CubeDetection, GripperState, TactileFrame};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -75,6 +75,10 @@ pub enum Event {
     Gripper {
         state: GripperState,
     },
+    /// A tactile frame as read from the board (raw counts; processing adds its own events).
+    Tactile {
+        frame: TactileFrame,
+    },
     DeviceFault {
         time: f64,
         device: String,
@@ -87,6 +91,33 @@ pub enum Event {
     Info {
         time: f64,
         message: String,
+    },
+    /// One babbling sample kept (`kind` modulation or ik). Modulation: `joint`, `alpha`, `delta`; IK: the
+    /// four learned joints' measured angles and the hand cube's observed pose.
+    BabbleSample {
+        time: f64,
+        kind: String,
+        index: u64,
+        sample: serde_json::Value,
+    },
+    /// A reach plan, emitted before the arm moves: the goal pose given to the IK net, θ_desired, Δθ and α
+    /// per learned joint (chain order), and the goal's distance to the nearest training sample.
+    ReachPlanned {
+        time: f64,
+        iteration: usize,
+        goal: crate::pose::Pose,
+        theta_desired: [f64; 4],
+        delta: [f64; 4],
+        alpha: [f64; 4],
+        nearest_sample: f64,
+    },
+    /// Where the camera saw the hand cube after a reach move (None: not detected).
+    ReachResult {
+        time: f64,
+        iteration: usize,
+        target: crate::pose::Pose,
+        observed: Option<crate::pose::Pose>,
+        error_cm: Option<f64>,
     },
     /// The grasp task entered a phase (`reach`, `servo`, `grasp`, `holding`, `released`, `aborted` ...).
     TaskPhase {
@@ -114,6 +145,7 @@ impl Event {
             Event::Arm { .. } => "joint_readings",
             Event::Detections { .. } => "detections",
             Event::Gripper { .. } => "pump",
+            Event::Tactile { .. } => "tactile",
             _ => "task_events",
         }
     }

@@ -1,27 +1,559 @@
 //! What has been learned so far: the babbling data sets and the trained networks, and the commands that
-//! start learning and reaching jobs. Filled in by the learning work.
+//! start learning and reaching jobs ([`job_for`]).
+//!
+//! # Session folder layout (models and data; the MCAP recording beside them is the sessions module's)
+//!
+//! ```text
+//! DIR/models/ik.json                       the 6-25-25-4 inverse model (mlp::Model JSON, format + version)
+//! DIR/models/modulation-RShoulderPitch.json  one 1-25-1 modulation net per learned joint
+//! DIR/models/modulation-RShoulderRoll.json
+//! DIR/models/modulation-RElbowYaw.json
+//! DIR/models/modulation-RElbowRoll.json
+//! DIR/models/learning.json                 LearningConfig (babbling ranges, CPG parameters, ...) the
+//!                                          models were trained with
+//! DIR/data/modulation.jsonl                modulation babbling samples, one JSON object a line
+//! DIR/data/ik.jsonl                        inverse-model babbling samples, one JSON object a line
+//! ```
+//!
+//! `save DIR` writes all of it (models atomically, data sets atomically) and from then on appends every
+//! new babbling sample to `DIR/data/`; `load DIR` reads what is there (a missing model is simply not
+//! loaded; a corrupt, wrong-shaped or other-version model is an error naming the file) and attaches
+//! `DIR/data/` the same way, so babbling in a later session appends to the same data set.
 
-use crate::command::Command;
-use crate::engine::{EngineError, Job};
-use serde::Serialize;
+use crate::command::{BabbleKind, Command, NetKind};
+use crate::cpg::{plateau_delta_joint, CpgParams, ALPHA_RANGE};
+use crate::dataset::{self, Appender, IkSample, ModulationSample};
+use crate::engine::{EngineError, Job, JobCtx, JobStatus};
+use crate::eval::JointError;
+use crate::joints::{Joint, LEARNED_JOINTS};
+use crate::mlp::{Model, Optimizer, TrainConfig};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
 
-#[derive(Default)]
-pub struct Learned {}
+/// What to do when a reach target lies outside the trained workspace.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutOfWorkspace {
+    /// Refuse the reach with an error naming the distance.
+    Refuse,
+    /// Reach anyway, with a warning event.
+    Warn,
+}
 
+/// How learning and reaching behave. Saved with the models (`models/learning.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearningConfig {
+    /// Babbling ranges of the four learned joints, radians, chain order. They define the trained
+    /// workspace: the region in front of the robot that the camera sees and where a grasp is useful.
+    /// Defaults (ShoulderPitch -0.6..1.2, ShoulderRoll -1.0..0.2, ElbowYaw -0.2..2.0, ElbowRoll
+    /// 0.2..1.5) keep every joint at least 5° inside its published limits, so no babbling move runs into
+    /// a stop, and keep the hand cube in the simulated camera's view over the whole range.
+    pub ranges: [(f64, f64); 4],
+    /// RWristYaw, held fixed while babbling and reaching (radians).
+    pub wrist_yaw: f64,
+    /// IK babbling samples when `babble ik` names no count (the paper's 10,000).
+    pub ik_samples: usize,
+    /// Modulation babbling actions when `babble modulation` names no count; each action moves all four
+    /// joints with their own random α and yields one sample per joint.
+    pub modulation_samples: usize,
+    /// A babbling sample whose joint ends within this distance of a published limit is dropped, rad.
+    pub limit_guard: f64,
+    /// Encoder readings averaged once the arm has settled (the encoders are noisy).
+    pub settle_readings: usize,
+    /// The arm has settled when every joint is this close to its command, rad.
+    pub settle_tolerance: f64,
+    /// Give up waiting for the arm to settle after this long, s.
+    pub settle_timeout: f64,
+    /// Progress events every this many samples.
+    pub progress_every: usize,
+    /// The CPG every action uses (modulation nets are only valid for the parameters they were babbled
+    /// with, so these are saved with the models).
+    pub cpg: CpgParams,
+    /// Optimiser and limits for the modulation nets.
+    pub modulation_training: TrainConfig,
+    /// Optimiser and limits for the inverse model.
+    pub ik_training: TrainConfig,
+    /// Largest distance from a reach target to its nearest training sample, in the inverse model's
+    /// normalised input space (each input scaled to 0..1 over the training data), still counted as
+    /// inside the trained workspace.
+    pub workspace_radius: f64,
+    pub out_of_workspace: OutOfWorkspace,
+    /// Closed-loop refinement: at most this many corrections after the first move.
+    pub refine_iterations: usize,
+    /// Refinement stops once the camera sees the hand cube this close to the target, m.
+    pub refine_tolerance: f64,
+    /// Add every reach's observed (pose, joints) to the IK data set.
+    pub keep_learning: bool,
+}
+
+impl Default for LearningConfig {
+    fn default() -> Self {
+        // Measured on the simulator (examples/learn_bench.rs): on these 1-25-1 nets L-BFGS reached a
+        // 10x smaller Δθ error than LM (which stalled after a few dozen iterations) and 2x smaller than Adam.
+        let modulation_training = TrainConfig {
+            optimizer: Optimizer::Lbfgs,
+            max_epochs: 2000,
+            patience: 400,
+            ..TrainConfig::default()
+        };
+        let ik_training = TrainConfig {
+            optimizer: Optimizer::Adam,
+            max_epochs: 400,
+            patience: 60,
+            ..TrainConfig::default()
+        };
+        LearningConfig {
+            ranges: [(-0.6, 1.2), (-1.0, 0.2), (-0.2, 2.0), (0.2, 1.5)],
+            wrist_yaw: 0.0,
+            ik_samples: 10_000,
+            modulation_samples: 300,
+            limit_guard: 3f64.to_radians(),
+            settle_readings: 3,
+            settle_tolerance: 0.006,
+            settle_timeout: 2.0,
+            progress_every: 100,
+            cpg: CpgParams::default(),
+            modulation_training,
+            ik_training,
+            workspace_radius: 0.12,
+            out_of_workspace: OutOfWorkspace::Refuse,
+            refine_iterations: 4,
+            refine_tolerance: 0.0003,
+            keep_learning: false,
+        }
+    }
+}
+
+impl LearningConfig {
+    /// Check the ranges lie inside the published limits and the numbers make sense.
+    pub fn validate(&self) -> Result<(), String> {
+        for (j, (lo, hi)) in LEARNED_JOINTS.iter().zip(self.ranges) {
+            let s = j.spec();
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(format!("babbling range of {j}: {lo}..{hi} is not a range"));
+            }
+            if lo < s.min || hi > s.max {
+                return Err(format!(
+                    "babbling range of {j}: {lo:.3}..{hi:.3} rad leaves the joint's limits {:.3}..{:.3}",
+                    s.min, s.max
+                ));
+            }
+        }
+        let w = Joint::RWristYaw.spec();
+        if !(self.wrist_yaw > w.min && self.wrist_yaw < w.max) {
+            return Err(format!("wrist_yaw {} is outside RWristYaw's limits", self.wrist_yaw));
+        }
+        if self.settle_readings == 0 || !(self.settle_tolerance > 0.0) || !(self.settle_timeout > 0.0) {
+            return Err("settle_readings, settle_tolerance and settle_timeout must be > 0".into());
+        }
+        self.cpg.validate().map_err(|e| e.to_string())
+    }
+}
+
+/// One point of a modulation curve (Fig. 2): Δθ and the α the net gives for it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub delta: f64,
+    pub alpha: f64,
+}
+
+/// What training one modulation net produced, for the TUI and `expect`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModulationNetSummary {
+    pub joint: Joint,
+    pub samples: usize,
+    pub epochs: usize,
+    /// Test RMSE in α units.
+    pub test_rmse: f64,
+    /// Δθ error (rad) on the test split: plateau_delta(net(Δθ)) - Δθ, the joint-space effect of the
+    /// net's error.
+    pub delta_error: JointError,
+    /// The net's α(Δθ) over the babbled Δθ range (Fig. 2).
+    pub curve: Vec<CurvePoint>,
+}
+
+/// What training the inverse model produced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IkNetSummary {
+    pub samples: usize,
+    pub epochs: usize,
+    pub train_rmse: f64,
+    /// Test RMSE over the four joints, rad.
+    pub test_rmse: f64,
+    /// Per-joint error on the test split with histograms (Fig. 3, bottom).
+    pub joints: Vec<JointError>,
+}
+
+/// A snapshot for the state and for script `expect learned.xxx`.
 #[derive(Debug, Clone, Default, Serialize)]
-pub struct LearnedSummary {}
+pub struct LearnedSummary {
+    pub modulation_samples: usize,
+    pub ik_samples: usize,
+    pub modulation_trained: bool,
+    pub ik_trained: bool,
+    /// Where new babbling samples are appended, if a folder is attached.
+    pub data_dir: Option<String>,
+    pub modulation: Vec<ModulationNetSummary>,
+    pub ik: Option<IkNetSummary>,
+}
+
+/// Normalised IK inputs of the training data, for the nearest-sample (trained workspace) check. Brute
+/// force: 10,000 samples × 6 inputs take a few tens of microseconds, far below one control period.
+#[derive(Debug, Clone, Default)]
+pub struct WorkspaceIndex {
+    points: Vec<[f64; 6]>,
+}
+
+impl WorkspaceIndex {
+    pub fn build(model: &Model, samples: &[IkSample]) -> WorkspaceIndex {
+        let points = samples
+            .iter()
+            .map(|s| {
+                let mut p = [0.0; 6];
+                model.normalizer.normalize_into(&s.pose.features(), &mut p);
+                p
+            })
+            .collect();
+        WorkspaceIndex { points }
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Distance (normalised input units) from `features` to the nearest training sample, and that
+    /// sample's index in the data set (infinity and None for an empty index).
+    pub fn nearest(&self, model: &Model, features: &[f64; 6]) -> (f64, Option<usize>) {
+        let mut q = [0.0; 6];
+        model.normalizer.normalize_into(features, &mut q);
+        let mut best = (f64::INFINITY, None);
+        for (i, p) in self.points.iter().enumerate() {
+            let d: f64 = p.iter().zip(&q).map(|(a, b)| (a - b) * (a - b)).sum();
+            if d < best.0 {
+                best = (d, Some(i));
+            }
+        }
+        (best.0.sqrt(), best.1)
+    }
+}
+
+/// Data sets, models and the folder new samples go to.
+#[derive(Default)]
+pub struct Learned {
+    pub config: LearningConfig,
+    pub modulation_data: Vec<ModulationSample>,
+    pub ik_data: Vec<IkSample>,
+    pub modulation_nets: [Option<Model>; 4],
+    pub ik_net: Option<Model>,
+    pub workspace: WorkspaceIndex,
+    pub modulation_summaries: Vec<ModulationNetSummary>,
+    pub ik_summary: Option<IkNetSummary>,
+    data_dir: Option<PathBuf>,
+    modulation_writer: Option<Appender>,
+    ik_writer: Option<Appender>,
+}
+
+/// File name of a joint's modulation net inside `DIR/models/`.
+pub fn modulation_file(joint: Joint) -> String {
+    format!("modulation-{}.json", joint.name())
+}
+pub const IK_MODEL_FILE: &str = "ik.json";
+pub const CONFIG_FILE: &str = "learning.json";
+
+fn file_err(what: &'static str, path: &Path, reason: impl ToString) -> EngineError {
+    EngineError::File {
+        what,
+        path: path.display().to_string(),
+        reason: reason.to_string(),
+    }
+}
+
+fn data_err(e: dataset::DataError) -> EngineError {
+    EngineError::Invalid(e.to_string())
+}
 
 impl Learned {
     pub fn summary(&self) -> LearnedSummary {
-        LearnedSummary {}
+        LearnedSummary {
+            modulation_samples: self.modulation_data.len(),
+            ik_samples: self.ik_data.len(),
+            modulation_trained: self.modulation_nets.iter().all(Option::is_some),
+            ik_trained: self.ik_net.is_some(),
+            data_dir: self.data_dir.as_ref().map(|d| d.display().to_string()),
+            modulation: self.modulation_summaries.clone(),
+            ik: self.ik_summary.clone(),
+        }
+    }
+
+    pub fn data_dir(&self) -> Option<&Path> {
+        self.data_dir.as_deref()
+    }
+
+    /// All four modulation nets, when trained.
+    pub fn modulation_models(&self) -> Option<[&Model; 4]> {
+        let [a, b, c, d] = &self.modulation_nets;
+        Some([a.as_ref()?, b.as_ref()?, c.as_ref()?, d.as_ref()?])
+    }
+
+    /// α for a wanted Δθ on learned joint `i`: the modulation net when trained, else the CPG's own
+    /// plateau curve inverted (the "direct CPG" that babbling starts from). Clamped to the α range.
+    pub fn alpha_for(&self, i: usize, delta: f64) -> f64 {
+        let a = match &self.modulation_nets[i] {
+            Some(m) => m.predict(&[delta])[0],
+            None => invert_plateau(delta, i, &self.config.cpg),
+        };
+        if a.is_finite() {
+            a.clamp(-ALPHA_RANGE, ALPHA_RANGE)
+        } else {
+            0.0
+        }
+    }
+
+    /// Attach a folder: new samples are appended to `dir/modulation.jsonl` and `dir/ik.jsonl`. Returns
+    /// warnings (a torn last line cut off).
+    pub fn attach_data_dir(&mut self, dir: &Path) -> Result<Vec<String>, EngineError> {
+        let (m, w1) = Appender::open(&dir.join(dataset::MODULATION_FILE)).map_err(data_err)?;
+        let (i, w2) = Appender::open(&dir.join(dataset::IK_FILE)).map_err(data_err)?;
+        self.modulation_writer = Some(m);
+        self.ik_writer = Some(i);
+        self.data_dir = Some(dir.to_path_buf());
+        Ok(w1.into_iter().chain(w2).collect())
+    }
+
+    /// Keep a modulation sample: in memory and, with a folder attached, on disk at once.
+    pub fn add_modulation_sample(&mut self, s: ModulationSample) -> Result<(), EngineError> {
+        if let Some(w) = self.modulation_writer.as_mut() {
+            w.append(&s).map_err(data_err)?;
+        }
+        self.modulation_data.push(s);
+        Ok(())
+    }
+
+    pub fn add_ik_sample(&mut self, s: IkSample) -> Result<(), EngineError> {
+        if let Some(w) = self.ik_writer.as_mut() {
+            w.append(&s).map_err(data_err)?;
+        }
+        self.ik_data.push(s);
+        Ok(())
+    }
+
+    /// Store a trained inverse model and index its training data for the workspace check.
+    pub fn set_ik_model(&mut self, model: Model) {
+        self.workspace = WorkspaceIndex::build(&model, &self.ik_data);
+        self.ik_net = Some(model);
+    }
+
+    /// Write models, config and data sets to `dir` (see the module docs), then append there.
+    pub fn save(&mut self, dir: &Path) -> Result<Vec<String>, EngineError> {
+        let models = dir.join("models");
+        std::fs::create_dir_all(&models).map_err(|e| file_err("model folder", &models, e))?;
+        if let Some(m) = &self.ik_net {
+            let p = models.join(IK_MODEL_FILE);
+            m.save(&p).map_err(|e| file_err("model", &p, e))?;
+        }
+        for (j, m) in LEARNED_JOINTS.iter().zip(&self.modulation_nets) {
+            if let Some(m) = m {
+                let p = models.join(modulation_file(*j));
+                m.save(&p).map_err(|e| file_err("model", &p, e))?;
+            }
+        }
+        let p = models.join(CONFIG_FILE);
+        let text = serde_json::to_string_pretty(&self.config).map_err(|e| file_err("config", &p, e))?;
+        let tmp = p.with_extension("json.partial");
+        std::fs::write(&tmp, text).map_err(|e| file_err("config", &p, e))?;
+        std::fs::rename(&tmp, &p).map_err(|e| file_err("config", &p, e))?;
+        let data = dir.join("data");
+        let same = self
+            .data_dir
+            .as_ref()
+            .is_some_and(|d| d.canonicalize().ok() == data.canonicalize().ok() && data.exists());
+        if !same {
+            dataset::write_all(&data.join(dataset::MODULATION_FILE), &self.modulation_data).map_err(data_err)?;
+            dataset::write_all(&data.join(dataset::IK_FILE), &self.ik_data).map_err(data_err)?;
+        }
+        self.attach_data_dir(&data)
+    }
+
+    /// Read models, config and data sets from `dir` and append new samples there.
+    pub fn load(&mut self, dir: &Path) -> Result<Vec<String>, EngineError> {
+        if !dir.is_dir() {
+            return Err(file_err("session folder", dir, "not a folder"));
+        }
+        let models = dir.join("models");
+        let mut config = self.config.clone();
+        let p = models.join(CONFIG_FILE);
+        if p.exists() {
+            let text = std::fs::read_to_string(&p).map_err(|e| file_err("config", &p, e))?;
+            config = serde_json::from_str(&text).map_err(|e| file_err("config", &p, e))?;
+            config.validate().map_err(|e| file_err("config", &p, e))?;
+        }
+        let p = models.join(IK_MODEL_FILE);
+        let ik = if p.exists() {
+            Some(Model::load_expecting(&p, 6, 4).map_err(|e| file_err("model", &p, e))?)
+        } else {
+            None
+        };
+        let mut nets: [Option<Model>; 4] = Default::default();
+        for (j, slot) in LEARNED_JOINTS.iter().zip(nets.iter_mut()) {
+            let p = models.join(modulation_file(*j));
+            if p.exists() {
+                *slot = Some(Model::load_expecting(&p, 1, 1).map_err(|e| file_err("model", &p, e))?);
+            }
+        }
+        let data = dir.join("data");
+        let mut warnings = Vec::new();
+        let m = dataset::load::<ModulationSample>(&data.join(dataset::MODULATION_FILE)).map_err(data_err)?;
+        let i = dataset::load::<IkSample>(&data.join(dataset::IK_FILE)).map_err(data_err)?;
+        warnings.extend(m.torn_tail);
+        warnings.extend(i.torn_tail);
+        // Everything read fine: only now replace what we had.
+        self.config = config;
+        self.modulation_data = m.samples;
+        self.ik_data = i.samples;
+        self.modulation_nets = nets;
+        self.modulation_summaries.clear();
+        self.ik_summary = None;
+        self.ik_net = None;
+        self.workspace = WorkspaceIndex::default();
+        if let Some(model) = ik {
+            self.set_ik_model(model);
+        }
+        warnings.extend(self.attach_data_dir(&data)?);
+        Ok(warnings)
+    }
+}
+
+/// α with `plateau_delta_joint(α) = delta` (bisection; the curve is odd and strictly increasing),
+/// clamped to the α range when delta is beyond what the CPG can do.
+pub fn invert_plateau(delta: f64, joint: usize, params: &CpgParams) -> f64 {
+    let (mut lo, mut hi) = (-ALPHA_RANGE, ALPHA_RANGE);
+    if delta <= plateau_delta_joint(lo, joint, params) {
+        return lo;
+    }
+    if delta >= plateau_delta_joint(hi, joint, params) {
+        return hi;
+    }
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if plateau_delta_joint(mid, joint, params) < delta {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// Saves or loads a session folder: one step, no motion.
+struct FolderJob {
+    save: bool,
+    dir: PathBuf,
+}
+
+impl Job for FolderJob {
+    fn name(&self) -> String {
+        if self.save { "save" } else { "load" }.into()
+    }
+    fn moves_arm(&self) -> bool {
+        false
+    }
+    fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {
+        let warnings = if self.save {
+            ctx.learned.save(&self.dir)?
+        } else {
+            ctx.learned.load(&self.dir)?
+        };
+        let now = ctx.now();
+        for w in &warnings {
+            ctx.emit(crate::event::Event::Warning {
+                time: now,
+                message: w.clone(),
+            });
+        }
+        let s = ctx.learned.summary();
+        Ok(JobStatus::Done(serde_json::json!({
+            "dir": self.dir.display().to_string(),
+            "modulation_samples": s.modulation_samples,
+            "ik_samples": s.ik_samples,
+            "modulation_trained": s.modulation_trained,
+            "ik_trained": s.ik_trained,
+            "warnings": warnings,
+        })))
     }
 }
 
 /// The job a learning, reaching or task command starts, or None when this build has no such job.
 pub fn job_for(
-    _cmd: &Command,
-    _selected_target: Option<u32>,
-    _learned: &Learned,
+    cmd: &Command,
+    selected_target: Option<u32>,
+    learned: &Learned,
 ) -> Result<Option<Box<dyn Job>>, EngineError> {
-    Ok(None)
+    match cmd {
+        Command::Babble { kind, samples, seed } => {
+            learned.config.validate().map_err(EngineError::Invalid)?;
+            let seed = seed.unwrap_or(1);
+            Ok(Some(match kind {
+                BabbleKind::Modulation => Box::new(crate::babble::ModulationBabble::new(
+                    samples.unwrap_or(learned.config.modulation_samples),
+                    seed,
+                )),
+                BabbleKind::Ik => Box::new(crate::babble::IkBabble::new(
+                    samples.unwrap_or(learned.config.ik_samples),
+                    seed,
+                )),
+            }))
+        }
+        Command::Train { net, epochs } => Ok(Some(match net {
+            NetKind::Modulation => Box::new(crate::babble::TrainJob::modulation(learned, *epochs)?),
+            NetKind::Ik => Box::new(crate::babble::TrainJob::ik(learned, *epochs)?),
+        })),
+        Command::Reach { target, refine } => Ok(Some(Box::new(crate::reach::ReachJob::new(
+            learned,
+            target.clone(),
+            *refine,
+        )?))),
+        Command::Save { dir } => Ok(Some(Box::new(FolderJob {
+            save: true,
+            dir: PathBuf::from(dir),
+        }))),
+        Command::Load { dir } => Ok(Some(Box::new(FolderJob {
+            save: false,
+            dir: PathBuf::from(dir),
+        }))),
+        // ---- the grasp task (owned by the "grasp" engineer) ----
+        Command::Grasp { .. } | Command::Release => crate::task::job_for(cmd, selected_target, learned),
+        // ---- end of the grasp task ----
+        _ => Ok(None),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plateau_inverse_round_trips() {
+        let p = CpgParams::default();
+        for j in 0..4 {
+            for &a in &[-0.9, -0.3, 0.0, 0.2, 0.77] {
+                let d = plateau_delta_joint(a, j, &p);
+                assert!((invert_plateau(d, j, &p) - a).abs() < 1e-9);
+            }
+        }
+        assert_eq!(invert_plateau(100.0, 0, &p), ALPHA_RANGE);
+    }
+
+    #[test]
+    fn default_config_is_valid_and_bad_ranges_are_named() {
+        assert!(LearningConfig::default().validate().is_ok());
+        let mut c = LearningConfig::default();
+        c.ranges[1] = (-1.0, 0.5);
+        let e = c.validate().unwrap_err();
+        assert!(e.contains("RShoulderRoll"), "{e}");
+    }
 }

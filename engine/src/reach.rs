@@ -1,0 +1,356 @@
+//! Reaching (paper, section V.A): target pose -> IK net -> θ_desired -> Δθ = θ_desired - θ_init ->
+//! per-joint modulation nets -> α -> one CPG plateau on all four learned joints (they start and end
+//! together) -> arm.
+//!
+//! Beyond the paper, `refine=true` closes the loop with the same learned models only: after the move the
+//! camera's view of the hand cube (averaged over several frames, the detector is noisy) gives the
+//! remaining error, and the goal handed to the IK net is shifted by it, `goal += target - observed`
+//! (position; the orientation is corrected the same way by composing rotations), for up to
+//! `refine_iterations` more moves. No kinematics, no ground truth: only the camera and the nets.
+//!
+//! A target far from every training sample (distance in the IK net's normalised input space above
+//! `workspace_radius`) is outside the trained workspace: refused with an error naming the distance, or
+//! reached with a warning, as [`crate::learned::OutOfWorkspace`] says.
+
+use crate::babble::{clamp_command, CpgMotion};
+use crate::command::ReachTarget;
+use crate::dataset::IkSample;
+use crate::devices::HAND_CUBE_ID;
+use crate::engine::{EngineError, Job, JobCtx, JobStatus};
+use crate::event::Event;
+use crate::joints::{Joint, JointAngles, LEARNED_JOINTS};
+use crate::learned::{Learned, OutOfWorkspace};
+use crate::pose::Pose;
+use nalgebra::Vector3;
+use serde::Serialize;
+
+/// Camera frames averaged for each observation of the result (the detector's noise is ~1 mm a frame).
+pub const RESULT_FRAMES: usize = 25;
+
+/// One planned move, as shown step by step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ReachPlan {
+    pub iteration: usize,
+    pub goal: Pose,
+    pub theta_init: [f64; 4],
+    pub theta_desired: [f64; 4],
+    pub delta: [f64; 4],
+    pub alpha: [f64; 4],
+    /// Distance of the goal to the nearest training sample (normalised IK input space).
+    pub nearest_sample: f64,
+    /// Position distance of the goal to that sample, m.
+    pub nearest_sample_m: f64,
+}
+
+/// The plan for reaching `goal` from `start`, with the learned models only.
+pub fn plan(learned: &Learned, goal: &Pose, start: &JointAngles, iteration: usize) -> Result<ReachPlan, EngineError> {
+    let ik = learned
+        .ik_net
+        .as_ref()
+        .ok_or_else(|| EngineError::NotReady("reach: no inverse model; babble ik and train ik first".into()))?;
+    let features = goal.features();
+    let out = ik.predict(&features);
+    let mut desired = *start;
+    for (j, v) in LEARNED_JOINTS.iter().zip(&out) {
+        desired[*j] = *v;
+    }
+    clamp_command(&mut desired);
+    let (nearest, index) = learned.workspace.nearest(ik, &features);
+    let nearest_m = index
+        .and_then(|i| learned.ik_data.get(i))
+        .map(|s| s.pose.distance_to(goal))
+        .unwrap_or(f64::INFINITY);
+    let mut p = ReachPlan {
+        iteration,
+        goal: *goal,
+        theta_init: [0.0; 4],
+        theta_desired: [0.0; 4],
+        delta: [0.0; 4],
+        alpha: [0.0; 4],
+        nearest_sample: nearest,
+        nearest_sample_m: nearest_m,
+    };
+    for (i, j) in LEARNED_JOINTS.iter().enumerate() {
+        p.theta_init[i] = start[*j];
+        p.theta_desired[i] = desired[*j];
+        p.delta[i] = desired[*j] - start[*j];
+        p.alpha[i] = learned.alpha_for(i, p.delta[i]);
+    }
+    Ok(p)
+}
+
+/// `goal + (target - observed)`: positions add, rotations compose.
+pub fn corrected_goal(goal: &Pose, target: &Pose, observed: &Pose) -> Pose {
+    let p = goal.position_vec() + (target.position_vec() - observed.position_vec());
+    let r = target.rotation() * observed.rotation().inverse() * goal.rotation();
+    let rv = r.scaled_axis();
+    Pose::new([p.x, p.y, p.z], [rv.x, rv.y, rv.z])
+}
+
+/// Mean of several detections of one cube: positions averaged, rotations averaged in the tangent space
+/// of the first (they differ by the detector's noise, a fraction of a degree).
+pub fn mean_pose(poses: &[Pose]) -> Option<Pose> {
+    let first = poses.first()?;
+    let n = poses.len() as f64;
+    let mut p = Vector3::zeros();
+    let mut w = Vector3::zeros();
+    let r0 = first.rotation();
+    for q in poses {
+        p += q.position_vec() / n;
+        w += (r0.inverse() * q.rotation()).scaled_axis() / n;
+    }
+    let r = r0 * nalgebra::UnitQuaternion::from_scaled_axis(w);
+    let rv = r.scaled_axis();
+    Some(Pose::new([p.x, p.y, p.z], [rv.x, rv.y, rv.z]))
+}
+
+enum Phase {
+    Start,
+    Moving(Box<CpgMotion>),
+    Observing { frames: Vec<Pose>, tries: usize, measured: JointAngles },
+}
+
+pub struct ReachJob {
+    target_spec: ReachTarget,
+    refine: bool,
+    target: Option<Pose>,
+    goal: Option<Pose>,
+    phase: Phase,
+    iteration: usize,
+    plans: Vec<ReachPlan>,
+    last_observed: Option<Pose>,
+    last_error: Option<f64>,
+    warnings: Vec<String>,
+    elapsed: f64,
+}
+
+impl ReachJob {
+    pub fn new(learned: &Learned, target: ReachTarget, refine: bool) -> Result<ReachJob, EngineError> {
+        if learned.ik_net.is_none() {
+            return Err(EngineError::NotReady(
+                "reach: no inverse model; `babble ik` and `train ik` (or `load DIR`) first".into(),
+            ));
+        }
+        if learned.modulation_models().is_none() {
+            return Err(EngineError::NotReady(
+                "reach: no modulation nets; `babble modulation` and `train modulation` (or `load DIR`) first"
+                    .into(),
+            ));
+        }
+        if let ReachTarget::Pose(p) = &target {
+            if !p.is_finite() {
+                return Err(EngineError::Invalid("reach: target pose is not finite".into()));
+            }
+        }
+        Ok(ReachJob {
+            target_spec: target,
+            refine,
+            target: None,
+            goal: None,
+            phase: Phase::Start,
+            iteration: 0,
+            plans: Vec::new(),
+            last_observed: None,
+            last_error: None,
+            warnings: Vec::new(),
+            elapsed: 0.0,
+        })
+    }
+
+    fn start_move(&mut self, ctx: &mut JobCtx<'_>, goal: Pose) -> Result<(), EngineError> {
+        let state = ctx.devices.arm.read()?;
+        let tol = ctx.learned.config.settle_tolerance;
+        let on_command = (0..5).all(|i| (state.measured.0[i] - state.commanded.0[i]).abs() < tol);
+        let mut start = if on_command { state.commanded } else { state.measured };
+        start[Joint::RWristYaw] = ctx.learned.config.wrist_yaw;
+        let p = plan(ctx.learned, &goal, &start, self.iteration)?;
+        if self.iteration == 0 && p.nearest_sample > ctx.learned.config.workspace_radius {
+            let msg = format!(
+                "reach: target {:?} is outside the trained workspace: the nearest training sample is {:.3} \
+                 away in normalised input space (limit {:.3}), {:.1} cm in position",
+                goal.position,
+                p.nearest_sample,
+                ctx.learned.config.workspace_radius,
+                p.nearest_sample_m * 100.0
+            );
+            match ctx.learned.config.out_of_workspace {
+                OutOfWorkspace::Refuse => return Err(EngineError::Invalid(msg)),
+                OutOfWorkspace::Warn => {
+                    let time = ctx.now();
+                    ctx.emit(Event::Warning {
+                        time,
+                        message: msg.clone(),
+                    });
+                    self.warnings.push(msg);
+                }
+            }
+        }
+        let time = ctx.now();
+        ctx.emit(Event::ReachPlanned {
+            time,
+            iteration: p.iteration,
+            goal: p.goal,
+            theta_desired: p.theta_desired,
+            delta: p.delta,
+            alpha: p.alpha,
+            nearest_sample: p.nearest_sample,
+        });
+        self.plans.push(p);
+        self.goal = Some(goal);
+        self.phase = Phase::Moving(Box::new(CpgMotion::new(start, p.alpha, &ctx.learned.config.cpg)));
+        Ok(())
+    }
+
+    fn summary(&self, measured: &JointAngles) -> serde_json::Value {
+        serde_json::json!({
+            "target": self.target,
+            "goal": self.goal,
+            "observed": self.last_observed,
+            "error_cm": self.last_error.map(|e| e * 100.0),
+            "iterations": self.iteration + 1,
+            "refine": self.refine,
+            "nearest_sample": self.plans.first().map(|p| p.nearest_sample),
+            "nearest_sample_cm": self.plans.first().map(|p| p.nearest_sample_m * 100.0),
+            "plans": self.plans,
+            "measured": measured,
+            "seconds": self.elapsed,
+            "warnings": self.warnings,
+        })
+    }
+}
+
+impl Job for ReachJob {
+    fn name(&self) -> String {
+        "reach".into()
+    }
+    fn moves_arm(&self) -> bool {
+        true
+    }
+    fn snapshot(&self) -> serde_json::Value {
+        serde_json::json!({
+            "target": self.target, "iteration": self.iteration, "plan": self.plans.last(),
+            "error_cm": self.last_error.map(|e| e * 100.0),
+            "cpg": match &self.phase { Phase::Moving(m) => Some(m.cpg_state()), _ => None },
+        })
+    }
+    fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {
+        self.elapsed += ctx.devices.arm.control_period();
+        match &mut self.phase {
+            Phase::Start => {
+                let target = match &self.target_spec {
+                    ReachTarget::Pose(p) => *p,
+                    ReachTarget::Cube(id) => {
+                        let obs = ctx.devices.camera.observe()?;
+                        match obs.cube(*id) {
+                            Some(c) if c.pose.is_finite() => c.pose,
+                            _ => {
+                                return Err(EngineError::Invalid(format!(
+                                    "reach: the camera does not see cube {id}"
+                                )))
+                            }
+                        }
+                    }
+                };
+                self.target = Some(target);
+                self.start_move(ctx, target)?;
+                Ok(JobStatus::Running)
+            }
+            Phase::Moving(motion) => {
+                let config = ctx.learned.config.clone();
+                if let Some(settled) = motion.step(&mut *ctx.devices.arm, &config)? {
+                    self.phase = Phase::Observing {
+                        frames: Vec::new(),
+                        tries: 0,
+                        measured: settled.measured,
+                    };
+                }
+                Ok(JobStatus::Running)
+            }
+            Phase::Observing { frames, tries, measured } => {
+                // Hold the arm where it settled while the camera looks.
+                *tries += 1;
+                let obs = ctx.devices.camera.observe()?;
+                if let Some(c) = obs.cube(HAND_CUBE_ID).filter(|c| c.pose.is_finite()) {
+                    frames.push(c.pose);
+                }
+                if frames.len() < RESULT_FRAMES && *tries < 2 * RESULT_FRAMES {
+                    return Ok(JobStatus::Running);
+                }
+                let measured = *measured;
+                let observed = mean_pose(frames);
+                let Some(target) = self.target else {
+                    return Err(EngineError::Invalid("reach: lost its target".into()));
+                };
+                self.last_observed = observed;
+                self.last_error = observed.map(|o| o.distance_to(&target));
+                let time = ctx.now();
+                ctx.emit(Event::ReachResult {
+                    time,
+                    iteration: self.iteration,
+                    target,
+                    observed,
+                    error_cm: self.last_error.map(|e| e * 100.0),
+                });
+                if let (true, Some(o)) = (ctx.learned.config.keep_learning, observed) {
+                    ctx.learned.add_ik_sample(IkSample {
+                        pose: o,
+                        joints: [
+                            measured[Joint::RShoulderPitch],
+                            measured[Joint::RShoulderRoll],
+                            measured[Joint::RElbowYaw],
+                            measured[Joint::RElbowRoll],
+                        ],
+                    })?;
+                }
+                let config = &ctx.learned.config;
+                let more = self.refine
+                    && self.iteration < config.refine_iterations
+                    && self.last_error.is_some_and(|e| e > config.refine_tolerance);
+                match (more, observed, self.goal) {
+                    (true, Some(o), Some(goal)) => {
+                        self.iteration += 1;
+                        let next = corrected_goal(&goal, &target, &o);
+                        self.start_move(ctx, next)?;
+                        Ok(JobStatus::Running)
+                    }
+                    _ => {
+                        if observed.is_none() {
+                            let msg = "reach: the camera did not see the hand cube after the move".to_string();
+                            let time = ctx.now();
+                            ctx.emit(Event::Warning {
+                                time,
+                                message: msg.clone(),
+                            });
+                            self.warnings.push(msg);
+                        }
+                        Ok(JobStatus::Done(self.summary(&measured)))
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn correction_moves_the_goal_by_the_remaining_error() {
+        let target = Pose::new([0.1, 0.0, 0.6], [0.0, 0.2, 0.0]);
+        let observed = Pose::new([0.11, -0.01, 0.6], [0.0, 0.25, 0.0]);
+        let g = corrected_goal(&target, &target, &observed);
+        assert!((g.position[0] - 0.09).abs() < 1e-12 && (g.position[1] - 0.01).abs() < 1e-12);
+        assert!((g.rotvec[1] - 0.15).abs() < 1e-9, "{:?}", g.rotvec);
+    }
+
+    #[test]
+    fn mean_pose_averages_positions_and_rotations() {
+        let a = Pose::new([0.0, 0.0, 1.0], [0.0, 0.0, 0.1]);
+        let b = Pose::new([0.2, 0.0, 1.0], [0.0, 0.0, 0.3]);
+        let m = mean_pose(&[a, b]).unwrap();
+        assert!((m.position[0] - 0.1).abs() < 1e-12);
+        assert!((m.rotvec[2] - 0.2).abs() < 1e-9);
+        assert!(mean_pose(&[]).is_none());
+    }
+}
