@@ -148,6 +148,9 @@ proptest! {
         bad[bit / 8] ^= 1 << (bit % 8);
         let mut bytes = bad;
         bytes.extend(encode(2, &next));
+        // A false sync inside the bad frame may claim a length reaching past the good one; in a live stream
+        // later bytes settle it, so some follow here too.
+        bytes.extend([0u8; softgrasp_tactile::protocol::MAX_FRAME]);
         let mut d = Decoder::new();
         d.push(&bytes);
         let mut good = Vec::new();
