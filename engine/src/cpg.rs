@@ -92,11 +92,12 @@ impl RgParams {
     }
 
     /// Equilibria of eqs. 1-2 under a constant injected current: the roots of `fast(V) + q∞(V) = i_inj`,
-    /// ascending. Found by scanning [-50, 50] and bisecting each sign change.
+    /// ascending. Found by scanning [-50, 50] in steps of 0.05 and bisecting each sign change.
     pub fn equilibria(&self, i_inj: f64) -> Vec<f64> {
         let g = |v: f64| self.fast(v) + self.q_inf(v) - i_inj;
         let mut roots = Vec::new();
-        let (lo_end, hi_end, n) = (-50.0_f64, 50.0_f64, 20_000);
+        // A 0.05 step separates the roots of every preset here (they lie at least ~1 apart).
+        let (lo_end, hi_end, n) = (-50.0_f64, 50.0_f64, 2_000);
         let step = (hi_end - lo_end) / n as f64;
         let mut a = lo_end;
         let mut ga = g(a);
@@ -290,7 +291,7 @@ impl CpgParams {
     }
 
     fn steps(&self, seconds: f64) -> usize {
-        if !(seconds > 0.0) || !(self.dt > 0.0) {
+        if seconds.is_nan() || seconds <= 0.0 || self.dt.is_nan() || self.dt <= 0.0 {
             return 0;
         }
         (seconds / self.dt).round() as usize
@@ -575,11 +576,19 @@ impl CpgAction {
     }
 
     fn build(theta_init: &[f64], alpha: &[f64], params: CpgParams) -> CpgAction {
+        // The rest state is the same for every joint: find it once.
+        let rest = params.rg.rest();
         let joints: Vec<JointCpg> = theta_init
             .iter()
             .zip(alpha)
             .enumerate()
-            .map(|(j, (&t, &a))| JointCpg::at_rest(t, a, params.gain(j), &params))
+            .map(|(j, (&t, &a))| JointCpg {
+                extensor: rest,
+                flexor: rest,
+                alpha: a,
+                k_gain: params.gain(j),
+                theta_init: t,
+            })
             .collect();
         let pulse_steps = params.steps(params.pulse_duration).max(1);
         let motion_steps = params.steps(params.motion_duration).max(pulse_steps);
@@ -684,8 +693,14 @@ impl CpgAction {
     fn grid_step(&mut self) {
         let i = self.i_extensor(self.step);
         let h = self.params.dt;
-        for j in &mut self.joints {
-            j.step(&self.params, i, h);
+        // Every joint's RG pair gets the same pulse with the same constants, so their states are
+        // identical (only α, in PF, differs): integrate one extensor and share it. The flexors get no
+        // input and sit on their equilibrium, where the derivative is zero, so they need no step.
+        if let Some((first, others)) = self.joints.split_first_mut() {
+            first.extensor.rk4_step(&self.params.rg, self.params.tau_m, i, h);
+            for j in others {
+                j.extensor = first.extensor;
+            }
         }
         self.step += 1;
         if self.step == self.motion_steps {
@@ -723,9 +738,13 @@ impl CpgAction {
             // A partial RK4 step from the last grid state, not committed, so the grid stays the same
             // whatever period the caller uses.
             let i = self.i_extensor(self.step);
+            let mut ext = self.joints.first().map(|j| j.extensor).unwrap_or_default();
+            ext.rk4_step(&self.params.rg, self.params.tau_m, i, rem);
             for (j, t) in self.joints.iter().zip(self.targets.iter_mut()) {
-                let mut tmp = j.clone();
-                tmp.step(&self.params, i, rem);
+                let tmp = JointCpg {
+                    extensor: ext,
+                    ..j.clone()
+                };
                 *t = tmp.theta_init + tmp.delta_theta(&self.params);
             }
         } else {
