@@ -141,6 +141,11 @@ pub struct CameraConfig {
     pub orientation_noise: f64,
     /// Edge of every cube (hand cube and targets), metres (default 4 cm).
     pub cube_edge: f64,
+    /// Radius of the forearm and of the hand (wrist to hand frame) as seen by the camera, metres
+    /// (default 2 cm). A cube whose line of sight passes within this distance of the forearm's or
+    /// the hand's axis is hidden behind the arm; 0 turns occlusion by the arm off. The soft fingers
+    /// beyond the hand frame do not hide anything.
+    pub arm_radius: f64,
 }
 
 impl Default for CameraConfig {
@@ -157,6 +162,7 @@ impl Default for CameraConfig {
             position_noise: 0.001,
             orientation_noise: 0.5f64.to_radians(),
             cube_edge: 0.04,
+            arm_radius: 0.02,
         }
     }
 }
@@ -170,7 +176,9 @@ impl CameraConfig {
             self.position[2] - self.torso_height,
         );
         let target = Point3::from(self.look_at);
-        let forward = (target - eye).try_normalize(1e-9).unwrap_or_else(|| -Vector3::x());
+        let forward = (target - eye)
+            .try_normalize(1e-9)
+            .unwrap_or_else(|| -Vector3::x());
         // Image right = forward × up; with a vertical optical axis (forward ∥ up) fall back to the
         // torso's +y so the frame stays defined.
         let right = forward
@@ -371,6 +379,7 @@ impl SimConfig {
             ("camera.max_view_angle", self.camera.max_view_angle),
             ("camera.position_noise", self.camera.position_noise),
             ("camera.orientation_noise", self.camera.orientation_noise),
+            ("camera.arm_radius", self.camera.arm_radius),
             ("tactile.touch_amplitude", self.tactile.touch_amplitude),
             ("tactile.noise", self.tactile.noise),
             ("tactile.poke_radius", self.tactile.poke_radius),
@@ -461,7 +470,11 @@ impl SimConfig {
                 return bad(&format!("{field}.id"), c.id.to_string(), "appears twice");
             }
             if !c.position.iter().chain(c.rotvec.iter()).all(|x| x.is_finite()) {
-                return bad(&field, format!("{:?} {:?}", c.position, c.rotvec), "must be finite numbers");
+                return bad(
+                    &field,
+                    format!("{:?} {:?}", c.position, c.rotvec),
+                    "must be finite numbers",
+                );
             }
         }
         Ok(())

@@ -41,7 +41,8 @@ pub const HAND_OFFSET_Z: f64 = 0.01231;
 
 /// The joint ranges the learners babble in (and that the hand cube's frame is tuned for, see
 /// [`HandMount::default`]), radians, chain order. RWristYaw stays at 0.
-pub const TRAINED_WORKSPACE: [(f64, f64); 5] = [(-0.6, 1.2), (-1.0, 0.2), (-0.2, 2.0), (0.2, 1.5), (0.0, 0.0)];
+pub const TRAINED_WORKSPACE: [(f64, f64); 5] =
+    [(-0.6, 1.2), (-1.0, 0.2), (-0.2, 2.0), (0.2, 1.5), (0.0, 0.0)];
 
 /// The middle of [`TRAINED_WORKSPACE`].
 pub fn workspace_centre() -> JointAngles {
@@ -68,7 +69,10 @@ impl HandMount {
     /// A mount whose cube frame is the hand frame turned by `cube_rotation`.
     pub fn new(cube_offset: [f64; 3], cube_rotation: UnitQuaternion<f64>, gripper_centre: [f64; 3]) -> Self {
         HandMount {
-            hand_from_cube: Isometry3::from_parts(Translation3::from(Vector3::from(cube_offset)), cube_rotation),
+            hand_from_cube: Isometry3::from_parts(
+                Translation3::from(Vector3::from(cube_offset)),
+                cube_rotation,
+            ),
             gripper_centre: Point3::from(gripper_centre),
         }
     }
@@ -120,7 +124,10 @@ pub struct ArmPoses {
 }
 
 fn rot(axis: Vector3<f64>, angle: f64) -> Isometry3<f64> {
-    Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_scaled_axis(axis * angle))
+    Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_scaled_axis(axis * angle),
+    )
 }
 
 fn trans(x: f64, y: f64, z: f64) -> Isometry3<f64> {
@@ -173,7 +180,10 @@ mod tests {
 
     fn assert_point(what: &str, got: Vector3<f64>, want: [f64; 3]) {
         let want = Vector3::from(want);
-        assert!((got - want).norm() < 1e-9, "{what}: got {got:?}, derived by hand {want:?}");
+        assert!(
+            (got - want).norm() < 1e-9,
+            "{what}: got {got:?}, derived by hand {want:?}"
+        );
     }
 
     fn hand(a: [f64; 5]) -> Vector3<f64> {
@@ -198,7 +208,10 @@ mod tests {
         let p = forward(&JointAngles::ZERO);
         assert_point("elbow", p.elbow.translation.vector, [UA, -SY - EY, SZ]);
         assert_point("wrist", p.wrist.translation.vector, [UA + LA, -SY - EY, SZ]);
-        assert!(p.hand.rotation.angle() < 1e-12, "hand frame parallel to the torso at zero");
+        assert!(
+            p.hand.rotation.angle() < 1e-12,
+            "hand frame parallel to the torso at zero"
+        );
     }
 
     #[test]
@@ -309,7 +322,11 @@ mod tests {
         // further forward and the cube centre offsets add directly.
         let mount = HandMount::new([0.01, 0.02, 0.03], UnitQuaternion::identity(), [0.05, 0.0, 0.0]);
         let p = forward_with(&JointAngles::ZERO, &mount);
-        assert_point("gripper", p.gripper_centre.coords, [UA + LA + HX + 0.05, -SY - EY, SZ - HZ]);
+        assert_point(
+            "gripper",
+            p.gripper_centre.coords,
+            [UA + LA + HX + 0.05, -SY - EY, SZ - HZ],
+        );
         assert_point(
             "cube",
             p.hand_cube.translation.vector,
@@ -317,6 +334,10 @@ mod tests {
         );
         // Arm down (pitch π/2): the hand's x points down, so the gripper centre is 5 cm lower.
         let p = forward_with(&q([FRAC_PI_2, 0.0, 0.0, 0.0, 0.0]), &mount);
-        assert_point("gripper down", p.gripper_centre.coords, [-HZ, -SY - EY, SZ - (UA + LA + HX) - 0.05]);
+        assert_point(
+            "gripper down",
+            p.gripper_centre.coords,
+            [-HZ, -SY - EY, SZ - (UA + LA + HX) - 0.05],
+        );
     }
 }

@@ -23,15 +23,15 @@ pub mod kinematics;
 pub mod world;
 
 pub use config::{
-    ArmConfig, CameraConfig, CubePlacement, GripperConfig, HandConfig, SceneConfig, SimConfig, SimConfigError,
-    TactileConfig,
+    ArmConfig, CameraConfig, CubePlacement, GripperConfig, HandConfig, SceneConfig, SimConfig,
+    SimConfigError, TactileConfig,
 };
 pub use world::World;
 
 use crate::clock::Clock;
 use crate::devices::{
-    Arm, ArmState, CameraObservation, CubeDetection, DeviceError, Gripper, GripperCommand, GripperState, Tactile,
-    TactileFrame, TargetCamera, HAND_CUBE_ID, TACTILE_CHANNELS,
+    Arm, ArmState, CameraObservation, CubeDetection, DeviceError, Gripper, GripperCommand, GripperState,
+    Tactile, TactileFrame, TargetCamera, HAND_CUBE_ID, TACTILE_CHANNELS,
 };
 use crate::engine::SceneControl;
 use crate::joints::JointAngles;
@@ -138,7 +138,11 @@ impl SimHandle {
     /// Would the camera see this cube now (ignoring noise)?
     pub fn cube_visible(&self, id: u32) -> bool {
         let w = lock(&self.0);
-        let unmarked = if id == HAND_CUBE_ID { w.hand_cube_mount_face() } else { None };
+        let unmarked = if id == HAND_CUBE_ID {
+            w.hand_cube_mount_face()
+        } else {
+            None
+        };
         w.cube_in_camera(id).is_some_and(|p| w.visible(&p, unmarked))
     }
     /// The gripper centre in the camera frame, metres.
@@ -218,7 +222,12 @@ impl Arm for SimArm {
         Ok(())
     }
     fn control_period(&self) -> f64 {
-        self.0.lock().unwrap_or_else(|p| p.into_inner()).config.arm.control_period
+        self.0
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .config
+            .arm
+            .control_period
     }
     fn describe(&self) -> String {
         "simulator".into()

@@ -42,7 +42,12 @@ fn gauss(rng: &mut ChaCha8Rng, sigma: f64) -> f64 {
 /// Channel layout (the simulated physical truth): channel `3 * finger + k`, with finger 0 on the back
 /// of the hand (+z), 1 on the inner side (+y), 2 on the palm side (-z), 3 on the outer side (-y), and
 /// k = 0 proximal (nearest the hand), 1 middle (level with the gripper centre), 2 distal (the tip).
-pub const FINGER_DIRECTIONS: [[f64; 3]; 4] = [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]];
+pub const FINGER_DIRECTIONS: [[f64; 3]; 4] = [
+    [0.0, 0.0, 1.0],
+    [0.0, 1.0, 0.0],
+    [0.0, 0.0, -1.0],
+    [0.0, -1.0, 0.0],
+];
 
 /// A cube in the scene (target cubes only; the hand cube follows the arm).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -134,8 +139,11 @@ impl World {
         let target = (self.clock.now().max(0.0) / self.step).floor() as u64;
         while self.steps < target {
             if self.is_quiescent() {
-                // Nothing moves any more: skip ahead (exactly what the remaining steps would do).
-                self.q = self.servo_target();
+                // Nothing moves any more: skip ahead. A stiff arm is within 1e-12 rad of its target
+                // and would creep there anyway; a limp one stays where it is.
+                if self.stiffness > 0.0 {
+                    self.q = self.servo_target();
+                }
                 self.steps = target;
                 break;
             }
@@ -320,7 +328,11 @@ impl World {
             let known: Vec<String> = self.cubes.keys().map(|k| k.to_string()).collect();
             return Err(format!(
                 "no cube {id} in the scene (cubes: {})",
-                if known.is_empty() { "none".to_string() } else { known.join(", ") }
+                if known.is_empty() {
+                    "none".to_string()
+                } else {
+                    known.join(", ")
+                }
             ));
         }
         if self.grasped() == Some(id) {
@@ -375,16 +387,44 @@ impl World {
     /// marker, if any.
     pub fn visible(&self, in_camera: &Isometry3<f64>, unmarked: Option<Vector3<f64>>) -> bool {
         let centre = Point3::from(in_camera.translation.vector);
-        if self.config.camera.project(&centre).is_none() {
+        if self.config.camera.project(&centre).is_none() || self.hidden_by_arm(&centre) {
             return false;
         }
         let to_camera = -centre.coords.normalize();
         let cos_max = self.config.camera.max_view_angle.cos();
-        let faces = [Vector3::x(), -Vector3::x(), Vector3::y(), -Vector3::y(), Vector3::z(), -Vector3::z()];
+        let faces = [
+            Vector3::x(),
+            -Vector3::x(),
+            Vector3::y(),
+            -Vector3::y(),
+            Vector3::z(),
+            -Vector3::z(),
+        ];
         faces
             .iter()
             .filter(|n| unmarked.is_none_or(|u| (**n - u).norm() > 1e-9))
             .any(|n| (in_camera.rotation * n).dot(&to_camera) >= cos_max)
+    }
+
+    /// Does the forearm or the hand stand between the camera and this camera-frame point? The line of
+    /// sight is sampled every few millimetres up to the cube's near side and checked against the two
+    /// capsules elbow -> wrist and wrist -> hand frame.
+    pub(super) fn hidden_by_arm(&self, centre: &Point3<f64>) -> bool {
+        let radius = self.config.camera.arm_radius;
+        if radius <= 0.0 {
+            return false;
+        }
+        let camera_from_torso = self.torso_from_camera.inverse();
+        let poses = self.arm_poses();
+        let point = |iso: &Isometry3<f64>| camera_from_torso * Point3::from(iso.translation.vector);
+        let (elbow, wrist, hand) = (point(&poses.elbow), point(&poses.wrist), point(&poses.hand));
+        let length = centre.coords.norm();
+        let visible_part = (length - 0.5 * self.config.camera.cube_edge).max(0.0) / length;
+        const SAMPLES: usize = 400;
+        (0..=SAMPLES).any(|i| {
+            let p = Point3::from(centre.coords * (visible_part * i as f64 / SAMPLES as f64));
+            segment_distance(&p, &elbow, &wrist) < radius || segment_distance(&p, &wrist, &hand) < radius
+        })
     }
 
     /// The hand cube's face that lies against the hand (no marker): the cube-frame direction pointing
@@ -403,7 +443,10 @@ impl World {
 
     /// Detection noise drawn from the camera's stream.
     pub fn noisy(&mut self, pose: &Isometry3<f64>) -> Pose {
-        let (sp, sr) = (self.config.camera.position_noise, self.config.camera.orientation_noise);
+        let (sp, sr) = (
+            self.config.camera.position_noise,
+            self.config.camera.orientation_noise,
+        );
         let r = &mut self.camera_rng;
         let dp = Vector3::new(gauss(r, sp), gauss(r, sp), gauss(r, sp));
         let dr = Vector3::new(gauss(r, sr), gauss(r, sr), gauss(r, sr));
@@ -454,13 +497,33 @@ impl World {
         let mut filtered = Vec::with_capacity(TACTILE_CHANNELS);
         for (ch, p) in sensors.iter().enumerate() {
             let d = self.nearest_conductor(p, &hand);
-            let drop = if d.is_finite() { t.touch_amplitude * (-d / t.falloff).exp() } else { 0.0 };
+            let drop = if d.is_finite() {
+                t.touch_amplitude * (-d / t.falloff).exp()
+            } else {
+                0.0
+            };
             let raw = self.tactile_baseline[ch] - drop + gauss(&mut self.tactile_rng, t.noise);
             filtered.push(raw.round().clamp(0.0, 1023.0));
         }
         self.tactile_seq += 1;
         // The MPR121 reports its baseline in the upper 8 of 10 bits.
-        let baseline = self.tactile_baseline.iter().map(|b| (b / 4.0).floor() * 4.0).collect();
+        let baseline = self
+            .tactile_baseline
+            .iter()
+            .map(|b| (b / 4.0).floor() * 4.0)
+            .collect();
         (self.tactile_seq, filtered, baseline)
     }
+}
+
+/// Distance from a point to the segment a-b.
+fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+    let ab = b - a;
+    let len2 = ab.norm_squared();
+    let t = if len2 > 0.0 {
+        ((p - a).dot(&ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p - (a + ab * t)).norm()
 }
