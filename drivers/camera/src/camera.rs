@@ -18,7 +18,11 @@ use std::sync::Arc;
 pub fn to_frame(bgr: &Mat) -> Result<Frame> {
     let mut rgb = Mat::default();
     imgproc::cvt_color_def(bgr, &mut rgb, imgproc::COLOR_BGR2RGB).cv("BGR to RGB")?;
-    let rgb = if rgb.is_continuous() { rgb } else { rgb.try_clone().cv("copy")? };
+    let rgb = if rgb.is_continuous() {
+        rgb
+    } else {
+        rgb.try_clone().cv("copy")?
+    };
     Ok(Frame {
         width: rgb.cols() as u32,
         height: rgb.rows() as u32,
@@ -27,11 +31,18 @@ pub fn to_frame(bgr: &Mat) -> Result<Frame> {
 }
 
 fn detection(c: &CubePose) -> CubeDetection {
-    CubeDetection { id: c.id, pose: c.pose(), reprojection_px: c.reprojection_px }
+    CubeDetection {
+        id: c.id,
+        pose: c.pose(),
+        reprojection_px: c.reprojection_px,
+    }
 }
 
 fn failed(device: &str, e: crate::error::CameraError) -> DeviceError {
-    DeviceError::Failed { device: device.to_string(), reason: e.to_string() }
+    DeviceError::Failed {
+        device: device.to_string(),
+        reason: e.to_string(),
+    }
 }
 
 pub struct CubeCamera {
@@ -42,7 +53,11 @@ pub struct CubeCamera {
 
 impl CubeCamera {
     pub fn new(capture: Capture, detector: Detector, with_frames: bool) -> CubeCamera {
-        CubeCamera { capture, detector, with_frames }
+        CubeCamera {
+            capture,
+            detector,
+            with_frames,
+        }
     }
 }
 
@@ -51,8 +66,16 @@ impl TargetCamera for CubeCamera {
         let (img, time) = self.capture.frame()?;
         let dev = self.describe();
         let det = self.detector.detect(&img).map_err(|e| failed(&dev, e))?;
-        let frame = if self.with_frames { Some(to_frame(&img).map_err(|e| failed(&dev, e))?) } else { None };
-        Ok(CameraObservation { time, cubes: det.cubes.iter().map(detection).collect(), frame })
+        let frame = if self.with_frames {
+            Some(to_frame(&img).map_err(|e| failed(&dev, e))?)
+        } else {
+            None
+        };
+        Ok(CameraObservation {
+            time,
+            cubes: det.cubes.iter().map(detection).collect(),
+            frame,
+        })
     }
     fn describe(&self) -> String {
         format!("camera {}", self.capture.describe())
@@ -78,7 +101,13 @@ impl RenderedCamera {
         let intr = detector.intrinsics().clone();
         let renderer = Renderer::new(&intr, intr.width, intr.height, options)?;
         let cubes = detector.cubes().clone();
-        Ok(RenderedCamera { source, renderer, detector, cubes, seed })
+        Ok(RenderedCamera {
+            source,
+            renderer,
+            detector,
+            cubes,
+            seed,
+        })
     }
 }
 
@@ -93,7 +122,10 @@ impl TargetCamera for RenderedCamera {
             .filter_map(|c| self.cubes.get(c.id).map(|spec| (spec.clone(), c.pose)))
             .collect();
         self.seed = self.seed.wrapping_add(1);
-        let img = self.renderer.render(&scene, self.seed).map_err(|e| failed(&dev, e))?;
+        let img = self
+            .renderer
+            .render(&scene, self.seed)
+            .map_err(|e| failed(&dev, e))?;
         let det = self.detector.detect(&img).map_err(|e| failed(&dev, e))?;
         Ok(CameraObservation {
             time: truth.time,

@@ -24,7 +24,10 @@ impl Source {
     pub fn parse(s: &str) -> Result<Source> {
         let s = s.trim();
         if s.is_empty() {
-            return Err(CameraError::Source { source_name: s.into(), reason: "empty source".into() });
+            return Err(CameraError::Source {
+                source_name: s.into(),
+                reason: "empty source".into(),
+            });
         }
         if let Some(n) = s.strip_prefix("/dev/video") {
             return n.parse().map(Source::Device).map_err(|_| CameraError::Source {
@@ -42,7 +45,10 @@ impl Source {
             return Ok(Source::Sequence(s.into()));
         }
         if !std::path::Path::new(s).is_file() {
-            return Err(CameraError::Source { source_name: s.into(), reason: "no such video file".into() });
+            return Err(CameraError::Source {
+                source_name: s.into(),
+                reason: "no such video file".into(),
+            });
         }
         Ok(Source::File(s.into()))
     }
@@ -77,7 +83,12 @@ pub struct Capture {
 
 impl Capture {
     /// Open `source`; fails if it does not open within `open_timeout`.
-    pub fn open(source: Source, clock: Arc<dyn Clock>, timeout: Duration, open_timeout: Duration) -> Result<Capture> {
+    pub fn open(
+        source: Source,
+        clock: Arc<dyn Clock>,
+        timeout: Duration,
+        open_timeout: Duration,
+    ) -> Result<Capture> {
         let (req_tx, req_rx) = mpsc::channel::<()>();
         let (rep_tx, rep_rx) = mpsc::channel::<Reply>();
         let src = source.clone();
@@ -115,10 +126,18 @@ impl Capture {
                     }
                 }
             })
-            .map_err(|e| CameraError::Source { source_name: source.describe(), reason: format!("no thread: {e}") })?;
+            .map_err(|e| CameraError::Source {
+                source_name: source.describe(),
+                reason: format!("no thread: {e}"),
+            })?;
         match rep_rx.recv_timeout(open_timeout) {
             Ok(Ok(_)) => {}
-            Ok(Err(reason)) => return Err(CameraError::Source { source_name: source.describe(), reason }),
+            Ok(Err(reason)) => {
+                return Err(CameraError::Source {
+                    source_name: source.describe(),
+                    reason,
+                })
+            }
             Err(_) => {
                 return Err(CameraError::Source {
                     source_name: source.describe(),
@@ -126,7 +145,14 @@ impl Capture {
                 })
             }
         }
-        Ok(Capture { source, requests: req_tx, replies: rep_rx, pending: false, timeout, frames: 0 })
+        Ok(Capture {
+            source,
+            requests: req_tx,
+            replies: rep_rx,
+            pending: false,
+            timeout,
+            frames: 0,
+        })
     }
 
     pub fn describe(&self) -> String {
@@ -142,7 +168,10 @@ impl Capture {
         let device = format!("camera {}", self.describe());
         if !self.pending {
             if self.requests.send(()).is_err() {
-                return Err(DeviceError::Disconnected { device, reason: "capture thread ended".into() });
+                return Err(DeviceError::Disconnected {
+                    device,
+                    reason: "capture thread ended".into(),
+                });
             }
             self.pending = true;
         }
@@ -154,15 +183,20 @@ impl Capture {
             }
             Ok(Err(reason)) => {
                 self.pending = false;
-                Err(DeviceError::Disconnected { device, reason: format!("{reason} after {} frames", self.frames) })
+                Err(DeviceError::Disconnected {
+                    device,
+                    reason: format!("{reason} after {} frames", self.frames),
+                })
             }
             // The read is still outstanding: the next call waits for it rather than asking again.
-            Err(RecvTimeoutError::Timeout) => {
-                Err(DeviceError::Timeout { device, after_ms: self.timeout.as_millis() as u64 })
-            }
-            Err(RecvTimeoutError::Disconnected) => {
-                Err(DeviceError::Disconnected { device, reason: "capture thread ended".into() })
-            }
+            Err(RecvTimeoutError::Timeout) => Err(DeviceError::Timeout {
+                device,
+                after_ms: self.timeout.as_millis() as u64,
+            }),
+            Err(RecvTimeoutError::Disconnected) => Err(DeviceError::Disconnected {
+                device,
+                reason: "capture thread ended".into(),
+            }),
         }
     }
 }

@@ -49,7 +49,14 @@ pub enum Side {
 }
 
 impl Side {
-    pub const ALL: [Side; 6] = [Side::PosX, Side::NegX, Side::PosY, Side::NegY, Side::PosZ, Side::NegZ];
+    pub const ALL: [Side; 6] = [
+        Side::PosX,
+        Side::NegX,
+        Side::PosY,
+        Side::NegY,
+        Side::PosZ,
+        Side::NegZ,
+    ];
 
     pub fn parse(s: &str) -> Option<Side> {
         Some(match s.trim() {
@@ -144,7 +151,12 @@ impl MarkerSpec {
     pub fn face_corners(&self) -> [[f64; 2]; 4] {
         let h = self.size / 2.0;
         let [cx, cy] = self.center;
-        [[cx - h, cy + h], [cx + h, cy + h], [cx + h, cy - h], [cx - h, cy - h]]
+        [
+            [cx - h, cy + h],
+            [cx + h, cy + h],
+            [cx + h, cy - h],
+            [cx - h, cy - h],
+        ]
     }
 }
 
@@ -178,7 +190,10 @@ impl CubeSpec {
             reason: format!("cube {} ({:?}): {reason}", self.id, self.name),
         };
         if !(self.edge.is_finite() && self.edge > 0.0) {
-            return Err(err(format!("edge must be a positive length in metres, got {}", self.edge)));
+            return Err(err(format!(
+                "edge must be a positive length in metres, got {}",
+                self.edge
+            )));
         }
         if self.faces.is_empty() {
             return Err(err("no faces: give at least one [[cube.face]]".into()));
@@ -214,7 +229,10 @@ impl CubeSpec {
                     )));
                 }
                 if !(m.size.is_finite() && m.size > 0.0) {
-                    return Err(err(format!("face {side}: marker {} size must be positive, got {}", m.id, m.size)));
+                    return Err(err(format!(
+                        "face {side}: marker {} size must be positive, got {}",
+                        m.id, m.size
+                    )));
                 }
                 if !m.center.iter().all(|c| c.is_finite()) {
                     return Err(err(format!("face {side}: marker {} centre is not finite", m.id)));
@@ -232,7 +250,10 @@ impl CubeSpec {
                     let dy = (m.center[1] - other.center[1]).abs();
                     let min = (m.size + other.size) / 2.0;
                     if dx < min - tol && dy < min - tol {
-                        return Err(err(format!("face {side}: markers {} and {} overlap", other.id, m.id)));
+                        return Err(err(format!(
+                            "face {side}: markers {} and {} overlap",
+                            other.id, m.id
+                        )));
                     }
                 }
             }
@@ -286,7 +307,8 @@ impl CubeSet {
             path: origin.to_string(),
             reason,
         };
-        let file: FileToml = toml::from_str(text).map_err(|e| file_err(e.to_string().trim_end().to_string()))?;
+        let file: FileToml =
+            toml::from_str(text).map_err(|e| file_err(e.to_string().trim_end().to_string()))?;
         if file.cube.is_empty() {
             return Err(file_err("no [[cube]] tables".into()));
         }
@@ -304,14 +326,23 @@ impl CubeSet {
             let mut faces = Vec::new();
             for f in c.face {
                 let side = Side::parse(&f.side).ok_or_else(|| {
-                    cube_err(format!("unknown face side {:?} (use +x, -x, +y, -y, +z or -z)", f.side))
+                    cube_err(format!(
+                        "unknown face side {:?} (use +x, -x, +y, -y, +z or -z)",
+                        f.side
+                    ))
                 })?;
                 let size = f.marker_size.or(c.marker_size).ok_or_else(|| {
-                    cube_err(format!("face {}: no marker_size (give it on the face or the cube)", f.side))
+                    cube_err(format!(
+                        "face {}: no marker_size (give it on the face or the cube)",
+                        f.side
+                    ))
                 })?;
                 let centers = match (f.centers, f.spacing) {
                     (Some(_), Some(_)) => {
-                        return Err(cube_err(format!("face {}: give either centers or spacing, not both", f.side)))
+                        return Err(cube_err(format!(
+                            "face {}: give either centers or spacing, not both",
+                            f.side
+                        )))
                     }
                     (Some(cs), None) => {
                         if cs.len() != f.ids.len() {
@@ -387,7 +418,10 @@ impl CubeSet {
         };
         cube.validate(origin)?;
         if let Some(other) = self.cubes.iter().find(|c| c.id == cube.id) {
-            return Err(err(format!("duplicate cube id {} ({:?} and {:?})", cube.id, other.name, cube.name)));
+            return Err(err(format!(
+                "duplicate cube id {} ({:?} and {:?})",
+                cube.id, other.name, cube.name
+            )));
         }
         for other in self.cubes.iter().filter(|c| c.dictionary == cube.dictionary) {
             if let Some(id) = cube.marker_ids().find(|id| other.marker_ids().any(|o| o == *id)) {
@@ -456,7 +490,10 @@ mod tests {
         for s in Side::ALL {
             let r = s.rotation();
             assert!((r.determinant() - 1.0).abs() < 1e-12, "{s:?}");
-            let f = FaceSpec { side: s, markers: vec![] };
+            let f = FaceSpec {
+                side: s,
+                markers: vec![],
+            };
             assert!((f.center(2.0).coords - r.column(2)).norm() < 1e-12);
         }
     }
@@ -474,13 +511,26 @@ mod tests {
 
     #[test]
     fn bad_files_name_the_problem() {
-        let dup = CubeSet::parse(&one_face("", "[0, 1, 1, 3]"), "dup.toml").unwrap_err().to_string();
-        assert!(dup.contains("dup.toml") && dup.contains("duplicate marker id 1"), "{dup}");
-        let dict = CubeSet::parse(&one_face("", "[0, 1, 2, 3]").replace("4X4_50", "4X4_51"), "d.toml")
+        let dup = CubeSet::parse(&one_face("", "[0, 1, 1, 3]"), "dup.toml")
             .unwrap_err()
             .to_string();
-        assert!(dict.contains("unknown ArUco dictionary \"DICT_4X4_51\""), "{dict}");
-        let range = CubeSet::parse(&one_face("", "[0, 1, 2, 50]"), "r").unwrap_err().to_string();
+        assert!(
+            dup.contains("dup.toml") && dup.contains("duplicate marker id 1"),
+            "{dup}"
+        );
+        let dict = CubeSet::parse(
+            &one_face("", "[0, 1, 2, 3]").replace("4X4_50", "4X4_51"),
+            "d.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            dict.contains("unknown ArUco dictionary \"DICT_4X4_51\""),
+            "{dict}"
+        );
+        let range = CubeSet::parse(&one_face("", "[0, 1, 2, 50]"), "r")
+            .unwrap_err()
+            .to_string();
         assert!(range.contains("marker id 50 is outside DICT_4X4_50"), "{range}");
         let past = CubeSet::parse(&one_face("", "[0, 1, 2, 3]").replace("0.025", "0.04"), "p")
             .unwrap_err()
@@ -493,22 +543,28 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(overlap.contains("overlap"), "{overlap}");
-        let edge = CubeSet::parse(&one_face("", "[0, 1, 2, 3]").replace("edge = 0.06", "edge = -1.0"), "e")
-            .unwrap_err()
-            .to_string();
+        let edge = CubeSet::parse(
+            &one_face("", "[0, 1, 2, 3]").replace("edge = 0.06", "edge = -1.0"),
+            "e",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(edge.contains("edge must be a positive"), "{edge}");
         let side = CubeSet::parse(&one_face("", "[0, 1, 2, 3]").replace("\"+z\"", "\"top\""), "s")
             .unwrap_err()
             .to_string();
         assert!(side.contains("unknown face side \"top\""), "{side}");
-        let syntax = CubeSet::parse("[[cube]]\nid = \"x\"", "syn.toml").unwrap_err().to_string();
+        let syntax = CubeSet::parse("[[cube]]\nid = \"x\"", "syn.toml")
+            .unwrap_err()
+            .to_string();
         assert!(syntax.contains("syn.toml"), "{syntax}");
     }
 
     #[test]
     fn marker_ids_collide_across_cubes() {
         let mut set = CubeSet::parse(&one_face("", "[0, 1, 2, 3]"), "a").expect("a");
-        let other = CubeSet::parse(&one_face("", "[3, 4, 5, 6]").replace("id = 5", "id = 6"), "b").expect("b");
+        let other =
+            CubeSet::parse(&one_face("", "[3, 4, 5, 6]").replace("id = 5", "id = 6"), "b").expect("b");
         let e = set.add(other.cubes[0].clone(), "b.toml").unwrap_err().to_string();
         assert!(e.contains("duplicate marker id 3"), "{e}");
         let same = set.add(set.cubes[0].clone(), "c.toml").unwrap_err().to_string();

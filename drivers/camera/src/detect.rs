@@ -145,7 +145,9 @@ fn vec3_of(m: &Mat) -> Result<[f64; 3]> {
 }
 
 fn mat3(v: [f64; 3]) -> Result<Mat> {
-    Mat::from_slice(&v).and_then(|m| m.reshape(1, 3).and_then(|r| r.try_clone())).cv("pose vector")
+    Mat::from_slice(&v)
+        .and_then(|m| m.reshape(1, 3).and_then(|r| r.try_clone()))
+        .cv("pose vector")
 }
 
 impl Detector {
@@ -160,7 +162,13 @@ impl Detector {
         let mut known = HashMap::new();
         for (i, c) in cubes.cubes.iter().enumerate() {
             for p in c.placements() {
-                known.insert((c.dictionary.code, p.id), Known { cube: i, placement: p });
+                known.insert(
+                    (c.dictionary.code, p.id),
+                    Known {
+                        cube: i,
+                        placement: p,
+                    },
+                );
             }
         }
         Self::build(intrinsics, cubes.clone(), dicts, known)
@@ -214,7 +222,11 @@ impl Detector {
         self.edge_refine = on;
         // The edge fit starts best from the plain contour corners: OpenCV 4.6's cornerSubPix window
         // (5 px) spans neighbouring bits on small markers and scatters corners by 1-2 px.
-        let method = if on { aruco::CORNER_REFINE_NONE } else { aruco::CORNER_REFINE_SUBPIX };
+        let method = if on {
+            aruco::CORNER_REFINE_NONE
+        } else {
+            aruco::CORNER_REFINE_SUBPIX
+        };
         self.params.set_corner_refinement_method(method);
     }
 
@@ -222,7 +234,11 @@ impl Detector {
     pub fn detect_markers(&self, image: &Mat) -> Result<Vec<DetectedMarker>> {
         let gray = to_gray(image)?;
         let mut out = Vec::new();
-        let sampler = if self.edge_refine { Some(crate::refine::Sampler::new(&gray)?) } else { None };
+        let sampler = if self.edge_refine {
+            Some(crate::refine::Sampler::new(&gray)?)
+        } else {
+            None
+        };
         for (dict, d) in &self.dicts {
             let cells = (d.marker_size() + 2) as f64;
             let mut corners: Vector<Vector<Point2f>> = Vector::new();
@@ -273,7 +289,9 @@ impl Detector {
         for m in markers {
             let sols = self.ippe(&obj, &m.corners, calib3d::SOLVEPNP_IPPE_SQUARE)?;
             let Some(best) = sols.first() else { continue };
-            let ambiguous = sols.get(1).is_some_and(|s| s.2 < AMBIGUITY_RATIO * best.2.max(1e-3));
+            let ambiguous = sols
+                .get(1)
+                .is_some_and(|s| s.2 < AMBIGUITY_RATIO * best.2.max(1e-3));
             out.push(MarkerPose {
                 id: m.id,
                 position: best.1,
@@ -287,12 +305,22 @@ impl Detector {
     }
 
     /// IPPE on coplanar points (z = 0): up to two (rvec, tvec, rms px), best first.
-    fn ippe(&self, obj: &[[f64; 3]], img: &[[f64; 2]; 4], flag: i32) -> Result<Vec<([f64; 3], [f64; 3], f64)>> {
+    fn ippe(
+        &self,
+        obj: &[[f64; 3]],
+        img: &[[f64; 2]; 4],
+        flag: i32,
+    ) -> Result<Vec<([f64; 3], [f64; 3], f64)>> {
         let img: Vec<[f64; 2]> = img.to_vec();
         self.ippe_points(obj, &img, flag)
     }
 
-    fn ippe_points(&self, obj: &[[f64; 3]], img: &[[f64; 2]], flag: i32) -> Result<Vec<([f64; 3], [f64; 3], f64)>> {
+    fn ippe_points(
+        &self,
+        obj: &[[f64; 3]],
+        img: &[[f64; 2]],
+        flag: i32,
+    ) -> Result<Vec<([f64; 3], [f64; 3], f64)>> {
         let o: Vector<Point3d> = obj.iter().map(|p| Point3d::new(p[0], p[1], p[2])).collect();
         let i: Vector<Point2d> = img.iter().map(|p| Point2d::new(p[0], p[1])).collect();
         let mut rvecs: Vector<Mat> = Vector::new();
@@ -334,7 +362,8 @@ impl Detector {
     fn rms(&self, obj: &[[f64; 3]], img: &[[f64; 2]], r: [f64; 3], t: [f64; 3]) -> Result<f64> {
         let o: Vector<Point3d> = obj.iter().map(|p| Point3d::new(p[0], p[1], p[2])).collect();
         let mut proj: Vector<Point2d> = Vector::new();
-        calib3d::project_points_def(&o, &mat3(r)?, &mat3(t)?, &self.k, &self.dist, &mut proj).cv("projecting")?;
+        calib3d::project_points_def(&o, &mat3(r)?, &mat3(t)?, &self.k, &self.dist, &mut proj)
+            .cv("projecting")?;
         let sum: f64 = proj
             .iter()
             .zip(img)
@@ -344,14 +373,28 @@ impl Detector {
     }
 
     /// Seeded ITERATIVE solvePnP then LM refinement over all points; returns (rvec, tvec, rms).
-    fn refine(&self, obj: &[[f64; 3]], img: &[[f64; 2]], seed: &Isometry3<f64>) -> Result<([f64; 3], [f64; 3], f64)> {
+    fn refine(
+        &self,
+        obj: &[[f64; 3]],
+        img: &[[f64; 2]],
+        seed: &Isometry3<f64>,
+    ) -> Result<([f64; 3], [f64; 3], f64)> {
         let o: Vector<Point3d> = obj.iter().map(|p| Point3d::new(p[0], p[1], p[2])).collect();
         let i: Vector<Point2d> = img.iter().map(|p| Point2d::new(p[0], p[1])).collect();
         let seed_pose = Pose::from_isometry(seed);
         let mut rvec = mat3(seed_pose.rotvec)?;
         let mut tvec = mat3(seed_pose.position)?;
-        calib3d::solve_pnp(&o, &i, &self.k, &self.dist, &mut rvec, &mut tvec, true, calib3d::SOLVEPNP_ITERATIVE)
-            .cv("solvePnP ITERATIVE")?;
+        calib3d::solve_pnp(
+            &o,
+            &i,
+            &self.k,
+            &self.dist,
+            &mut rvec,
+            &mut tvec,
+            true,
+            calib3d::SOLVEPNP_ITERATIVE,
+        )
+        .cv("solvePnP ITERATIVE")?;
         let criteria = core::TermCriteria::new(core::TermCriteria_COUNT + core::TermCriteria_EPS, 30, 1e-10)
             .cv("term criteria")?;
         calib3d::solve_pnp_refine_lm(&o, &i, &self.k, &self.dist, &mut rvec, &mut tvec, criteria)
@@ -367,7 +410,12 @@ impl Detector {
         // Group markers by cube; for a marker id seen twice keep the larger image.
         let mut per_cube: HashMap<usize, Vec<(&DetectedMarker, &MarkerPlacement)>> = HashMap::new();
         for m in markers {
-            let Some(code) = self.dicts.iter().find(|(d, _)| d.name == m.dictionary).map(|(d, _)| d.code) else {
+            let Some(code) = self
+                .dicts
+                .iter()
+                .find(|(d, _)| d.name == m.dictionary)
+                .map(|(d, _)| d.code)
+            else {
                 continue;
             };
             if let Some(k) = self.known.get(&(code, m.id)) {
@@ -393,7 +441,11 @@ impl Detector {
         Ok(out)
     }
 
-    fn fit_cube(&self, cube: &CubeSpec, mut list: Vec<(&DetectedMarker, &MarkerPlacement)>) -> Result<Option<CubePose>> {
+    fn fit_cube(
+        &self,
+        cube: &CubeSpec,
+        mut list: Vec<(&DetectedMarker, &MarkerPlacement)>,
+    ) -> Result<Option<CubePose>> {
         let mut rejected = Vec::new();
         loop {
             let Some(fit) = self.fit_once(cube, &list)? else {
@@ -423,7 +475,11 @@ impl Detector {
         }
     }
 
-    fn fit_once(&self, cube: &CubeSpec, list: &[(&DetectedMarker, &MarkerPlacement)]) -> Result<Option<CubePose>> {
+    fn fit_once(
+        &self,
+        cube: &CubeSpec,
+        list: &[(&DetectedMarker, &MarkerPlacement)],
+    ) -> Result<Option<CubePose>> {
         if list.is_empty() {
             return Ok(None);
         }
@@ -556,12 +612,29 @@ pub fn read_image(path: &std::path::Path) -> Result<Mat> {
     let img = opencv::imgcodecs::imread(name, opencv::imgcodecs::IMREAD_COLOR)
         .map_err(|e| err(format!("cannot decode: {}", e.message)))?;
     if img.empty() {
-        return Err(err("not an image OpenCV can decode (PNG, JPEG, BMP, TIFF, ...)".into()));
+        return Err(err(
+            "not an image OpenCV can decode (PNG, JPEG, BMP, TIFF, ...)".into()
+        ));
     }
     Ok(img)
 }
 
 /// Angle between two rotation vectors, radians.
 pub fn rotvec_angle(a: [f64; 3], b: [f64; 3]) -> f64 {
-    UnitQuaternion::from_scaled_axis(Vector3::from(a)).angle_to(&UnitQuaternion::from_scaled_axis(Vector3::from(b)))
+    UnitQuaternion::from_scaled_axis(Vector3::from(a))
+        .angle_to(&UnitQuaternion::from_scaled_axis(Vector3::from(b)))
+}
+
+/// Write an image file (format from the extension), with a clear error naming the path.
+pub fn save_image(path: &std::path::Path, image: &Mat) -> Result<()> {
+    let err = |reason: String| CameraError::Image {
+        path: path.display().to_string(),
+        reason,
+    };
+    let name = path.to_str().ok_or_else(|| err("path is not UTF-8".into()))?;
+    match opencv::imgcodecs::imwrite(name, image, &Vector::new()) {
+        Ok(true) => Ok(()),
+        Ok(false) => Err(err("OpenCV could not write it (unknown extension?)".into())),
+        Err(e) => Err(err(format!("cannot write: {}", e.message))),
+    }
 }

@@ -73,7 +73,10 @@ mod tests {
     fn names_map_to_opencv_codes() {
         assert_eq!(ArucoDict::by_name("DICT_4X4_50").map(|d| d.code), Some(0));
         assert_eq!(ArucoDict::by_name("dict_6x6_250").map(|d| d.code), Some(10));
-        assert_eq!(ArucoDict::by_name("APRILTAG_36h11").map(|d| (d.code, d.size)), Some((20, 587)));
+        assert_eq!(
+            ArucoDict::by_name("APRILTAG_36h11").map(|d| (d.code, d.size)),
+            Some((20, 587))
+        );
         assert!(ArucoDict::by_name("DICT_4X4_51").is_none());
     }
 }

@@ -4,7 +4,9 @@
 //! other tools load as they are.
 
 use crate::error::{CameraError, CvContext, Result};
-use opencv::core::{self, FileNodeTraitConst, FileStorage, FileStorageTrait, FileStorageTraitConst, Mat, MatTraitConst};
+use opencv::core::{
+    self, FileNodeTraitConst, FileStorage, FileStorageTrait, FileStorageTraitConst, Mat, MatTraitConst,
+};
 use opencv::prelude::*;
 use std::path::Path;
 
@@ -69,7 +71,10 @@ impl Intrinsics {
 
     /// Project a point in the camera frame (metres) to pixels with the pinhole model, ignoring distortion.
     pub fn project_pinhole(&self, p: [f64; 3]) -> [f64; 2] {
-        [self.fx() * p[0] / p[2] + self.cx(), self.fy() * p[1] / p[2] + self.cy()]
+        [
+            self.fx() * p[0] / p[2] + self.cx(),
+            self.fy() * p[1] / p[2] + self.cy(),
+        ]
     }
 
     fn check(&self, origin: &str) -> Result<()> {
@@ -82,10 +87,15 @@ impl Intrinsics {
             return Err(err("camera_matrix has a value that is not finite".into()));
         }
         if !(k[0][0] > 0.0 && k[1][1] > 0.0) {
-            return Err(err(format!("camera_matrix: focal lengths must be positive, got fx={} fy={}", k[0][0], k[1][1])));
+            return Err(err(format!(
+                "camera_matrix: focal lengths must be positive, got fx={} fy={}",
+                k[0][0], k[1][1]
+            )));
         }
         if k[1][0] != 0.0 || k[2][0] != 0.0 || k[2][1] != 0.0 || (k[2][2] - 1.0).abs() > 1e-9 {
-            return Err(err("camera_matrix: not of the form [[fx,s,cx],[0,fy,cy],[0,0,1]]".into()));
+            return Err(err(
+                "camera_matrix: not of the form [[fx,s,cx],[0,fy,cy],[0,0,1]]".into(),
+            ));
         }
         if !DIST_LENGTHS.contains(&self.distortion.len()) {
             return Err(err(format!(
@@ -94,7 +104,9 @@ impl Intrinsics {
             )));
         }
         if !self.distortion.iter().all(|v| v.is_finite()) {
-            return Err(err("distortion_coefficients has a value that is not finite".into()));
+            return Err(err(
+                "distortion_coefficients has a value that is not finite".into()
+            ));
         }
         if self.width == 0 || self.height == 0 {
             return Err(err(format!("image size {}x{} is empty", self.width, self.height)));
@@ -126,15 +138,25 @@ impl Intrinsics {
             Ok(n)
         };
         let read_mat = |name: &str| -> Result<Vec<f64>> {
-            let m = node(name)?.mat().map_err(|e| err(format!("{name}: not a matrix ({})", e.message)))?;
+            let m = node(name)?
+                .mat()
+                .map_err(|e| err(format!("{name}: not a matrix ({})", e.message)))?;
             if m.empty() {
-                return Err(err(format!("{name}: not a matrix (write it as an opencv-matrix)")));
+                return Err(err(format!(
+                    "{name}: not a matrix (write it as an opencv-matrix)"
+                )));
             }
             let mut m64 = Mat::default();
             m.convert_to(&mut m64, core::CV_64F, 1.0, 0.0)
                 .map_err(|e| err(format!("{name}: {}", e.message)))?;
-            let m64 = if m64.is_continuous() { m64 } else { m64.try_clone().cv("copy")? };
-            let values = m64.data_typed::<f64>().map_err(|e| err(format!("{name}: {}", e.message)))?;
+            let m64 = if m64.is_continuous() {
+                m64
+            } else {
+                m64.try_clone().cv("copy")?
+            };
+            let values = m64
+                .data_typed::<f64>()
+                .map_err(|e| err(format!("{name}: {}", e.message)))?;
             Ok(values.to_vec())
         };
         let read_int = |name: &str| -> Result<u32> {
@@ -147,7 +169,10 @@ impl Intrinsics {
         };
         let k = read_mat("camera_matrix")?;
         if k.len() != 9 {
-            return Err(err(format!("camera_matrix: {} values, expected a 3x3 matrix", k.len())));
+            return Err(err(format!(
+                "camera_matrix: {} values, expected a 3x3 matrix",
+                k.len()
+            )));
         }
         let distortion = read_mat("distortion_coefficients")?;
         let width = read_int("image_width")?;
@@ -168,14 +193,22 @@ impl Intrinsics {
     pub fn save(&self, path: &Path, extra: &[(&str, f64)]) -> Result<()> {
         let origin = path.display().to_string();
         self.check(&origin)?;
-        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("yml").to_ascii_lowercase();
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("yml")
+            .to_ascii_lowercase();
         if !["yml", "yaml", "xml", "json"].contains(&ext.as_str()) {
             return Err(CameraError::Intrinsics {
                 path: origin,
-                reason: "extension must be .yml, .yaml, .xml or .json (OpenCV picks the format from it)".into(),
+                reason: "extension must be .yml, .yaml, .xml or .json (OpenCV picks the format from it)"
+                    .into(),
             });
         }
-        let file_name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        let file_name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
         let tmp = path.with_file_name(format!(".{file_name}.tmp.{ext}"));
         let write = || -> opencv::Result<()> {
             let mut fs = FileStorage::new(&tmp, core::FileStorage_Mode::WRITE as i32, "")?;
@@ -229,11 +262,16 @@ mod tests {
         )
         .expect("write");
         let e = Intrinsics::load(&p).unwrap_err().to_string();
-        assert!(e.contains("missing field `distortion_coefficients`") && e.contains("cam.yml"), "{e}");
+        assert!(
+            e.contains("missing field `distortion_coefficients`") && e.contains("cam.yml"),
+            "{e}"
+        );
         std::fs::write(&p, "this is: [not, yaml").expect("write");
         let e = Intrinsics::load(&p).unwrap_err().to_string();
         assert!(e.contains("cam.yml"), "{e}");
-        let e = Intrinsics::load(&dir.path().join("none.yml")).unwrap_err().to_string();
+        let e = Intrinsics::load(&dir.path().join("none.yml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no such file"), "{e}");
     }
 }

@@ -35,7 +35,8 @@ pub struct Sampler {
 impl Sampler {
     pub fn new(gray: &Mat) -> Result<Sampler> {
         let mut f = Mat::default();
-        gray.convert_to(&mut f, core::CV_32F, 1.0, 0.0).cv("grey to float")?;
+        gray.convert_to(&mut f, core::CV_32F, 1.0, 0.0)
+            .cv("grey to float")?;
         let data = f.data_typed::<f32>().cv("grey to float")?.to_vec();
         Ok(Sampler {
             data,
@@ -67,7 +68,10 @@ impl Sampler {
     }
 
     fn refine_once(&self, c: &[[f64; 2]; 4], cells: f64) -> Option<[[f64; 2]; 4]> {
-        let centre = [(c[0][0] + c[1][0] + c[2][0] + c[3][0]) / 4.0, (c[0][1] + c[1][1] + c[2][1] + c[3][1]) / 4.0];
+        let centre = [
+            (c[0][0] + c[1][0] + c[2][0] + c[3][0]) / 4.0,
+            (c[0][1] + c[1][1] + c[2][1] + c[3][1]) / 4.0,
+        ];
         let mut lines = [([0.0; 2], [0.0; 2]); 4];
         for i in 0..4 {
             let a = c[i];
@@ -101,14 +105,24 @@ impl Sampler {
                     prof.push(self.at(p[0] + n[0] * off, p[1] + n[1] * off)?);
                 }
                 // Derivative along the outward normal (dark inside to bright outside: positive).
-                let g: Vec<f64> = (1..prof.len() - 1).map(|k| (prof[k + 1] - prof[k - 1]) / (2.0 * step)).collect();
-                let (kmax, gmax) = g.iter().copied().enumerate().fold((0, f64::MIN), |acc, (k, v)| if v > acc.1 { (k, v) } else { acc });
+                let g: Vec<f64> = (1..prof.len() - 1)
+                    .map(|k| (prof[k + 1] - prof[k - 1]) / (2.0 * step))
+                    .collect();
+                let (kmax, gmax) =
+                    g.iter()
+                        .copied()
+                        .enumerate()
+                        .fold((0, f64::MIN), |acc, (k, v)| if v > acc.1 { (k, v) } else { acc });
                 if gmax <= 5.0 || kmax == 0 || kmax + 1 >= g.len() {
                     continue;
                 }
                 let (gl, gr) = (g[kmax - 1], g[kmax + 1]);
                 let denom = gl - 2.0 * gmax + gr;
-                let frac = if denom.abs() > 1e-12 { 0.5 * (gl - gr) / denom } else { 0.0 };
+                let frac = if denom.abs() > 1e-12 {
+                    0.5 * (gl - gr) / denom
+                } else {
+                    0.0
+                };
                 let off = -reach + (kmax as f64 + 1.0 + frac) * step;
                 pts.push(([p[0] + n[0] * off, p[1] + n[1] * off], gmax));
             }

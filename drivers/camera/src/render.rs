@@ -160,8 +160,15 @@ impl Renderer {
             warp_face(&mut scene, tex, &d.quad, d.shade)?;
         }
         let mut small = Mat::default();
-        imgproc::resize(&scene, &mut small, Size::new(self.width, self.height), 0.0, 0.0, imgproc::INTER_AREA)
-            .cv("downsampling the render")?;
+        imgproc::resize(
+            &scene,
+            &mut small,
+            Size::new(self.width, self.height),
+            0.0,
+            0.0,
+            imgproc::INTER_AREA,
+        )
+        .cv("downsampling the render")?;
         if let Some(map) = &self.distort_map {
             let mut distorted = Mat::default();
             imgproc::remap(
@@ -179,8 +186,15 @@ impl Renderer {
         if self.options.blur_sigma_px > 0.0 {
             let mut blurred = Mat::default();
             let s = self.options.blur_sigma_px;
-            imgproc::gaussian_blur(&small, &mut blurred, Size::new(0, 0), s, s, core::BORDER_REPLICATE)
-                .cv("blur")?;
+            imgproc::gaussian_blur(
+                &small,
+                &mut blurred,
+                Size::new(0, 0),
+                s,
+                s,
+                core::BORDER_REPLICATE,
+            )
+            .cv("blur")?;
             small = blurred;
         }
         if self.options.noise_sigma > 0.0 {
@@ -254,7 +268,8 @@ pub fn face_texture(cube: &CubeSpec, side: Side, px: i32, paper: f64, ink: f64) 
     }
     // 0/255 -> ink/paper, then 3 channels.
     let mut grey = Mat::default();
-    tex.convert_to(&mut grey, core::CV_8U, (paper - ink) / 255.0, ink).cv("texture levels")?;
+    tex.convert_to(&mut grey, core::CV_8U, (paper - ink) / 255.0, ink)
+        .cv("texture levels")?;
     let mut bgr = Mat::default();
     imgproc::cvt_color_def(&grey, &mut bgr, imgproc::COLOR_GRAY2BGR).cv("texture colour")?;
     Ok(bgr)
@@ -283,7 +298,9 @@ fn warp_face(scene: &mut Mat, tex: &Mat, quad: &[[f64; 2]; 4], shade: f64) -> Re
     let mut small = Mat::default();
     imgproc::resize(tex, &mut small, Size::new(n, n), 0.0, 0.0, imgproc::INTER_AREA).cv("texture resize")?;
     let mut shaded = Mat::default();
-    small.convert_to(&mut shaded, core::CV_8U, shade, 0.0).cv("shading")?;
+    small
+        .convert_to(&mut shaded, core::CV_8U, shade, 0.0)
+        .cv("shading")?;
     // Texture pixel centres are integers, so the face's outer edge is at -0.5 and n - 0.5.
     let e = n as f32 - 0.5;
     let src: [Point2f; 4] = [
@@ -320,7 +337,8 @@ fn distortion_map(intr: &Intrinsics, w: i32, h: i32) -> Result<Mat> {
     let mut und: Vector<Point2f> = Vector::new();
     calib3d::undistort_points(&pts, &mut und, &k, &intr.distortion_mat()?, &core::no_array(), &k)
         .cv("undistorting the pixel grid")?;
-    let mut map = Mat::new_rows_cols_with_default(h, w, core::CV_32FC2, Scalar::all(0.0)).cv("distortion map")?;
+    let mut map =
+        Mat::new_rows_cols_with_default(h, w, core::CV_32FC2, Scalar::all(0.0)).cv("distortion map")?;
     for y in 0..h {
         for x in 0..w {
             let p = und.get((y * w + x) as usize).cv("distortion map")?;

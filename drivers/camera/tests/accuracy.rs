@@ -18,7 +18,11 @@ fn repo() -> PathBuf {
 
 fn python() -> PathBuf {
     let py = repo().join(".venv/bin/python");
-    assert!(py.is_file(), "the venv is missing ({}); create it with: {VENV_HELP}", py.display());
+    assert!(
+        py.is_file(),
+        "the venv is missing ({}); create it with: {VENV_HELP}",
+        py.display()
+    );
     py
 }
 
@@ -53,14 +57,20 @@ fn fifty_rendered_poses_beat_opencv_reference() {
     for (i, p) in poses.iter().enumerate() {
         let img = render_cubes(&intr, &[(hand.clone(), *p)], 640, 480, i as u64 + 1).expect("render");
         let path = dir.path().join(format!("{i:03}.png"));
-        opencv::imgcodecs::imwrite(path.to_str().expect("utf8"), &img, &opencv::core::Vector::new()).expect("write");
+        opencv::imgcodecs::imwrite(path.to_str().expect("utf8"), &img, &opencv::core::Vector::new())
+            .expect("write");
         paths.push(path);
     }
     // The reference: OpenCV's Python pipeline on the same files, over the same cube's markers.
     let markers: serde_json::Map<String, serde_json::Value> = hand
         .placements()
         .iter()
-        .map(|p| (p.id.to_string(), serde_json::json!(p.corners.iter().map(|c| [c.x, c.y, c.z]).collect::<Vec<_>>())))
+        .map(|p| {
+            (
+                p.id.to_string(),
+                serde_json::json!(p.corners.iter().map(|c| [c.x, c.y, c.z]).collect::<Vec<_>>()),
+            )
+        })
         .collect();
     let job = serde_json::json!({
         "camera_matrix": intr.camera_matrix, "distortion": intr.distortion, "dictionary": hand.dictionary.name,
@@ -82,14 +92,24 @@ fn fifty_rendered_poses_beat_opencv_reference() {
         run.status,
         String::from_utf8_lossy(&run.stderr)
     );
-    let out: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out_path).expect("out")).expect("json");
-    let mut reference = Stats { found: 0, pos_mm: vec![], ang_deg: vec![] };
+    let out: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out_path).expect("out")).expect("json");
+    let mut reference = Stats {
+        found: 0,
+        pos_mm: vec![],
+        ang_deg: vec![],
+    };
     for (r, truth) in out["results"].as_array().expect("results").iter().zip(&poses) {
         if r["found"].as_bool() != Some(true) {
             continue;
         }
         let v = |k: &str| -> [f64; 3] {
-            let a: Vec<f64> = r[k].as_array().expect(k).iter().filter_map(|x| x.as_f64()).collect();
+            let a: Vec<f64> = r[k]
+                .as_array()
+                .expect(k)
+                .iter()
+                .filter_map(|x| x.as_f64())
+                .collect();
             [a[0], a[1], a[2]]
         };
         let p = Pose::new(v("tvec"), v("rvec"));
@@ -101,7 +121,11 @@ fn fifty_rendered_poses_beat_opencv_reference() {
     let ours = |edge: bool| {
         let mut det = Detector::new(&intr, &set).expect("detector");
         det.set_edge_refinement(edge);
-        let mut s = Stats { found: 0, pos_mm: vec![], ang_deg: vec![] };
+        let mut s = Stats {
+            found: 0,
+            pos_mm: vec![],
+            ang_deg: vec![],
+        };
         for (img, truth) in images.iter().zip(&poses) {
             let d = det.detect(img).expect("detect");
             if let Some(c) = d.cubes.iter().find(|c| c.id == 0) {
@@ -119,10 +143,20 @@ fn fifty_rendered_poses_beat_opencv_reference() {
     plain.print("softgrasp, OpenCV 4.6 subpix corners");
     refined.print("softgrasp, + edge refinement (default)");
     let (pm, am) = (common::median(&refined.pos_mm), common::median(&refined.ang_deg));
-    assert!(refined.found >= 48, "found the cube in only {} of 50 images", refined.found);
+    assert!(
+        refined.found >= 48,
+        "found the cube in only {} of 50 images",
+        refined.found
+    );
     assert!(pm <= 3.0, "median position error {pm:.2} mm > 3 mm");
     assert!(am <= 2.0, "median orientation error {am:.2} deg > 2 deg");
     assert!(refined.found >= reference.found, "reference found more cubes");
-    assert!(pm <= common::median(&reference.pos_mm), "worse than the reference in position");
-    assert!(am <= common::median(&reference.ang_deg), "worse than the reference in orientation");
+    assert!(
+        pm <= common::median(&reference.pos_mm),
+        "worse than the reference in position"
+    );
+    assert!(
+        am <= common::median(&reference.ang_deg),
+        "worse than the reference in orientation"
+    );
 }

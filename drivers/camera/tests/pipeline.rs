@@ -2,14 +2,17 @@
 
 mod common;
 
-use softgrasp_camera::{render_cubes, Capture, CubeCamera, CubeSet, Detector, RenderOptions, RenderedCamera, Source};
+use softgrasp_camera::{
+    render_cubes, Capture, CubeCamera, CubeSet, Detector, RenderOptions, RenderedCamera, Source,
+};
 use softgrasp_engine::devices::{CameraObservation, CubeDetection};
 use softgrasp_engine::{DeviceError, Pose, SimClock, TargetCamera};
 use std::sync::Arc;
 use std::time::Duration;
 
 fn write(path: &std::path::Path, img: &opencv::core::Mat) {
-    opencv::imgcodecs::imwrite(path.to_str().expect("utf8"), img, &opencv::core::Vector::new()).expect("write");
+    opencv::imgcodecs::imwrite(path.to_str().expect("utf8"), img, &opencv::core::Vector::new())
+        .expect("write");
 }
 
 #[test]
@@ -26,14 +29,23 @@ fn image_sequence_through_cube_camera_then_reports_the_end() {
         (set.get(2).expect("target2").clone(), target2),
     ];
     for i in 0..3 {
-        write(&dir.path().join(format!("f{i:03}.png")), &render_cubes(&intr, &scene, 640, 480, i + 1).expect("render"));
+        write(
+            &dir.path().join(format!("f{i:03}.png")),
+            &render_cubes(&intr, &scene, 640, 480, i + 1).expect("render"),
+        );
     }
     let clock = Arc::new(SimClock::new());
     clock.advance(1.5);
     let pattern = dir.path().join("f%03d.png").display().to_string();
     let source = Source::parse(&pattern).expect("source");
     assert!(matches!(source, Source::Sequence(_)));
-    let cap = Capture::open(source, clock.clone(), Duration::from_secs(2), Duration::from_secs(5)).expect("open");
+    let cap = Capture::open(
+        source,
+        clock.clone(),
+        Duration::from_secs(2),
+        Duration::from_secs(5),
+    )
+    .expect("open");
     let mut cam = CubeCamera::new(cap, Detector::new(&intr, &set).expect("detector"), true);
     for _ in 0..3 {
         let obs: CameraObservation = cam.observe().expect("observe");
@@ -41,27 +53,43 @@ fn image_sequence_through_cube_camera_then_reports_the_end() {
         assert_eq!(obs.frame.as_ref().map(|f| (f.width, f.height)), Some((640, 480)));
         for (id, truth) in [(0, hand), (1, target), (2, target2)] {
             let c: &CubeDetection = obs.cube(id).unwrap_or_else(|| panic!("cube {id} not found"));
-            let (dp, da) = (c.pose.distance_to(&truth) * 1000.0, c.pose.angle_to(&truth).to_degrees());
+            let (dp, da) = (
+                c.pose.distance_to(&truth) * 1000.0,
+                c.pose.angle_to(&truth).to_degrees(),
+            );
             println!("cube {id}: {dp:.2} mm {da:.2} deg, {:.3} px", c.reprojection_px);
             assert!(dp < 10.0 && da < 3.0, "cube {id}: {dp:.2} mm {da:.2} deg");
         }
     }
     let err = cam.observe().expect_err("end of sequence");
     assert!(matches!(err, DeviceError::Disconnected { .. }), "{err}");
-    assert!(err.to_string().contains("stopped delivering frames") && err.to_string().contains("after 3 frames"), "{err}");
+    assert!(
+        err.to_string().contains("stopped delivering frames") && err.to_string().contains("after 3 frames"),
+        "{err}"
+    );
 }
 
 #[test]
 fn missing_sources_are_clear_errors() {
     let clock: Arc<SimClock> = Arc::new(SimClock::new());
-    let e = Source::parse("/no/such/video.avi").expect_err("missing file").to_string();
-    assert!(e.contains("/no/such/video.avi") && e.contains("no such video file"), "{e}");
+    let e = Source::parse("/no/such/video.avi")
+        .expect_err("missing file")
+        .to_string();
+    assert!(
+        e.contains("/no/such/video.avi") && e.contains("no such video file"),
+        "{e}"
+    );
     let e = Source::parse("/dev/videoX").expect_err("bad device").to_string();
     assert!(e.contains("expected /dev/videoN"), "{e}");
-    let e = Capture::open(Source::Device(57), clock, Duration::from_millis(500), Duration::from_secs(5))
-        .err()
-        .expect("no device 57")
-        .to_string();
+    let e = Capture::open(
+        Source::Device(57),
+        clock,
+        Duration::from_millis(500),
+        Duration::from_secs(5),
+    )
+    .err()
+    .expect("no device 57")
+    .to_string();
     assert!(e.contains("/dev/video57") && e.contains("cannot open"), "{e}");
 }
 
@@ -70,9 +98,13 @@ fn unreadable_image_is_a_clear_error() {
     let dir = tempfile::tempdir().expect("tempdir");
     let p = dir.path().join("garbage.png");
     std::fs::write(&p, b"not a png").expect("write");
-    let e = softgrasp_camera::detect::read_image(&p).expect_err("garbage").to_string();
+    let e = softgrasp_camera::detect::read_image(&p)
+        .expect_err("garbage")
+        .to_string();
     assert!(e.contains("garbage.png") && e.contains("not an image"), "{e}");
-    let e = softgrasp_camera::detect::read_image(&dir.path().join("none.png")).expect_err("missing").to_string();
+    let e = softgrasp_camera::detect::read_image(&dir.path().join("none.png"))
+        .expect_err("missing")
+        .to_string();
     assert!(e.contains("no such file"), "{e}");
 }
 
@@ -80,7 +112,11 @@ fn unreadable_image_is_a_clear_error() {
 struct Truth(Vec<CubeDetection>);
 impl TargetCamera for Truth {
     fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
-        Ok(CameraObservation { time: 2.0, cubes: self.0.clone(), frame: None })
+        Ok(CameraObservation {
+            time: 2.0,
+            cubes: self.0.clone(),
+            frame: None,
+        })
     }
     fn describe(&self) -> String {
         "truth".into()
@@ -94,19 +130,41 @@ fn rendered_camera_detects_what_the_pose_source_reports() {
     let hand = Pose::new([0.05, 0.0, 0.8], [0.3, -0.7, 0.2]);
     let target = Pose::new([-0.07, 0.04, 0.75], [2.0, 0.4, -0.3]);
     let src = Truth(vec![
-        CubeDetection { id: 0, pose: hand, reprojection_px: 0.0 },
-        CubeDetection { id: 1, pose: target, reprojection_px: 0.0 },
-        CubeDetection { id: 99, pose: target, reprojection_px: 0.0 },
+        CubeDetection {
+            id: 0,
+            pose: hand,
+            reprojection_px: 0.0,
+        },
+        CubeDetection {
+            id: 1,
+            pose: target,
+            reprojection_px: 0.0,
+        },
+        CubeDetection {
+            id: 99,
+            pose: target,
+            reprojection_px: 0.0,
+        },
     ]);
-    let mut cam =
-        RenderedCamera::new(Box::new(src), Detector::new(&intr, &set).expect("det"), RenderOptions::default(), 3)
-            .expect("rendered camera");
+    let mut cam = RenderedCamera::new(
+        Box::new(src),
+        Detector::new(&intr, &set).expect("det"),
+        RenderOptions::default(),
+        3,
+    )
+    .expect("rendered camera");
     let obs = cam.observe().expect("observe");
     assert_eq!(obs.time, 2.0);
     assert!(obs.frame.is_some());
-    assert!(obs.cube(99).is_none(), "a cube without a description cannot be seen");
+    assert!(
+        obs.cube(99).is_none(),
+        "a cube without a description cannot be seen"
+    );
     for (id, truth) in [(0, hand), (1, target)] {
         let c = obs.cube(id).unwrap_or_else(|| panic!("cube {id}"));
-        assert!(c.pose.distance_to(&truth) < 0.01 && c.pose.angle_to(&truth) < 3f64.to_radians(), "cube {id}");
+        assert!(
+            c.pose.distance_to(&truth) < 0.01 && c.pose.angle_to(&truth) < 3f64.to_radians(),
+            "cube {id}"
+        );
     }
 }

@@ -22,7 +22,11 @@ pub fn random_poses(n: usize, seed: u64) -> Vec<Pose> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
         .map(|_| {
-            let p = [rng.random_range(-0.12..0.12), rng.random_range(-0.08..0.08), rng.random_range(0.75..0.85)];
+            let p = [
+                rng.random_range(-0.12..0.12),
+                rng.random_range(-0.08..0.08),
+                rng.random_range(0.75..0.85),
+            ];
             // Uniform rotation: a normalised 4-D Gaussian.
             let q = loop {
                 let v: [f64; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
@@ -38,7 +42,10 @@ pub fn random_poses(n: usize, seed: u64) -> Vec<Pose> {
 }
 
 pub fn rotation(axis: [f64; 3], deg: f64) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(Vector3::from(axis)), deg.to_radians())
+    UnitQuaternion::from_axis_angle(
+        &nalgebra::Unit::new_normalize(Vector3::from(axis)),
+        deg.to_radians(),
+    )
 }
 
 pub fn median(v: &[f64]) -> f64 {
