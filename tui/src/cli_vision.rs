@@ -1,0 +1,110 @@
+//! `softgrasp vision ...`: ArUco markers and cube poses in one image, with OpenCV (drivers/camera).
+
+use anyhow::{Context, Result};
+use softgrasp_camera::{detect::read_image, ArucoDict, CubeSet, Detector, Intrinsics};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Subcommand, Debug)]
+pub enum VisionCmd {
+    /// Single markers in IMAGE, each in OpenCV's standard marker frame.
+    Markers {
+        image: PathBuf,
+        /// Camera intrinsics: OpenCV FileStorage YAML/XML (camera_matrix, distortion_coefficients, ...).
+        #[arg(long = "camera")]
+        intrinsics: PathBuf,
+        /// Side of the markers' black square, metres.
+        #[arg(long)]
+        marker_length: f64,
+        /// ArUco dictionary by OpenCV's name.
+        #[arg(long, default_value = "DICT_4X4_100")]
+        dict: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Cube poses in IMAGE from all of each cube's visible markers.
+    Detect {
+        image: PathBuf,
+        /// Camera intrinsics: OpenCV FileStorage YAML/XML.
+        #[arg(long = "camera")]
+        intrinsics: PathBuf,
+        /// Cube description files (TOML); default: the shipped cubes/hand.toml and cubes/target.toml.
+        #[arg(long)]
+        cubes: Vec<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(cmd: &VisionCmd) -> Result<ExitCode> {
+    match cmd {
+        VisionCmd::Markers {
+            image,
+            intrinsics,
+            marker_length,
+            dict,
+            json,
+        } => {
+            let intr = Intrinsics::load(intrinsics)?;
+            let d = ArucoDict::by_name(dict).with_context(|| {
+                format!(
+                    "--dict {dict}: unknown ArUco dictionary (OpenCV's names: {})",
+                    ArucoDict::known_names()
+                )
+            })?;
+            let img = read_image(image)?;
+            let det = Detector::markers_only(&intr, d)?;
+            let markers = det.marker_poses(&det.detect_markers(&img)?, *marker_length)?;
+            if *json {
+                println!("{}", serde_json::json!({ "image": image, "markers": markers }));
+            } else {
+                println!("{} marker(s) in {}", markers.len(), image.display());
+                for m in &markers {
+                    println!(
+                        "  id {:>4}  position {:+.4} {:+.4} {:+.4} m  rotvec {:+.4} {:+.4} {:+.4} rad  reprojection {:.3} px{}",
+                        m.id, m.position[0], m.position[1], m.position[2], m.rotvec[0], m.rotvec[1], m.rotvec[2],
+                        m.reprojection_px, if m.ambiguous { "  (ambiguous)" } else { "" }
+                    );
+                }
+            }
+        }
+        VisionCmd::Detect {
+            image,
+            intrinsics,
+            cubes,
+            json,
+        } => {
+            let intr = Intrinsics::load(intrinsics)?;
+            let set = if cubes.is_empty() {
+                CubeSet::builtin()
+            } else {
+                CubeSet::load_all(cubes)?
+            };
+            let img = read_image(image)?;
+            let det = Detector::new(&intr, &set)?;
+            let found = det.detect(&img)?;
+            if *json {
+                println!(
+                    "{}",
+                    serde_json::json!({ "image": image, "cubes": found.cubes, "markers_seen": found.markers.len() })
+                );
+            } else {
+                println!(
+                    "{} cube(s), {} marker(s) in {}",
+                    found.cubes.len(),
+                    found.markers.len(),
+                    image.display()
+                );
+                for c in &found.cubes {
+                    println!(
+                        "  cube {} ({})  position {:+.4} {:+.4} {:+.4} m  rotvec {:+.4} {:+.4} {:+.4} rad  reprojection {:.3} px  markers {:?} faces {:?}{}",
+                        c.id, c.name, c.position[0], c.position[1], c.position[2], c.rotvec[0], c.rotvec[1],
+                        c.rotvec[2], c.reprojection_px, c.markers, c.faces,
+                        if c.ambiguous { "  (ambiguous: one face, mirror pose fits too)" } else { "" }
+                    );
+                }
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
