@@ -7,7 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(libopencv-dev libopencv-contrib-dev clang libclang-dev pkg-config socat tmux python3-venv)
-PIP_PACKAGES=(qi==3.1.5 mcap opencv-contrib-python-headless numpy)
+PIP_PACKAGES=(qi==3.1.5 mcap "opencv-contrib-python-headless>=4.7,<5" numpy)
 
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
@@ -33,7 +33,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 need_pip=0
 for p in "${PIP_PACKAGES[@]}"; do
-  name=${p%%=*}
+  name=${p%%[=<>]*}
   .venv/bin/pip show -q "$name" >/dev/null 2>&1 || need_pip=1
 done
 if [ $need_pip -eq 1 ]; then

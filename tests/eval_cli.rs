@@ -24,7 +24,8 @@ fn text(o: &Output) -> String {
 
 fn json_of(o: &Output) -> Value {
     assert!(o.status.success(), "{}", text(o));
-    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("stdout is not one JSON object: {e}\n{}", text(o)))
+    serde_json::from_slice(&o.stdout)
+        .unwrap_or_else(|e| panic!("stdout is not one JSON object: {e}\n{}", text(o)))
 }
 
 const SMALL: [&str; 4] = ["--modulation-actions", "150", "--ik-samples", "1500"];
@@ -35,7 +36,9 @@ fn session() -> &'static (PathBuf, Value) {
     S.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap().keep().join("s");
         let o = bin()
-            .args(["--seed", "5", "eval", "reach", "--trials", "3", "--json", "--save"])
+            .args([
+                "--seed", "5", "eval", "reach", "--trials", "3", "--json", "--save",
+            ])
             .arg(&dir)
             .args(SMALL)
             .output()
@@ -50,16 +53,25 @@ fn eval_reach_json_has_summary_and_one_object_per_trial() {
     let (dir, v) = session();
     let s = &v["summary"];
     for k in ["mean_cm", "median_cm", "max_cm"] {
-        assert!(s[k].as_f64().is_some_and(|x| x.is_finite() && x >= 0.0), "{k}: {v}");
+        assert!(
+            s[k].as_f64().is_some_and(|x| x.is_finite() && x >= 0.0),
+            "{k}: {v}"
+        );
     }
     assert_eq!(s["paper_mean_cm"].as_f64(), Some(0.43));
     assert_eq!(s["paper_max_cm"].as_f64(), Some(2.13));
     let trials = v["trials"].as_array().unwrap();
     assert_eq!(trials.len(), 3);
     for t in trials {
-        assert!(t["error_cm"].as_f64().is_some() && t["target"]["position"].is_array(), "{t}");
+        assert!(
+            t["error_cm"].as_f64().is_some() && t["target"]["position"].is_array(),
+            "{t}"
+        );
     }
-    let max = trials.iter().map(|t| t["error_cm"].as_f64().unwrap()).fold(0.0, f64::max);
+    let max = trials
+        .iter()
+        .map(|t| t["error_cm"].as_f64().unwrap())
+        .fold(0.0, f64::max);
     assert!((max - s["max_cm"].as_f64().unwrap()).abs() < 1e-9);
     // Small training set, still a working reach (the paper's max was 2.13 cm).
     assert!(s["mean_cm"].as_f64().unwrap() < 3.0, "{v}");
@@ -72,7 +84,12 @@ fn eval_reach_with_a_session_and_a_targets_file() {
     let tmp = tempfile::tempdir().unwrap();
     let targets = tmp.path().join("targets.json");
     // The targets of the first run: same models, same targets, so the same kind of error.
-    let list: Vec<Value> = first["trials"].as_array().unwrap().iter().map(|t| t["target"].clone()).collect();
+    let list: Vec<Value> = first["trials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["target"].clone())
+        .collect();
     std::fs::write(&targets, serde_json::to_string(&list).unwrap()).unwrap();
     let o = bin()
         .args(["eval", "reach", "--json", "--refine", "--session"])
@@ -140,19 +157,35 @@ fn bad_inputs_are_clear_errors() {
     let tmp = tempfile::tempdir().unwrap();
     let targets = tmp.path().join("targets.json");
     std::fs::write(&targets, "[{\"position\": [0.1, 0.2]}]").unwrap();
-    let o = bin().args(["eval", "reach", "--targets"]).arg(&targets).output().unwrap();
+    let o = bin()
+        .args(["eval", "reach", "--targets"])
+        .arg(&targets)
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("targets.json") && err.contains("JSON list"), "{}", text(&o));
+    assert!(
+        err.contains("targets.json") && err.contains("JSON list"),
+        "{}",
+        text(&o)
+    );
 
     let empty = tmp.path().join("empty-session");
     std::fs::create_dir_all(&empty).unwrap();
-    let o = bin().args(["eval", "reach", "--session"]).arg(&empty).output().unwrap();
+    let o = bin()
+        .args(["eval", "reach", "--session"])
+        .arg(&empty)
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("no trained models"), "{}", text(&o));
 
     let o = bin().args(["eval", "reach", "--trials", "0"]).output().unwrap();
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--trials"), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--trials"),
+        "{}",
+        text(&o)
+    );
 }

@@ -35,7 +35,12 @@ fn text(o: &Output) -> String {
 fn reachable_pose(q: [f64; 5]) -> String {
     let (_engine, handle) = sim_engine(&SimConfig::default(), 1);
     let p = hand_cube_at(&handle, &JointAngles(q));
-    let v: Vec<String> = p.position.iter().chain(&p.rotvec).map(|v| format!("{v:.6}")).collect();
+    let v: Vec<String> = p
+        .position
+        .iter()
+        .chain(&p.rotvec)
+        .map(|v| format!("{v:.6}"))
+        .collect();
     v.join(",")
 }
 
@@ -83,7 +88,10 @@ fn babble_train_reach_and_save_a_session() {
         assert!(s.join(f).is_file(), "{f} missing in {}", s.display());
     }
     // Every kept sample is on disk, one line each.
-    let lines = std::fs::read_to_string(s.join("data/ik.jsonl")).unwrap().lines().count();
+    let lines = std::fs::read_to_string(s.join("data/ik.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
     assert_eq!(lines, 2000);
 }
 
@@ -105,7 +113,10 @@ fn a_loaded_session_reaches_and_continues_babbling_into_the_same_data() {
     );
     let o = run_script(&script, dir.path());
     assert!(o.status.success(), "{}", text(&o));
-    let lines = std::fs::read_to_string(copy.join("data/ik.jsonl")).unwrap().lines().count();
+    let lines = std::fs::read_to_string(copy.join("data/ik.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
     assert_eq!(lines, 2030, "babbling after `load` appends to the same file");
 }
 
@@ -139,11 +150,19 @@ fn corrupt_and_wrong_shaped_models_are_named_errors() {
     // Corrupt JSON.
     let corrupt = dir.path().join("corrupt");
     copy_dir(src, &corrupt);
-    std::fs::write(corrupt.join("models/ik.json"), "{\"format\": \"softgrasp-mlp\", \"vers").unwrap();
+    std::fs::write(
+        corrupt.join("models/ik.json"),
+        "{\"format\": \"softgrasp-mlp\", \"vers",
+    )
+    .unwrap();
     let o = run_script(&format!("load {}\n", corrupt.display()), dir.path());
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("ik.json") && err.contains("not a valid model file"), "{}", text(&o));
+    assert!(
+        err.contains("ik.json") && err.contains("not a valid model file"),
+        "{}",
+        text(&o)
+    );
     // A modulation net (1 input) where the inverse model (6 inputs) belongs.
     let wrong = dir.path().join("wrong");
     copy_dir(src, &wrong);
@@ -155,7 +174,11 @@ fn corrupt_and_wrong_shaped_models_are_named_errors() {
     let o = run_script(&format!("load {}\n", wrong.display()), dir.path());
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("ik.json") && err.contains("wrong shape"), "{}", text(&o));
+    assert!(
+        err.contains("ik.json") && err.contains("wrong shape"),
+        "{}",
+        text(&o)
+    );
     // A model from another format version.
     let old = dir.path().join("old");
     copy_dir(src, &old);

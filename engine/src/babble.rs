@@ -100,7 +100,11 @@ impl CpgMotion {
     }
 
     /// Advance one control period. `Some` once the arm has settled (or the timeout passed).
-    pub fn step(&mut self, arm: &mut dyn Arm, config: &LearningConfig) -> Result<Option<Settled>, DeviceError> {
+    pub fn step(
+        &mut self,
+        arm: &mut dyn Arm,
+        config: &LearningConfig,
+    ) -> Result<Option<Settled>, DeviceError> {
         let period = arm.control_period();
         self.elapsed += period;
         let fin = match self.final_cmd {
@@ -275,7 +279,9 @@ impl Job for ModulationBabble {
                 // (no motion) always fits, so the last resort never leaves the range.
                 alpha[i] = 0.0;
                 for _ in 0..64 {
-                    let a: f64 = self.rng.random_range(-crate::cpg::ALPHA_RANGE..crate::cpg::ALPHA_RANGE);
+                    let a: f64 = self
+                        .rng
+                        .random_range(-crate::cpg::ALPHA_RANGE..crate::cpg::ALPHA_RANGE);
                     let target = theta + crate::cpg::plateau_delta_joint(a, i, &config.cpg);
                     let inside = (lo..=hi).contains(&target);
                     // Starting outside the range (the rest pose), any move towards it is fine.
@@ -486,7 +492,8 @@ impl TrainJob {
         let mut trainers = Vec::new();
         let mut samples = Vec::new();
         for j in LEARNED_JOINTS {
-            let data: Vec<&ModulationSample> = learned.modulation_data.iter().filter(|s| s.joint == j).collect();
+            let data: Vec<&ModulationSample> =
+                learned.modulation_data.iter().filter(|s| s.joint == j).collect();
             if data.len() < 10 {
                 return Err(EngineError::NotReady(format!(
                     "train modulation: {j} has {} samples; babble modulation first (at least 10 per joint)",
@@ -542,8 +549,11 @@ impl TrainJob {
                 for (i, ((_, t, _), n)) in self.trainers.iter().zip(&self.samples).enumerate() {
                     let model = t.best_model();
                     let joint = LEARNED_JOINTS[i];
-                    let data: Vec<&ModulationSample> =
-                        learned.modulation_data.iter().filter(|s| s.joint == joint).collect();
+                    let data: Vec<&ModulationSample> = learned
+                        .modulation_data
+                        .iter()
+                        .filter(|s| s.joint == joint)
+                        .collect();
                     let (_, test_idx) = t.split_indices();
                     // Joint-space effect of the net's error: the Δθ the CPG makes with the net's α.
                     let delta_errors: Vec<f64> = test_idx
@@ -554,9 +564,9 @@ impl TrainJob {
                             crate::cpg::plateau_delta_joint(a, i, &learned.config.cpg) - s.delta
                         })
                         .collect();
-                    let (lo, hi) = data
-                        .iter()
-                        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), s| (l.min(s.delta), h.max(s.delta)));
+                    let (lo, hi) = data.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), s| {
+                        (l.min(s.delta), h.max(s.delta))
+                    });
                     let curve = (0..=40)
                         .map(|k| {
                             let delta = lo + (hi - lo) * k as f64 / 40.0;
@@ -630,7 +640,11 @@ impl Job for TrainJob {
     }
     fn progress(&self) -> (u64, u64) {
         let done = self.trainers.iter().map(|(_, t, _)| t.epochs_done() as u64).sum();
-        let total = self.trainers.iter().map(|(_, t, _)| t.config().max_epochs as u64).sum();
+        let total = self
+            .trainers
+            .iter()
+            .map(|(_, t, _)| t.config().max_epochs as u64)
+            .sum();
         (done, total)
     }
     fn snapshot(&self) -> serde_json::Value {

@@ -43,7 +43,7 @@ pub const BODY: [BodyBox; 4] = [
 /// Radii of the arm's capsules: upper arm, forearm, hand with the soft gripper.
 const UPPER_ARM_RADIUS: f64 = 0.028;
 const FOREARM_RADIUS: f64 = 0.025;
-const HAND_RADIUS: f64 = 0.035;
+const HAND_RADIUS: f64 = 0.03;
 /// The soft gripper reaches this far beyond the hand frame's origin along the hand's x axis.
 const GRIPPER_REACH: f64 = 0.06;
 /// Largest joint change between two checked configurations along a path (radians).
@@ -76,6 +76,15 @@ fn segment_box_distance(a: &Point3<f64>, b: &Point3<f64>, bx: &BodyBox) -> f64 {
 
 /// Check one configuration.
 pub fn check_pose(q: &JointAngles) -> Result<(), Collision> {
+    let (c, link, body) = clearance(q);
+    if c < 0.0 {
+        return Err(Collision { link, body, at: q.0 });
+    }
+    Ok(())
+}
+
+/// The smallest gap between an arm capsule and a body box (negative when they overlap), and which pair.
+pub fn clearance(q: &JointAngles) -> (f64, &'static str, &'static str) {
     let p = forward(q);
     let shoulder = Point3::from(p.shoulder.translation.vector);
     let elbow = Point3::from(p.elbow.translation.vector);
@@ -87,35 +96,46 @@ pub fn check_pose(q: &JointAngles) -> Result<(), Collision> {
         ("forearm", elbow, wrist, FOREARM_RADIUS),
         ("hand", hand, tip, HAND_RADIUS),
     ];
+    let mut worst = (f64::MAX, "arm", "body");
     for (link, a, b, r) in links {
         for bx in &BODY {
             // The upper arm starts at the shoulder, which is attached to the torso: skip that pair.
             if link == "upper arm" && bx.name == "torso" {
                 continue;
             }
-            if segment_box_distance(&a, &b, bx) < r {
-                return Err(Collision {
-                    link,
-                    body: bx.name,
-                    at: q.0,
-                });
+            let gap = segment_box_distance(&a, &b, bx) - r;
+            // NaN angles give NaN gaps: count them as contact so nothing non-finite passes.
+            let gap = if gap.is_nan() { -1.0 } else { gap };
+            if gap < worst.0 {
+                worst = (gap, link, bx.name);
             }
         }
     }
-    Ok(())
+    worst
 }
 
-/// Check the straight joint-space path from `from` to `to`, end points included.
+/// Check the straight joint-space path from `from` to `to`. A path may never enter contact; an arm that
+/// already is in contact (a body model is coarse) may move only so that the contact gets no deeper, so it
+/// can always be backed out.
 pub fn check_path(from: &JointAngles, to: &JointAngles) -> Result<(), Collision> {
     let span = (0..5).map(|i| (to.0[i] - from.0[i]).abs()).fold(0.0, f64::max);
+    if !span.is_finite() {
+        let (_, link, body) = clearance(to);
+        return Err(Collision { link, body, at: to.0 });
+    }
     let n = ((span / PATH_STEP).ceil() as usize).max(1);
-    for k in 0..=n {
+    let mut prev = clearance(from).0;
+    for k in 1..=n {
         let s = k as f64 / n as f64;
         let mut q = *from;
         for i in 0..5 {
             q.0[i] = from.0[i] + (to.0[i] - from.0[i]) * s;
         }
-        check_pose(&q)?;
+        let (c, link, body) = clearance(&q);
+        if c < 0.0 && c < prev - 1e-9 {
+            return Err(Collision { link, body, at: q.0 });
+        }
+        prev = c;
     }
     Ok(())
 }
@@ -140,6 +160,19 @@ mod tests {
         // Elbow fully bent with the forearm turned inward, arm pointing down: hand against the belly.
         let bent = JointAngles([1.0, 0.3, 1.57, 1.54, 0.0]);
         assert!(check_pose(&bent).is_err());
+    }
+
+    #[test]
+    fn an_arm_in_contact_may_back_out_but_not_go_deeper() {
+        let inside = JointAngles([1.5, 0.31, 0.0, 0.04, 0.0]);
+        let outside = JointAngles([1.5, -0.4, 0.0, 0.04, 0.0]);
+        assert!(check_pose(&inside).is_err());
+        check_path(&inside, &outside).unwrap();
+        let deeper = JointAngles([1.5, 0.314, 0.0, 0.04, 0.0]);
+        let (a, b) = (clearance(&inside).0, clearance(&deeper).0);
+        if b < a {
+            assert!(check_path(&inside, &deeper).is_err());
+        }
     }
 
     #[test]

@@ -50,7 +50,11 @@ pub enum DataError {
         source: std::io::Error,
     },
     #[error("data file {path}:{line}: not a valid sample: {reason}")]
-    BadLine { path: String, line: usize, reason: String },
+    BadLine {
+        path: String,
+        line: usize,
+        reason: String,
+    },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {

@@ -334,7 +334,11 @@ impl Engine {
             ("arm_control_period", d.arm.control_period().to_string()),
         ]
         .map(|(k, v)| (k.to_string(), v));
-        let clock = if self.clock.is_simulated() { "simulated" } else { "wall" };
+        let clock = if self.clock.is_simulated() {
+            "simulated"
+        } else {
+            "wall"
+        };
         let rec = crate::session::record::McapRecorder::create(&dir, &self.session_settings, &devices, clock)
             .map_err(|e| EngineError::File {
                 what: "session",
@@ -349,7 +353,9 @@ impl Engine {
     pub fn stop_recording(&mut self) -> Result<(), EngineError> {
         self.flush_taps();
         let Some(mut r) = self.set_recorder(None) else {
-            return Err(EngineError::Invalid("record stop: nothing is being recorded".into()));
+            return Err(EngineError::Invalid(
+                "record stop: nothing is being recorded".into(),
+            ));
         };
         let name = r.name();
         r.finish().map_err(|e| EngineError::File {

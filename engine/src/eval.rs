@@ -167,7 +167,12 @@ pub fn line_offsets() -> Vec<[f64; 3]> {
 
 /// 4 cm x 4 cm in the X-Y plane, 1 cm a step, turning every 4 steps: left, forward, right, backward.
 pub fn square_offsets() -> Vec<[f64; 3]> {
-    let dirs = [[0.0, 0.01, 0.0], [0.01, 0.0, 0.0], [0.0, -0.01, 0.0], [-0.01, 0.0, 0.0]];
+    let dirs = [
+        [0.0, 0.01, 0.0],
+        [0.01, 0.0, 0.0],
+        [0.0, -0.01, 0.0],
+        [-0.01, 0.0, 0.0],
+    ];
     let mut p = [0.0; 3];
     let mut out = Vec::with_capacity(16);
     for d in dirs {
@@ -325,7 +330,10 @@ pub fn sim_engine(config: &SimConfig, seed: u64) -> (Engine, SimHandle) {
         tactile: parts.tactile,
         gripper: parts.gripper,
     };
-    (Engine::new(clock, devices, estop, Some(parts.scene)), sim.handle())
+    (
+        Engine::new(clock, devices, estop, Some(parts.scene)),
+        sim.handle(),
+    )
 }
 
 /// Submit a command, run until idle, hand the events to `sink`; the finished job's summary.
@@ -564,7 +572,11 @@ pub fn trajectory_run_on(
     let mut orientation = handle.hand_cube_in_camera().rotvec;
     let mut points = Vec::new();
     for (k, off) in shape.offsets().iter().enumerate() {
-        let desired = [start_torso[0] + off[0], start_torso[1] + off[1], start_torso[2] + off[2]];
+        let desired = [
+            start_torso[0] + off[0],
+            start_torso[1] + off[1],
+            start_torso[2] + off[2],
+        ];
         let target = Pose::new(handle.torso_to_camera(desired), orientation);
         let summary = run_command(
             engine,

@@ -142,7 +142,10 @@ impl LearningConfig {
         }
         let w = Joint::RWristYaw.spec();
         if !(self.wrist_yaw > w.min && self.wrist_yaw < w.max) {
-            return Err(format!("wrist_yaw {} is outside RWristYaw's limits", self.wrist_yaw));
+            return Err(format!(
+                "wrist_yaw {} is outside RWristYaw's limits",
+                self.wrist_yaw
+            ));
         }
         if self.settle_readings == 0 || !(self.settle_tolerance > 0.0) || !(self.settle_timeout > 0.0) {
             return Err("settle_readings, settle_tolerance and settle_timeout must be > 0".into());
@@ -373,7 +376,8 @@ impl Learned {
             .as_ref()
             .is_some_and(|d| d.canonicalize().ok() == data.canonicalize().ok() && data.exists());
         if !same {
-            dataset::write_all(&data.join(dataset::MODULATION_FILE), &self.modulation_data).map_err(data_err)?;
+            dataset::write_all(&data.join(dataset::MODULATION_FILE), &self.modulation_data)
+                .map_err(data_err)?;
             dataset::write_all(&data.join(dataset::IK_FILE), &self.ik_data).map_err(data_err)?;
         }
         self.attach_data_dir(&data)

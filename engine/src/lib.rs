@@ -22,9 +22,9 @@ pub mod mlp;
 pub mod pose;
 pub mod reach;
 pub mod safety;
+pub mod servo;
 pub mod session;
 pub mod sim;
-pub mod servo;
 pub mod tactile;
 pub mod task;
 

@@ -43,11 +43,15 @@ pub struct ReachPlan {
 }
 
 /// The plan for reaching `goal` from `start`, with the learned models only.
-pub fn plan(learned: &Learned, goal: &Pose, start: &JointAngles, iteration: usize) -> Result<ReachPlan, EngineError> {
-    let ik = learned
-        .ik_net
-        .as_ref()
-        .ok_or_else(|| EngineError::NotReady("reach: no inverse model; babble ik and train ik first".into()))?;
+pub fn plan(
+    learned: &Learned,
+    goal: &Pose,
+    start: &JointAngles,
+    iteration: usize,
+) -> Result<ReachPlan, EngineError> {
+    let ik = learned.ik_net.as_ref().ok_or_else(|| {
+        EngineError::NotReady("reach: no inverse model; babble ik and train ik first".into())
+    })?;
     let features = goal.features();
     let out = ik.predict(&features);
     let mut desired = *start;
@@ -107,7 +111,11 @@ pub fn mean_pose(poses: &[Pose]) -> Option<Pose> {
 enum Phase {
     Start,
     Moving(Box<CpgMotion>),
-    Observing { frames: Vec<Pose>, tries: usize, measured: JointAngles },
+    Observing {
+        frames: Vec<Pose>,
+        tries: usize,
+        measured: JointAngles,
+    },
 }
 
 pub struct ReachJob {
@@ -161,7 +169,11 @@ impl ReachJob {
         let state = ctx.devices.arm.read()?;
         let tol = ctx.learned.config.settle_tolerance;
         let on_command = (0..5).all(|i| (state.measured.0[i] - state.commanded.0[i]).abs() < tol);
-        let mut start = if on_command { state.commanded } else { state.measured };
+        let mut start = if on_command {
+            state.commanded
+        } else {
+            state.measured
+        };
         start[Joint::RWristYaw] = ctx.learned.config.wrist_yaw;
         let p = plan(ctx.learned, &goal, &start, self.iteration)?;
         if self.iteration == 0 && p.nearest_sample > ctx.learned.config.workspace_radius {
@@ -266,7 +278,11 @@ impl Job for ReachJob {
                 }
                 Ok(JobStatus::Running)
             }
-            Phase::Observing { frames, tries, measured } => {
+            Phase::Observing {
+                frames,
+                tries,
+                measured,
+            } => {
                 // Hold the arm where it settled while the camera looks.
                 *tries += 1;
                 let obs = ctx.devices.camera.observe()?;
@@ -315,7 +331,8 @@ impl Job for ReachJob {
                     }
                     _ => {
                         if observed.is_none() {
-                            let msg = "reach: the camera did not see the hand cube after the move".to_string();
+                            let msg =
+                                "reach: the camera did not see the hand cube after the move".to_string();
                             let time = ctx.now();
                             ctx.emit(Event::Warning {
                                 time,

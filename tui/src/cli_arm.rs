@@ -189,7 +189,10 @@ mod tests {
         assert!(check_move("0,-0.2,0,0.5,0", Some(0.3)).is_ok());
         // RShoulderRoll's max is 0.314159; 0.3 is inside the limit but inside the 2° margin band.
         let e = check_move("0,0.3,0,0.5,0", None).unwrap_err().to_string();
-        assert!(e.contains("RShoulderRoll") && e.contains("safety margin of 2.0°"), "{e}");
+        assert!(
+            e.contains("RShoulderRoll") && e.contains("safety margin of 2.0°"),
+            "{e}"
+        );
         let e = format!("{:#}", check_move("0,0,0", None).unwrap_err());
         assert!(e.contains("expected 5"), "{e}");
         let e = check_move("0,-0.2,0,0.5,0", Some(1.5)).unwrap_err().to_string();

@@ -78,7 +78,9 @@ pub enum EvalCmd {
 
 fn sim_config(devices: &DeviceArgs) -> Result<SimConfig> {
     if devices.robot != "sim" {
-        bail!("eval runs on the simulator only (it measures with the simulator's ground truth); drop --robot");
+        bail!(
+            "eval runs on the simulator only (it measures with the simulator's ground truth); drop --robot"
+        );
     }
     match &devices.sim_config {
         Some(p) => SimConfig::load(p).with_context(|| format!("--sim-config {}", p.display())),
@@ -92,7 +94,9 @@ fn progress_printer(json: bool) -> impl FnMut(&Event) {
             return;
         }
         match e {
-            Event::JobFinished { job, detail, .. } if job.starts_with("babble") || job.starts_with("train") => {
+            Event::JobFinished { job, detail, .. }
+                if job.starts_with("babble") || job.starts_with("train") =>
+            {
                 eprintln!("  {job}: {detail}")
             }
             Event::Warning { message, .. } => eprintln!("  warning: {message}"),
@@ -107,9 +111,15 @@ pub(crate) fn prepared(devices: &DeviceArgs, models: &Models) -> Result<(Engine,
     let mut sink = progress_printer(models.json);
     match &models.session {
         Some(dir) => {
-            eval::run_command(&mut engine, Command::Load { dir: dir.display().to_string() }, &mut sink)
-                .map_err(|e| anyhow::anyhow!("{e}"))
-                .with_context(|| format!("loading models from {}", dir.display()))?;
+            eval::run_command(
+                &mut engine,
+                Command::Load {
+                    dir: dir.display().to_string(),
+                },
+                &mut sink,
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("loading models from {}", dir.display()))?;
             let l = engine.learned();
             if l.ik_net.is_none() || l.modulation_models().is_none() {
                 bail!(
@@ -134,8 +144,14 @@ pub(crate) fn prepared(devices: &DeviceArgs, models: &Models) -> Result<(Engine,
         }
     }
     if let Some(dir) = &models.save {
-        eval::run_command(&mut engine, Command::Save { dir: dir.display().to_string() }, &mut sink)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        eval::run_command(
+            &mut engine,
+            Command::Save {
+                dir: dir.display().to_string(),
+            },
+            &mut sink,
+        )
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     }
     Ok((engine, handle))
 }
@@ -159,8 +175,8 @@ fn load_targets(path: &Path) -> Result<Vec<Pose>> {
 
 pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
     match cmd {
-        EvalCmd::Grasp(args) => crate::cli_grasp::run_eval_grasp(devices, args),
-        EvalCmd::Servo(args) => crate::cli_grasp::run_eval_servo(devices, args),
+        EvalCmd::Grasp(args) => return crate::cli_grasp::run_eval_grasp(devices, args),
+        EvalCmd::Servo(args) => return crate::cli_grasp::run_eval_servo(devices, args),
         EvalCmd::Reach {
             trials,
             targets,
@@ -180,28 +196,32 @@ pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
                 targets,
                 refine: *refine,
             };
-            let report = eval::eval_reach(
-                &mut engine,
-                &handle,
-                &spec,
-                &mut sink,
-                &mut |t| {
-                    if !json {
-                        eprintln!(
-                            "  trial {:3}: error {:6.3} cm  (camera saw {}, nearest sample {:.3})",
-                            t.trial,
-                            t.error_cm,
-                            t.observed_error_cm.map(|e| format!("{e:.3} cm")).unwrap_or_else(|| "-".into()),
-                            t.nearest_sample
-                        )
-                    }
-                },
-            )
+            let report = eval::eval_reach(&mut engine, &handle, &spec, &mut sink, &mut |t| {
+                if !json {
+                    eprintln!(
+                        "  trial {:3}: error {:6.3} cm  (camera saw {}, nearest sample {:.3})",
+                        t.trial,
+                        t.error_cm,
+                        t.observed_error_cm
+                            .map(|e| format!("{e:.3} cm"))
+                            .unwrap_or_else(|| "-".into()),
+                        t.nearest_sample
+                    )
+                }
+            })
             .map_err(|e| anyhow::anyhow!("{e}"))?;
             print_reach(&report, json)?;
         }
-        EvalCmd::Trajectory { shape, refine, models } => {
-            let shape = if shape == "line" { Shape::Line } else { Shape::Square };
+        EvalCmd::Trajectory {
+            shape,
+            refine,
+            models,
+        } => {
+            let shape = if shape == "line" {
+                Shape::Line
+            } else {
+                Shape::Square
+            };
             let (mut engine, handle) = prepared(devices, models)?;
             let mut sink = progress_printer(models.json);
             let mut runs = Vec::new();
@@ -243,7 +263,11 @@ fn print_reach(r: &ReachReport, json: bool) -> Result<()> {
         "reach, {} trials, seed {}, {}",
         s.trials,
         r.seed,
-        if r.refine { "closed-loop refinement" } else { "open loop" }
+        if r.refine {
+            "closed-loop refinement"
+        } else {
+            "open loop"
+        }
     );
     println!("{:<10} {:>10} {:>10}", "", "ours", "paper");
     println!("{:<10} {:>7.3} cm {:>7.2} cm", "mean", s.mean_cm, s.paper_mean_cm);
@@ -405,7 +429,9 @@ fn print_event(e: &Event, json: bool) -> Result<()> {
             iteration, error_cm, ..
         } => println!(
             "result {iteration}: camera error {}",
-            error_cm.map(|e| format!("{e:.3} cm")).unwrap_or_else(|| "hand cube not seen".into())
+            error_cm
+                .map(|e| format!("{e:.3} cm"))
+                .unwrap_or_else(|| "hand cube not seen".into())
         ),
         Event::JobFinished { job, detail, .. } => println!("{job}: done {detail}"),
         Event::JobFailed { job, reason, .. } => eprintln!("{job}: FAILED {reason}"),
@@ -443,27 +469,57 @@ fn open_session(engine: &mut Engine, dir: &Path, json: bool) -> Result<()> {
 pub fn run_babble(devices: &DeviceArgs, args: &BabbleArgs) -> Result<ExitCode> {
     let mut engine = build_engine(devices, Pace::AsFastAsPossible)?;
     open_session(&mut engine, &args.session, args.json)?;
-    let kind = if args.kind == "ik" { BabbleKind::Ik } else { BabbleKind::Modulation };
+    let kind = if args.kind == "ik" {
+        BabbleKind::Ik
+    } else {
+        BabbleKind::Modulation
+    };
     let cmd = Command::Babble {
         kind,
         samples: args.samples,
         seed: Some(devices.seed),
     };
     run_one(&mut engine, cmd, args.json)?;
-    run_one(&mut engine, Command::Save { dir: args.session.display().to_string() }, args.json)?;
+    run_one(
+        &mut engine,
+        Command::Save {
+            dir: args.session.display().to_string(),
+        },
+        args.json,
+    )?;
     engine.shutdown()?;
     Ok(ExitCode::SUCCESS)
 }
 
 pub fn run_train(devices: &DeviceArgs, args: &TrainArgs) -> Result<ExitCode> {
     if !args.session.is_dir() {
-        bail!("--session {}: no such folder (babble into it first)", args.session.display());
+        bail!(
+            "--session {}: no such folder (babble into it first)",
+            args.session.display()
+        );
     }
     let mut engine = build_engine(devices, Pace::AsFastAsPossible)?;
     open_session(&mut engine, &args.session, args.json)?;
-    let net = if args.net == "ik" { NetKind::Ik } else { NetKind::Modulation };
-    run_one(&mut engine, Command::Train { net, epochs: args.epochs }, args.json)?;
-    run_one(&mut engine, Command::Save { dir: args.session.display().to_string() }, args.json)?;
+    let net = if args.net == "ik" {
+        NetKind::Ik
+    } else {
+        NetKind::Modulation
+    };
+    run_one(
+        &mut engine,
+        Command::Train {
+            net,
+            epochs: args.epochs,
+        },
+        args.json,
+    )?;
+    run_one(
+        &mut engine,
+        Command::Save {
+            dir: args.session.display().to_string(),
+        },
+        args.json,
+    )?;
     engine.shutdown()?;
     Ok(ExitCode::SUCCESS)
 }
@@ -485,7 +541,13 @@ pub fn run_reach(devices: &DeviceArgs, args: &ReachArgs) -> Result<ExitCode> {
         bail!("--session {}: no such folder", args.session.display());
     }
     let mut engine = build_engine(devices, Pace::AsFastAsPossible)?;
-    run_one(&mut engine, Command::Load { dir: args.session.display().to_string() }, args.json)?;
+    run_one(
+        &mut engine,
+        Command::Load {
+            dir: args.session.display().to_string(),
+        },
+        args.json,
+    )?;
     run_one(
         &mut engine,
         Command::Reach {

@@ -69,19 +69,21 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     };
     let sim = softgrasp_engine::sim::Simulator::new(config, args.seed, clock.clone());
     let parts = sim.parts();
-    let (tactile, gripper): (Box<dyn softgrasp_engine::Tactile>, Box<dyn softgrasp_engine::Gripper>) =
-        match &args.tactile {
-            Some(path) => {
-                let (t, g) = softgrasp_tactile::TactileBoard::open(
-                    path,
-                    softgrasp_tactile::BoardConfig::default(),
-                    clock.clone(),
-                )
-                .with_context(|| format!("--tactile {path}"))?;
-                (Box::new(t), Box::new(g))
-            }
-            None => (parts.tactile, parts.gripper),
-        };
+    let (tactile, gripper): (
+        Box<dyn softgrasp_engine::Tactile>,
+        Box<dyn softgrasp_engine::Gripper>,
+    ) = match &args.tactile {
+        Some(path) => {
+            let (t, g) = softgrasp_tactile::TactileBoard::open(
+                path,
+                softgrasp_tactile::BoardConfig::default(),
+                clock.clone(),
+            )
+            .with_context(|| format!("--tactile {path}"))?;
+            (Box::new(t), Box::new(g))
+        }
+        None => (parts.tactile, parts.gripper),
+    };
     // Recording taps sit right around the devices, under the safety decorators: a recording then holds
     // every device answer, and a replay (which puts its devices in the same place) reruns exactly.
     let tap = softgrasp_engine::session::tap::Tap::new(clock.clone());
@@ -133,13 +135,11 @@ pub fn init_logging() -> Option<tracing_appender::non_blocking::WorkerGuard> {
 
 /// Latch the e-stop on SIGINT, SIGTERM or SIGHUP (which an SSH drop sends), and raise the returned flag
 /// so the front end finishes cleanly (holding the arm, closing the recording) instead of dying mid-move.
-pub fn watch_signals(
-    estop: softgrasp_engine::safety::EStop,
-) -> Result<Arc<std::sync::atomic::AtomicBool>> {
+pub fn watch_signals(estop: softgrasp_engine::safety::EStop) -> Result<Arc<std::sync::atomic::AtomicBool>> {
     use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
     let quit = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let mut signals =
-        signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP]).context("installing signal handlers")?;
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP])
+        .context("installing signal handlers")?;
     let flag = quit.clone();
     std::thread::Builder::new()
         .name("signals".into())

@@ -64,7 +64,13 @@ fn main() {
         Sig::Void,
         Sig::parse("[f]").unwrap(),
     );
-    let names = Value::dyn_strings(["RShoulderPitch", "RShoulderRoll", "RElbowYaw", "RElbowRoll", "RWristYaw"]);
+    let names = Value::dyn_strings([
+        "RShoulderPitch",
+        "RShoulderRoll",
+        "RElbowYaw",
+        "RElbowRoll",
+        "RWristYaw",
+    ]);
     let timeout = Duration::from_secs(1);
     let mut rt = Vec::with_capacity(iterations);
     for i in 0..iterations + 100 {
@@ -74,14 +80,25 @@ fn main() {
             .call(
                 set,
                 &mmf,
-                &Value::Tuple(vec![names.clone(), Value::dyn_floats([a, -0.2, 0.0, 0.5, 0.0]), Value::Float(0.5)]),
+                &Value::Tuple(vec![
+                    names.clone(),
+                    Value::dyn_floats([a, -0.2, 0.0, 0.5, 0.0]),
+                    Value::Float(0.5),
+                ]),
                 &void,
                 timeout,
                 "setAngles",
             )
             .unwrap();
         session
-            .call(get, &mb, &Value::Tuple(vec![names.clone(), Value::Bool(true)]), &floats, timeout, "getAngles")
+            .call(
+                get,
+                &mb,
+                &Value::Tuple(vec![names.clone(), Value::Bool(true)]),
+                &floats,
+                timeout,
+                "getAngles",
+            )
             .unwrap();
         if i >= 100 {
             rt.push(t0.elapsed().as_secs_f64() * 1e6);
@@ -138,7 +155,10 @@ fn main() {
         }
         cycle.push(t0.elapsed().as_secs_f64() * 1e6);
     }
-    row(&format!("100 Hz stream: start lateness ({seconds:.0} s)"), lateness.clone());
+    row(
+        &format!("100 Hz stream: start lateness ({seconds:.0} s)"),
+        lateness.clone(),
+    );
     row("100 Hz stream: command + read per period", cycle);
     println!(
         "\n100 Hz stream for {seconds:.0} s: {periods} periods, {late} started > 5 ms late, {errors} failed calls, \

@@ -73,7 +73,10 @@ impl NaoConfig {
 
     /// Credentials from SOFTGRASP_NAO_USER / SOFTGRASP_NAO_TOKEN, for robots with login enabled.
     pub fn with_env_credentials(mut self) -> NaoConfig {
-        if let (Ok(user), Ok(token)) = (std::env::var("SOFTGRASP_NAO_USER"), std::env::var("SOFTGRASP_NAO_TOKEN")) {
+        if let (Ok(user), Ok(token)) = (
+            std::env::var("SOFTGRASP_NAO_USER"),
+            std::env::var("SOFTGRASP_NAO_TOKEN"),
+        ) {
             self.connect.credentials = Some(Credentials { user, token });
         }
         self
@@ -316,15 +319,30 @@ impl NaoArm {
     pub fn wake_up(&mut self) -> Result<(), DeviceError> {
         self.last_command = None;
         let t = self.config.call_timeout + Duration::from_secs(10);
-        self.call(|m| m.wake_up, WAKE_UP.1, WAKE_UP.2, Value::Tuple(vec![]), t, "ALMotion.wakeUp")
-            .map(|_| ())
+        self.call(
+            |m| m.wake_up,
+            WAKE_UP.1,
+            WAKE_UP.2,
+            Value::Tuple(vec![]),
+            t,
+            "ALMotion.wakeUp",
+        )
+        .map(|_| ())
     }
 
     /// ALMotion.rest(): the robot to its rest posture, then stiffness off. Blocks until done.
     pub fn rest(&mut self) -> Result<(), DeviceError> {
         self.last_command = None;
         let t = self.config.call_timeout + Duration::from_secs(10);
-        self.call(|m| m.rest, REST.1, REST.2, Value::Tuple(vec![]), t, "ALMotion.rest").map(|_| ())
+        self.call(
+            |m| m.rest,
+            REST.1,
+            REST.2,
+            Value::Tuple(vec![]),
+            t,
+            "ALMotion.rest",
+        )
+        .map(|_| ())
     }
 
     pub fn robot_is_wake_up(&mut self) -> Result<bool, DeviceError> {
@@ -353,7 +371,9 @@ impl NaoArm {
             device: self.describe.clone(),
             reason: format!("{what}: {reason}"),
         };
-        let list = v.as_list().ok_or_else(|| bad(format!("expected a list, got {v:?}")))?;
+        let list = v
+            .as_list()
+            .ok_or_else(|| bad(format!("expected a list, got {v:?}")))?;
         if list.len() != 5 {
             return Err(bad(format!("expected 5 values, got {}", list.len())));
         }
@@ -417,7 +437,14 @@ impl Arm for NaoArm {
             Value::Float(self.config.speed_fraction as f32),
         ]);
         let t = self.config.call_timeout;
-        self.call(|m| m.set_angles, SET_ANGLES.1, SET_ANGLES.2, args, t, "ALMotion.setAngles")?;
+        self.call(
+            |m| m.set_angles,
+            SET_ANGLES.1,
+            SET_ANGLES.2,
+            args,
+            t,
+            "ALMotion.setAngles",
+        )?;
         self.last_command = Some(*target);
         Ok(())
     }

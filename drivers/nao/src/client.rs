@@ -139,7 +139,9 @@ pub fn parse_url(url: &str) -> Result<Endpoint, ClientError> {
     }
     // [::1]:9559, host:9559, host
     let (host, port) = if let Some(v6) = rest.strip_prefix('[') {
-        let (h, after) = v6.split_once(']').ok_or_else(|| bad("unclosed '[' in an IPv6 address"))?;
+        let (h, after) = v6
+            .split_once(']')
+            .ok_or_else(|| bad("unclosed '[' in an IPv6 address"))?;
         match after.strip_prefix(':') {
             Some(p) => (h.to_string(), Some(p)),
             None if after.is_empty() => (h.to_string(), None),
@@ -236,7 +238,13 @@ impl MetaObject {
     }
 
     /// The action id of `name` with exactly these parameter and return signatures.
-    pub fn method(&self, service: &str, name: &str, parameters: &str, returns: &str) -> Result<u32, ClientError> {
+    pub fn method(
+        &self,
+        service: &str,
+        name: &str,
+        parameters: &str,
+        returns: &str,
+    ) -> Result<u32, ClientError> {
         let same_name: Vec<&MetaMethod> = self.methods.iter().filter(|m| m.name == name).collect();
         if same_name.is_empty() {
             let mut offered: Vec<&str> = self.methods.iter().map(|m| m.name.as_str()).collect();
@@ -248,7 +256,10 @@ impl MetaObject {
                 offered: offered.join(", "),
             });
         }
-        if let Some(m) = same_name.iter().find(|m| m.parameters == parameters && m.returns == returns) {
+        if let Some(m) = same_name
+            .iter()
+            .find(|m| m.parameters == parameters && m.returns == returns)
+        {
             return Ok(m.id);
         }
         Err(ClientError::SignatureMismatch {
@@ -382,7 +393,9 @@ pub fn reply_value(m: &Message, returns: &Sig, what: &str) -> Result<Value, Clie
             what: what.to_string(),
             message: error_text(&m.payload),
         }),
-        MessageType::Canceled => Err(ClientError::Canceled { what: what.to_string() }),
+        MessageType::Canceled => Err(ClientError::Canceled {
+            what: what.to_string(),
+        }),
         other => Err(ClientError::BadReply {
             what: what.to_string(),
             reason: format!("unexpected message type {other:?}"),
@@ -495,7 +508,12 @@ impl Session {
     }
 
     /// Send a call with already-encoded arguments.
-    pub fn start_raw(&self, address: Address, payload: Vec<u8>, what: &str) -> Result<PendingCall, ClientError> {
+    pub fn start_raw(
+        &self,
+        address: Address,
+        payload: Vec<u8>,
+        what: &str,
+    ) -> Result<PendingCall, ClientError> {
         if !self.is_alive() {
             return Err(ClientError::Disconnected {
                 what: what.to_string(),
@@ -520,7 +538,13 @@ impl Session {
     }
 
     /// Encode `args` (a tuple) as `params` and send the call.
-    pub fn start(&self, address: Address, params: &Sig, args: &Value, what: &str) -> Result<PendingCall, ClientError> {
+    pub fn start(
+        &self,
+        address: Address,
+        params: &Sig,
+        args: &Value,
+        what: &str,
+    ) -> Result<PendingCall, ClientError> {
         let mut payload = Vec::new();
         encode(params, args, &mut payload).map_err(|e| ClientError::Encode {
             what: what.to_string(),
@@ -569,7 +593,14 @@ impl Session {
         }
         // Two rounds at most: capabilities (+ credentials), then credentials when the robot asks.
         for _round in 0..2 {
-            let reply = self.call(AUTHENTICATE, &params, &Value::Map(caps.clone()), &params, self.call_timeout, &what)?;
+            let reply = self.call(
+                AUTHENTICATE,
+                &params,
+                &Value::Map(caps.clone()),
+                &params,
+                self.call_timeout,
+                &what,
+            )?;
             let state = match reply.get("__qi_auth_state") {
                 // Servers that predate authentication reply with their capabilities only.
                 None => return Ok(()),
@@ -650,7 +681,10 @@ impl Session {
             what: what.clone(),
             reason: reason.to_string(),
         };
-        let id = f.get(1).and_then(Value::as_u32).ok_or_else(|| bad("no service id"))?;
+        let id = f
+            .get(1)
+            .and_then(Value::as_u32)
+            .ok_or_else(|| bad("no service id"))?;
         let endpoints = f
             .get(4)
             .and_then(Value::as_list)
@@ -751,8 +785,14 @@ mod tests {
         );
         assert_eq!(parse_url("tcp://localhost:1234").unwrap().port, 1234);
         assert_eq!(parse_url("nao://[::1]:9600").unwrap().host, "::1");
-        assert!(matches!(parse_url("tcps://nao.local:9503"), Err(ClientError::TlsUnsupported { .. })));
-        assert!(parse_url("tcps://nao.local:9503").unwrap_err().to_string().contains("not supported"));
+        assert!(matches!(
+            parse_url("tcps://nao.local:9503"),
+            Err(ClientError::TlsUnsupported { .. })
+        ));
+        assert!(parse_url("tcps://nao.local:9503")
+            .unwrap_err()
+            .to_string()
+            .contains("not supported"));
         for bad in ["nao://", "http://x", "nao://h:0", "nao://h:99999", "nao://h:x"] {
             assert!(matches!(parse_url(bad), Err(ClientError::BadUrl { .. })), "{bad}");
         }
@@ -774,10 +814,22 @@ mod tests {
                 returns: "[f]".into(),
             }],
         };
-        let e = mo.method("ALMotion", "getAngles", "(mb)", "[f]").unwrap_err().to_string();
-        assert!(e.contains("getAngles::(sb) -> [f]") && e.contains("expected getAngles::(mb) -> [f]"), "{e}");
+        let e = mo
+            .method("ALMotion", "getAngles", "(mb)", "[f]")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("getAngles::(sb) -> [f]") && e.contains("expected getAngles::(mb) -> [f]"),
+            "{e}"
+        );
         assert_eq!(mo.method("ALMotion", "getAngles", "(sb)", "[f]").unwrap(), 107);
-        let e = mo.method("ALMotion", "wakeUp", "()", "v").unwrap_err().to_string();
-        assert!(e.contains("no method \"wakeUp\"") && e.contains("getAngles"), "{e}");
+        let e = mo
+            .method("ALMotion", "wakeUp", "()", "v")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("no method \"wakeUp\"") && e.contains("getAngles"),
+            "{e}"
+        );
     }
 }

@@ -229,7 +229,8 @@ mod tests {
 
     #[test]
     fn metaobject_signature_round_trips() {
-        let text = "({I(Issss[(ss)<MetaMethodParameter,name,description>]s)<MetaMethod,uid,returnSignature,name,\
+        let text =
+            "({I(Issss[(ss)<MetaMethodParameter,name,description>]s)<MetaMethod,uid,returnSignature,name,\
 parametersSignature,description,parameters,returnDescription>}{I(Iss)<MetaSignal,uid,name,signature>}\
 {I(Iss)<MetaProperty,uid,name,signature>}s)<MetaObject,methods,signals,properties,description>";
         let sig = Sig::parse(text).unwrap();
@@ -243,7 +244,17 @@ parametersSignature,description,parameters,returnDescription>}{I(Iss)<MetaSignal
 
     #[test]
     fn every_primitive_and_container_parses() {
-        for text in ["v", "b", "cCwWiIlLfdsrom", "+s", "#m", "[f]", "{sm}", "(mmf)", "[(sIsI[s]ss)<X,a>]"] {
+        for text in [
+            "v",
+            "b",
+            "cCwWiIlLfdsrom",
+            "+s",
+            "#m",
+            "[f]",
+            "{sm}",
+            "(mmf)",
+            "[(sIsI[s]ss)<X,a>]",
+        ] {
             // A bare run of primitives is not one signature; wrap it in a tuple.
             let t = if text.len() > 1 && !text.starts_with(['+', '#', '[', '{', '(']) {
                 format!("({text})")

@@ -309,7 +309,9 @@ impl Value {
     pub fn dyn_strings<'a>(items: impl IntoIterator<Item = &'a str>) -> Value {
         Value::Dynamic(
             Sig::List(Box::new(Sig::String)),
-            Box::new(Value::List(items.into_iter().map(|s| Value::String(s.to_string())).collect())),
+            Box::new(Value::List(
+                items.into_iter().map(|s| Value::String(s.to_string())).collect(),
+            )),
         )
     }
     /// A list of f32 as a dynamic value `[f]` (ALMotion's angle and stiffness lists).
@@ -472,7 +474,12 @@ mod tests {
 
     #[test]
     fn encode_refuses_a_value_of_another_shape() {
-        let e = encode(&sig("(mmf)"), &Value::Tuple(vec![Value::Float(1.0)]), &mut Vec::new()).unwrap_err();
+        let e = encode(
+            &sig("(mmf)"),
+            &Value::Tuple(vec![Value::Float(1.0)]),
+            &mut Vec::new(),
+        )
+        .unwrap_err();
         assert_eq!(e.sig, "(mmf)");
     }
 }

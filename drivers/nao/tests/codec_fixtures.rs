@@ -24,7 +24,11 @@ fn fixture(prefix: &str) -> (String, Vec<u8>) {
 fn message(prefix: &str) -> Message {
     let (name, bytes) = fixture(prefix);
     let m = Message::from_bytes(&bytes).unwrap_or_else(|e| panic!("{name}: {e}"));
-    assert_eq!(m.to_bytes().unwrap(), bytes, "{name}: header + payload re-encode to the same bytes");
+    assert_eq!(
+        m.to_bytes().unwrap(),
+        bytes,
+        "{name}: header + payload re-encode to the same bytes"
+    );
     m
 }
 
@@ -44,7 +48,12 @@ fn every_capture_frames_and_reframes() {
     for e in std::fs::read_dir(dir).unwrap() {
         let path = e.unwrap().path();
         let bytes = std::fs::read(&path).unwrap();
-        assert_eq!(&bytes[..4], &[0x42, 0xde, 0xad, 0x42], "{}: magic is big-endian", path.display());
+        assert_eq!(
+            &bytes[..4],
+            &[0x42, 0xde, 0xad, 0x42],
+            "{}: magic is big-endian",
+            path.display()
+        );
         let m = Message::from_bytes(&bytes).unwrap();
         assert_eq!(m.version, 0);
         assert_eq!(m.to_bytes().unwrap(), bytes);
@@ -67,7 +76,10 @@ fn authenticate_call_and_reply() {
     );
     let caps_sig = Sig::parse("{sm}").unwrap();
     let caps = round_trip(&caps_sig, &call.payload, "authenticate call");
-    assert_eq!(caps.get("RemoteCancelableCalls").and_then(Value::as_bool), Some(true));
+    assert_eq!(
+        caps.get("RemoteCancelableCalls").and_then(Value::as_bool),
+        Some(true)
+    );
     assert_eq!(caps.get("MetaObjectCache").and_then(Value::as_bool), Some(false));
 
     let reply = message("002-s2c-reply-s0-o0-a8");
@@ -105,7 +117,11 @@ fn service_directory_metaobject_and_service_lookup() {
     let f = info.as_list().unwrap();
     assert_eq!(f[0].as_str(), Some("ALMotion"));
     assert_eq!(f[1].as_u32(), Some(2));
-    assert!(f[4].as_list().unwrap().iter().any(|e| e.as_str().unwrap().starts_with("tcp://127.0.0.1:")));
+    assert!(f[4]
+        .as_list()
+        .unwrap()
+        .iter()
+        .any(|e| e.as_str().unwrap().starts_with("tcp://127.0.0.1:")));
 }
 
 #[test]
@@ -125,7 +141,8 @@ fn almotion_metaobject_lists_the_real_signatures() {
         ("rest", "()", "v"),
         ("robotIsWakeUp", "()", "b"),
     ] {
-        mo.method("ALMotion", name, params, ret).unwrap_or_else(|e| panic!("{e}"));
+        mo.method("ALMotion", name, params, ret)
+            .unwrap_or_else(|e| panic!("{e}"));
     }
     // The action ids in the capture are the ones the metaObject gave.
     assert_eq!(mo.method("ALMotion", "setAngles", "(mmf)", "v").unwrap(), 106);
@@ -139,15 +156,14 @@ fn set_angles_call_matches_our_encoding() {
     let v = round_trip(&sig, &call.payload, "setAngles call");
     // The reference client sends Python lists as lists of dynamics: names `[m]` of strings, angles `[m]`
     // of doubles. Build the same value by hand and check our bytes equal libqi's.
-    let dyn_list = |items: Vec<Value>| {
-        Value::Dynamic(
-            Sig::List(Box::new(Sig::Dynamic)),
-            Box::new(Value::List(items)),
-        )
-    };
+    let dyn_list =
+        |items: Vec<Value>| Value::Dynamic(Sig::List(Box::new(Sig::Dynamic)), Box::new(Value::List(items)));
     let dyn_double = |x: f64| Value::Dynamic(Sig::Double, Box::new(Value::Double(x)));
     let ours = Value::Tuple(vec![
-        dyn_list(vec![Value::dyn_string("RShoulderPitch"), Value::dyn_string("RElbowRoll")]),
+        dyn_list(vec![
+            Value::dyn_string("RShoulderPitch"),
+            Value::dyn_string("RElbowRoll"),
+        ]),
         dyn_list(vec![dyn_double(0.5), dyn_double(0.6)]),
         Value::Float(0.25),
     ]);
@@ -173,7 +189,11 @@ fn get_angles_and_stiffness_replies() {
     let angles = round_trip(&floats, &reply.payload, "getAngles reply");
     // RArm is 6 joints (with RHand); the first is RShoulderPitch, at its rest angle 1.42 moving to 0.5.
     assert_eq!(angles.as_list().unwrap().len(), 6);
-    let stiff = round_trip(&floats, &message("022-s2c-reply-s2-o1-a103").payload, "getStiffnesses reply");
+    let stiff = round_trip(
+        &floats,
+        &message("022-s2c-reply-s2-o1-a103").payload,
+        "getStiffnesses reply",
+    );
     assert!(stiff.as_list().unwrap().iter().all(|s| s.as_f64() == Some(1.0)));
 }
 
@@ -182,7 +202,10 @@ fn error_reply_is_a_dynamic_string() {
     let m = message("024-s2c-error-s2-o1-a106");
     assert_eq!(m.kind, MessageType::Error);
     let text = error_text(&m.payload);
-    assert!(text.contains("unknown joint or chain name 'NoSuchJoint'"), "{text}");
+    assert!(
+        text.contains("unknown joint or chain name 'NoSuchJoint'"),
+        "{text}"
+    );
     round_trip(&Sig::Dynamic, &m.payload, "error payload");
 }
 

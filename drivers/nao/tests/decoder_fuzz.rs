@@ -8,17 +8,30 @@ use softgrasp_nao::signature::Sig;
 use softgrasp_nao::value::decode_all;
 
 fn signatures() -> Vec<Sig> {
-    let mut v: Vec<Sig> = ["m", "[f]", "{sm}", "(mmf)", "(mb)", "[[m]]", "+[s]", "(sIsI[s]ss)", "{I[v]}"]
-        .iter()
-        .map(|s| Sig::parse(s).unwrap())
-        .collect();
+    let mut v: Vec<Sig> = [
+        "m",
+        "[f]",
+        "{sm}",
+        "(mmf)",
+        "(mb)",
+        "[[m]]",
+        "+[s]",
+        "(sIsI[s]ss)",
+        "{I[v]}",
+    ]
+    .iter()
+    .map(|s| Sig::parse(s).unwrap())
+    .collect();
     v.push(metaobject_sig());
     v.push(service_info_sig());
     v
 }
 
 fn metaobject_fixture() -> Vec<u8> {
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/014-s2c-reply-s2-o1-a2.bin");
+    let p = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/014-s2c-reply-s2-o1-a2.bin"
+    );
     std::fs::read(p).unwrap()[HEADER_LEN..].to_vec()
 }
 
@@ -89,6 +102,8 @@ fn size_field_past_the_cap_is_refused_before_reading_the_payload() {
 fn list_count_larger_than_the_bytes_left_is_refused() {
     // A metaObject whose method map claims 2^31 entries, in 8 bytes.
     let bytes = [0, 0, 0, 0x80, 0, 0, 0, 0];
-    let e = decode_all(&metaobject_sig(), &bytes, "metaObject").unwrap_err().to_string();
+    let e = decode_all(&metaobject_sig(), &bytes, "metaObject")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("cannot fit"), "{e}");
 }

@@ -35,7 +35,11 @@ fn session_looks_up_almotion_and_reads_its_metaobject() {
     let info = s.service("ALMotion").unwrap();
     assert_eq!(info.name, "ALMotion");
     assert!(info.id >= 2, "service id {}", info.id);
-    assert!(info.endpoints.iter().any(|e| e.contains(&peer.port.to_string())), "{:?}", info.endpoints);
+    assert!(
+        info.endpoints.iter().any(|e| e.contains(&peer.port.to_string())),
+        "{:?}",
+        info.endpoints
+    );
     let mo = s.meta_object(info.id, "ALMotion").unwrap();
     let get = mo.method("ALMotion", "getAngles", "(mb)", "[f]").unwrap();
     // A raw call through the session, by the id the metaObject gave.
@@ -56,7 +60,16 @@ fn session_looks_up_almotion_and_reads_its_metaobject() {
     assert_eq!(v.as_list().unwrap().len(), 1);
     // The ServiceDirectory's own metaObject has `service` at 100.
     let sd = s.meta_object(1, "ServiceDirectory").unwrap();
-    assert_eq!(sd.method("ServiceDirectory", "service", "(s)", softgrasp_nao::client::SERVICE_INFO_SIGNATURE).unwrap(), 100);
+    assert_eq!(
+        sd.method(
+            "ServiceDirectory",
+            "service",
+            "(s)",
+            softgrasp_nao::client::SERVICE_INFO_SIGNATURE
+        )
+        .unwrap(),
+        100
+    );
 }
 
 #[test]
@@ -76,8 +89,14 @@ fn arm_sets_and_reads_angles_and_ramps_stiffness() {
     let ramps = peer.calls_of("stiffnessInterpolation");
     assert_eq!(ramps.len(), 1);
     let ramp_seconds = ramps[0][2][2].as_f64().unwrap();
-    assert!((ramp_seconds - 1.0).abs() < 1e-6, "0 -> 1 over 1 s, got {ramp_seconds}");
-    assert!(peer.calls_of("setStiffnesses").is_empty(), "stiffness must never jump");
+    assert!(
+        (ramp_seconds - 1.0).abs() < 1e-6,
+        "0 -> 1 over 1 s, got {ramp_seconds}"
+    );
+    assert!(
+        peer.calls_of("setStiffnesses").is_empty(),
+        "stiffness must never jump"
+    );
 
     let target = JointAngles([0.3, -0.4, 0.5, 0.8, -0.2]);
     arm.command(&target).unwrap();
@@ -85,9 +104,19 @@ fn arm_sets_and_reads_angles_and_ramps_stiffness() {
     assert_eq!(sent.len(), 1);
     assert_eq!(
         sent[0][2][0],
-        json!(["RShoulderPitch", "RShoulderRoll", "RElbowYaw", "RElbowRoll", "RWristYaw"])
+        json!([
+            "RShoulderPitch",
+            "RShoulderRoll",
+            "RElbowYaw",
+            "RElbowRoll",
+            "RWristYaw"
+        ])
     );
-    assert!((sent[0][2][2].as_f64().unwrap() - 0.5).abs() < 1e-6, "bounded fraction: {}", sent[0][2][2]);
+    assert!(
+        (sent[0][2][2].as_f64().unwrap() - 0.5).abs() < 1e-6,
+        "bounded fraction: {}",
+        sent[0][2][2]
+    );
     // The peer's arm moves at 0.5 x NAO's max speeds: ~1.1 rad at 3.6 rad/s takes ~0.3 s.
     wait_for("the arm to reach the target", Duration::from_secs(3), || {
         let m = arm.read().unwrap().measured;
@@ -96,7 +125,10 @@ fn arm_sets_and_reads_angles_and_ramps_stiffness() {
     let s = arm.read().unwrap();
     assert_eq!(s.commanded, target);
     let st = peer.state();
-    assert!((st["angles"]["RElbowRoll"].as_f64().unwrap() - 0.8).abs() < 1e-3, "{st}");
+    assert!(
+        (st["angles"]["RElbowRoll"].as_f64().unwrap() - 0.8).abs() < 1e-3,
+        "{st}"
+    );
     // getAngles asked for the sensors.
     assert!(peer.calls_of("getAngles").iter().all(|c| c[2][1] == json!(true)));
 
@@ -111,7 +143,9 @@ fn arm_sets_and_reads_angles_and_ramps_stiffness() {
 fn an_error_raised_by_the_service_is_a_refusal_with_its_message() {
     let mut peer = Peer::start();
     let mut arm = arm(&peer.url);
-    peer.control(json!({"op": "fail", "method": "setAngles", "message": "ALMotion: joint overheated", "count": 1}));
+    peer.control(
+        json!({"op": "fail", "method": "setAngles", "message": "ALMotion: joint overheated", "count": 1}),
+    );
     let e = arm.command(&JointAngles([0.0, -0.2, 0.0, 0.5, 0.0])).unwrap_err();
     match &e {
         DeviceError::Refused { reason, .. } => assert!(reason.contains("joint overheated"), "{reason}"),
@@ -155,7 +189,9 @@ fn killed_and_restarted_server_reconnects_without_replaying_anything() {
     arm.command(&JointAngles([0.1, -0.2, 0.3, 0.5, 0.0])).unwrap();
 
     peer.kill();
-    wait_for("the link to be seen lost", Duration::from_secs(2), || arm.link() != LinkState::Connected);
+    wait_for("the link to be seen lost", Duration::from_secs(2), || {
+        arm.link() != LinkState::Connected
+    });
     // While lost, commands fail at once with Disconnected (the engine e-stops on that) and are dropped.
     let stale = JointAngles([1.0, -1.0, 1.0, 1.0, 1.0]);
     for _ in 0..5 {
@@ -164,15 +200,20 @@ fn killed_and_restarted_server_reconnects_without_replaying_anything() {
         assert!(e.is_link_loss());
     }
     assert!(arm.read().is_err());
-    wait_for("reconnecting", Duration::from_secs(2), || arm.link() == LinkState::Reconnecting);
+    wait_for("reconnecting", Duration::from_secs(2), || {
+        arm.link() == LinkState::Reconnecting
+    });
 
     let mut peer = Peer::start_with(port, &[]);
-    wait_for("the link to come back", Duration::from_secs(5), || arm.link() == LinkState::Connected);
+    wait_for("the link to come back", Duration::from_secs(5), || {
+        arm.link() == LinkState::Connected
+    });
     // Give a replaying implementation every chance to replay, then check nothing moved.
     std::thread::sleep(Duration::from_millis(300));
     let log = peer.log();
     assert!(
-        log.iter().all(|c| c[1] != "setAngles" && c[1] != "changeAngles" && c[1] != "angleInterpolationWithSpeed"),
+        log.iter()
+            .all(|c| c[1] != "setAngles" && c[1] != "changeAngles" && c[1] != "angleInterpolationWithSpeed"),
         "a stale command reached the restarted robot: {log:?}"
     );
     // The new session works; only the command sent after reconnecting arrives.
@@ -181,7 +222,12 @@ fn killed_and_restarted_server_reconnects_without_replaying_anything() {
     arm.command(&fresh).unwrap();
     let sent = peer.calls_of("setAngles");
     assert_eq!(sent.len(), 1, "{sent:?}");
-    let angles: Vec<f64> = sent[0][2][1].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let angles: Vec<f64> = sent[0][2][1]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
     for (a, b) in angles.iter().zip(fresh.0) {
         assert!((a - b).abs() < 1e-6, "{angles:?} vs {fresh:?}");
     }
@@ -190,28 +236,44 @@ fn killed_and_restarted_server_reconnects_without_replaying_anything() {
 #[test]
 fn clear_errors_for_wrong_host_refused_port_missing_service_and_mismatched_signature() {
     let clock = || Arc::new(WallClock::new());
-    let connect = |url: &str| NaoArm::connect(NaoConfig::new(url), clock()).err().map(|e| e.to_string());
+    let connect = |url: &str| {
+        NaoArm::connect(NaoConfig::new(url), clock())
+            .err()
+            .map(|e| e.to_string())
+    };
 
     let e = connect("nao://no-such-robot.invalid").unwrap();
     assert!(e.contains("cannot resolve host \"no-such-robot.invalid\""), "{e}");
 
     let port = free_port();
     let e = connect(&format!("nao://127.0.0.1:{port}")).unwrap();
-    assert!(e.contains("connection refused by 127.0.0.1") && e.contains("is NAOqi running"), "{e}");
+    assert!(
+        e.contains("connection refused by 127.0.0.1") && e.contains("is NAOqi running"),
+        "{e}"
+    );
 
     let e = connect("tcps://127.0.0.1:9503").unwrap();
     assert!(e.contains("TLS (tcps) is not supported"), "{e}");
 
     let peer = Peer::start_with(0, &["--service-name", "ALMotionNot"]);
     let e = NaoArm::connect(NaoConfig::new(&peer.url), clock()).err().unwrap();
-    assert!(matches!(e, NaoError::Client(ClientError::ServiceNotFound { .. })), "{e:?}");
+    assert!(
+        matches!(e, NaoError::Client(ClientError::ServiceNotFound { .. })),
+        "{e:?}"
+    );
     let e = e.to_string();
     assert!(e.contains("no service \"ALMotion\""), "{e}");
     drop(peer);
 
     let peer = Peer::start_with(0, &["--mismatch"]);
     let e = NaoArm::connect(NaoConfig::new(&peer.url), clock()).err().unwrap();
-    assert!(matches!(e, NaoError::Client(ClientError::SignatureMismatch { .. })), "{e:?}");
+    assert!(
+        matches!(e, NaoError::Client(ClientError::SignatureMismatch { .. })),
+        "{e:?}"
+    );
     let e = e.to_string();
-    assert!(e.contains("getAngles::(sb) -> [f]") && e.contains("expected getAngles::(mb) -> [f]"), "{e}");
+    assert!(
+        e.contains("getAngles::(sb) -> [f]") && e.contains("expected getAngles::(mb) -> [f]"),
+        "{e}"
+    );
 }

@@ -21,7 +21,10 @@ pub fn python() -> PathBuf {
 }
 
 pub fn peer_script() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/nao_peer/peer.py"))
+    PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/nao_peer/peer.py"
+    ))
 }
 
 pub struct Peer {
@@ -59,7 +62,11 @@ impl Peer {
             )
         });
         let endpoint = line.trim().to_string();
-        let port = endpoint.rsplit(':').next().and_then(|p| p.parse().ok()).expect("port in READY line");
+        let port = endpoint
+            .rsplit(':')
+            .next()
+            .and_then(|p| p.parse().ok())
+            .expect("port in READY line");
         Peer {
             child,
             stdin,
@@ -81,7 +88,10 @@ impl Peer {
 
     /// Calls received, as [time, method, args].
     pub fn log(&mut self) -> Vec<serde_json::Value> {
-        self.control(serde_json::json!({"op": "log"}))["log"].as_array().cloned().unwrap_or_default()
+        self.control(serde_json::json!({"op": "log"}))["log"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default()
     }
 
     pub fn calls_of(&mut self, method: &str) -> Vec<serde_json::Value> {
