@@ -95,8 +95,9 @@ const T: Duration = Duration::from_secs(20);
 #[test]
 fn starts_on_the_simulator_estops_resets_and_quits_cleanly() {
     let t = Tmux::start("basic", 100, 30, "");
-    let s = t.wait_for("e-stop ready", T);
-    assert!(s.contains("arm simulator"), "{s}");
+    // The header shows the devices once the engine's first snapshot arrives.
+    let s = t.wait_for("arm simulator", T);
+    assert!(s.contains("e-stop ready"), "{s}");
     // Space latches the e-stop from any screen.
     t.keys(&["3"]);
     t.wait_for("camera view", T);

@@ -29,14 +29,16 @@ pub const BODY: [BodyBox; 4] = [
         max: [0.07, 0.065, 0.26],
     },
     BodyBox {
+        // Hips sit at y = ±0.05 and each thigh is about 4 cm wide: padded to ±0.07, clear of the hand
+        // hanging at rest (y ≈ -0.113).
         name: "right thigh",
-        min: [-0.06, -0.09, -0.22],
+        min: [-0.06, -0.07, -0.22],
         max: [0.07, -0.005, -0.09],
     },
     BodyBox {
         name: "left thigh",
         min: [-0.06, 0.005, -0.22],
-        max: [0.07, 0.09, -0.09],
+        max: [0.07, 0.07, -0.09],
     },
 ];
 

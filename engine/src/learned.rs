@@ -147,7 +147,12 @@ impl LearningConfig {
                 self.wrist_yaw
             ));
         }
-        if self.settle_readings == 0 || !(self.settle_tolerance > 0.0) || !(self.settle_timeout > 0.0) {
+        if self.settle_readings == 0
+            || self.settle_tolerance.is_nan()
+            || self.settle_tolerance <= 0.0
+            || self.settle_timeout.is_nan()
+            || self.settle_timeout <= 0.0
+        {
             return Err("settle_readings, settle_tolerance and settle_timeout must be > 0".into());
         }
         self.cpg.validate().map_err(|e| e.to_string())

@@ -522,7 +522,7 @@ pub fn centre_of_stimulation(
     for s in &layout.sensors {
         let ok = status.get(s.channel).is_none_or(|st| st.is_ok());
         let f = normalised.get(s.channel).copied().unwrap_or(0.0);
-        if !ok || !(f > 0.0) {
+        if !ok || f.is_nan() || f <= 0.0 {
             continue;
         }
         sx += f * s.position[0];

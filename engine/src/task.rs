@@ -171,6 +171,8 @@ pub struct JointPlan {
     pub nearest_sample: f64,
 }
 
+// One Stage lives per task: its size does not matter, boxing would only add noise.
+#[allow(clippy::large_enum_variant)]
 enum Stage {
     /// Warm the tactile baselines, look at the target.
     Start {

@@ -132,10 +132,10 @@ impl<'a> Reader<'a> {
     fn count(&mut self, min_size: usize, what: &str) -> Result<usize, DecodeError> {
         let offset = self.pos;
         let count = self.u32(what)? as usize;
-        let fits = if min_size == 0 {
-            count <= MAX_ZERO_SIZED_ELEMENTS
-        } else {
-            count <= self.left() / min_size
+        // Zero-sized elements cannot be bounded by the bytes left, so they get a fixed cap.
+        let fits = match self.left().checked_div(min_size) {
+            Some(per_element) => count <= per_element,
+            None => count <= MAX_ZERO_SIZED_ELEMENTS,
         };
         if !fits {
             return Err(DecodeError::CountTooLarge {

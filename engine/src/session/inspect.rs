@@ -135,6 +135,7 @@ pub fn inspect(path: &Path) -> Result<SessionSummary, SessionError> {
 
 /// Every session folder under `root` (folders holding a session.mcap), by name; a recording that
 /// cannot be read is listed with its error.
+#[allow(clippy::type_complexity)] // (name, summary or why it could not be read), listed once
 pub fn list(root: &Path) -> Result<Vec<(String, Result<SessionSummary, SessionError>)>, SessionError> {
     let rd = std::fs::read_dir(root).map_err(|e| SessionError::io(root, e))?;
     let mut out = Vec::new();

@@ -523,6 +523,8 @@ fn split_record(buf: &[u8], pos: usize) -> Option<(u8, &[u8], usize)> {
     Some((head[0], buf.get(start..end)?, end))
 }
 
+/// (schema id, (name, encoding, data)) pairs, in file order.
+#[allow(clippy::type_complexity)]
 struct DecodedChunk {
     schemas: Vec<(u16, (String, String, Vec<u8>))>,
     channels: Vec<mcap::records::Channel>,

@@ -67,26 +67,18 @@ fn host_loop(mut engine: Engine, rx: Receiver<Request>, tx: Sender<Snapshot>) {
     let mut errors = Vec::new();
     let mut deadman_fired = false;
     loop {
-        // Drain every request before ticking, so an e-stop is never queued behind work.
+        // Drain every request before ticking, so an e-stop is never queued behind work. When idle, wait
+        // up to 10 ms for the UI instead of spinning, but never longer: the engine must keep ticking and
+        // publishing however fast heartbeats arrive.
+        let deadline = Instant::now() + Duration::from_millis(if engine.can_progress() { 0 } else { 10 });
         loop {
-            let req = if engine.can_progress() {
-                match rx.try_recv() {
-                    Ok(r) => r,
-                    Err(mpsc::TryRecvError::Empty) => break,
-                    Err(mpsc::TryRecvError::Disconnected) => {
-                        finish(&mut engine);
-                        return;
-                    }
-                }
-            } else {
-                // Idle: wait a little for the UI instead of spinning (sensors are still polled below).
-                match rx.recv_timeout(Duration::from_millis(10)) {
-                    Ok(r) => r,
-                    Err(RecvTimeoutError::Timeout) => break,
-                    Err(RecvTimeoutError::Disconnected) => {
-                        finish(&mut engine);
-                        return;
-                    }
+            let left = deadline.saturating_duration_since(Instant::now());
+            let req = match rx.recv_timeout(left) {
+                Ok(r) => r,
+                Err(RecvTimeoutError::Timeout) => break,
+                Err(RecvTimeoutError::Disconnected) => {
+                    finish(&mut engine);
+                    return;
                 }
             };
             match req {
