@@ -10,7 +10,10 @@
 use softgrasp_engine::mlp::{ModelShape, Optimizer, TrainConfig, Trainer};
 use std::time::Instant;
 
-fn read_csv(path: &std::path::Path) -> Result<(Vec<[f64; 6]>, Vec<[f64; 4]>), Box<dyn std::error::Error>> {
+/// Inputs (ωx, ωy, ωz, Px, Py, Pz) and targets (4 joint angles).
+type Samples = (Vec<[f64; 6]>, Vec<[f64; 4]>);
+
+fn read_csv(path: &std::path::Path) -> Result<Samples, Box<dyn std::error::Error>> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let (mut xs, mut ys) = (Vec::new(), Vec::new());
     for (line_no, line) in text.lines().enumerate().skip(1) {

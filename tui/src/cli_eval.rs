@@ -338,7 +338,7 @@ fn print_modulation(r: &ModulationReport, json: bool) -> Result<()> {
             let bars: String = h
                 .counts
                 .iter()
-                .map(|&c| [' ', '▁', '▂', '▃', '▄', '▅', '▆', '▇', '█'][((c * 8 + peak - 1) / peak) as usize])
+                .map(|&c| [' ', '▁', '▂', '▃', '▄', '▅', '▆', '▇', '█'][(c * 8).div_ceil(peak) as usize])
                 .collect();
             println!(
                 "{:<16} rmse {:.5} rad  max {:.5} rad  [{:+.4} .. {:+.4}] |{bars}|",

@@ -20,6 +20,9 @@ use serde::Serialize;
 use softgrasp_engine::Pose;
 use std::collections::HashMap;
 
+/// One pose hypothesis: rotation vector, translation (metres), RMS reprojection error (pixels).
+type PoseCandidate = ([f64; 3], [f64; 3], f64);
+
 /// When the runner-up pose of a single visible face fits within this factor of the best RMS error, the
 /// two cannot be told apart from the image: the detection is reported ambiguous.
 pub const AMBIGUITY_RATIO: f64 = 1.5;
@@ -305,22 +308,12 @@ impl Detector {
     }
 
     /// IPPE on coplanar points (z = 0): up to two (rvec, tvec, rms px), best first.
-    fn ippe(
-        &self,
-        obj: &[[f64; 3]],
-        img: &[[f64; 2]; 4],
-        flag: i32,
-    ) -> Result<Vec<([f64; 3], [f64; 3], f64)>> {
+    fn ippe(&self, obj: &[[f64; 3]], img: &[[f64; 2]; 4], flag: i32) -> Result<Vec<PoseCandidate>> {
         let img: Vec<[f64; 2]> = img.to_vec();
         self.ippe_points(obj, &img, flag)
     }
 
-    fn ippe_points(
-        &self,
-        obj: &[[f64; 3]],
-        img: &[[f64; 2]],
-        flag: i32,
-    ) -> Result<Vec<([f64; 3], [f64; 3], f64)>> {
+    fn ippe_points(&self, obj: &[[f64; 3]], img: &[[f64; 2]], flag: i32) -> Result<Vec<PoseCandidate>> {
         let o: Vector<Point3d> = obj.iter().map(|p| Point3d::new(p[0], p[1], p[2])).collect();
         let i: Vector<Point2d> = img.iter().map(|p| Point2d::new(p[0], p[1])).collect();
         let mut rvecs: Vector<Mat> = Vector::new();

@@ -136,20 +136,18 @@ fn ui_loop(
                 }
                 dirty = true;
             }
-            TermEvent::Mouse(me) if me.kind == MouseEventKind::Down(MouseButton::Left) => {
-                // Row 2 holds the tabs: a click picks the tab under the pointer.
-                if me.row == 2 {
-                    let mut x = 0u16;
-                    for (i, t) in Tab::ALL.iter().enumerate() {
-                        let w = format!("{} {}", i + 1, t.title()).len() as u16 + 3;
-                        if me.column < x + w {
-                            m.tab = *t;
-                            break;
-                        }
-                        x += w;
+            // Row 2 holds the tabs: a click picks the tab under the pointer.
+            TermEvent::Mouse(me) if me.kind == MouseEventKind::Down(MouseButton::Left) && me.row == 2 => {
+                let mut x = 0u16;
+                for (i, t) in Tab::ALL.iter().enumerate() {
+                    let w = format!("{} {}", i + 1, t.title()).len() as u16 + 3;
+                    if me.column < x + w {
+                        m.tab = *t;
+                        break;
                     }
-                    dirty = true;
+                    x += w;
                 }
+                dirty = true;
             }
             TermEvent::Resize(w, h) => {
                 size = ratatui::layout::Size { width: w, height: h };
@@ -162,7 +160,8 @@ fn ui_loop(
     }
 }
 
-/// Used by the snapshot tests and the render benchmark: draw a model into a TestBackend.
+/// Used by the snapshot tests: draw a model into a TestBackend.
+#[cfg(test)]
 pub fn render_to_buffer(
     m: &UiModel,
     keys: &KeyMap,
