@@ -398,3 +398,47 @@ fn firmware_deflates_on_its_own_when_the_host_goes_quiet() {
     let deflating = deflating_at.expect("pump deflating after the watchdog");
     assert!(deflating >= at, "{deflating:?} {at:?}");
 }
+
+/// The sketch itself, not only its logic, builds for the real chip: drivers/firmware/build-avr.sh runs
+/// arduino-builder on Debian's Arduino AVR core and avr-gcc for an Uno (ATmega328P). Needs the apt
+/// packages arduino-core-avr, arduino-builder and universal-ctags; without them this test fails and says so.
+#[test]
+fn sketch_builds_for_the_atmega328p() {
+    let build = Path::new(env!("CARGO_TARGET_TMPDIR")).join("softgrasp_firmware_avr");
+    let out = Command::new("sh")
+        .arg(firmware_dir().join("build-avr.sh"))
+        .arg(&build)
+        .output()
+        .expect("sh runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "build-avr.sh failed (apt-get install arduino-core-avr arduino-builder universal-ctags):\n{stdout}\n{stderr}"
+    );
+    // The builder's own size report against the ATmega328P's limits (it fails the build past them).
+    let flash: u64 = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("Sketch uses "))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no size report in:\n{stdout}"));
+    assert!(flash > 2000 && flash <= 32256, "flash {flash} bytes");
+    // No warning from our own sources (the core's and Wire's own warnings are not ours to fix).
+    let ours: Vec<&str> = stderr
+        .lines()
+        // The builder compiles copies of the sketch's headers from BUILD_DIR/sketch/.
+        .filter(|l| (l.contains("drivers/firmware/") || l.contains("/sketch/")) && l.contains("warning"))
+        .collect();
+    assert!(ours.is_empty(), "warnings in the firmware:\n{}", ours.join("\n"));
+    // A well-formed Intel HEX image of the program, ending with its end-of-file record.
+    let hex = std::fs::read_to_string(build.join("softgrasp_tactile.ino.hex")).unwrap();
+    assert!(hex.lines().all(|l| l.starts_with(':')), "not Intel HEX");
+    assert_eq!(hex.lines().last(), Some(":00000001FF"));
+    let data_bytes: u64 = hex
+        .lines()
+        .filter(|l| l.get(7..9) == Some("00"))
+        .map(|l| u64::from_str_radix(&l[1..3], 16).unwrap())
+        .sum();
+    assert_eq!(data_bytes, flash, "hex image size matches the size report");
+}
