@@ -65,6 +65,20 @@ impl TargetCamera for CubeCamera {
     fn observe(&mut self) -> std::result::Result<CameraObservation, DeviceError> {
         let (img, time) = self.capture.frame()?;
         let dev = self.describe();
+        // Intrinsics calibrated at another resolution would put every pose off by the scale factor.
+        let intr = self.detector.intrinsics();
+        if (img.cols() as u32, img.rows() as u32) != (intr.width, intr.height) {
+            return Err(DeviceError::BadData {
+                device: dev,
+                reason: format!(
+                    "frame is {}x{} but the intrinsics are for {}x{} (calibrate at this resolution)",
+                    img.cols(),
+                    img.rows(),
+                    intr.width,
+                    intr.height
+                ),
+            });
+        }
         let det = self.detector.detect(&img).map_err(|e| failed(&dev, e))?;
         let frame = if self.with_frames {
             Some(to_frame(&img).map_err(|e| failed(&dev, e))?)

@@ -540,6 +540,27 @@ impl Detector {
             d.angle_to(&b) > 2f64.to_radians() || d.distance_to(&b) > 0.005
         });
         let single_face = faces.len() == 1;
+        let distinct = |a: &PoseCandidate| {
+            let d = Pose::new(a.1, a.0);
+            let b = Pose::new(best.1, best.0);
+            d.angle_to(&b) > 2f64.to_radians() || d.distance_to(&b) > 0.005
+        };
+        // On one face the two refinements can slide into one basin of a flat valley: the orientation is
+        // then no better determined than IPPE's two branches say, so their fit decides the ambiguity and
+        // the other (unrefined) branch is the alternative.
+        let alt = match alt {
+            Some(a) => Some(a),
+            None if single_face
+                && seeds.len() == 2
+                && seeds[1].2 < AMBIGUITY_RATIO * seeds[0].2.max(1e-3) =>
+            {
+                let iso = iso_from(seeds[1].0, seeds[1].1) * face_from_cube;
+                let p = Pose::from_isometry(&iso);
+                let rms = self.rms(&obj, &img, p.rotvec, p.position)?;
+                Some((p.rotvec, p.position, rms)).filter(distinct)
+            }
+            None => None,
+        };
         let ambiguous = single_face && alt.is_some_and(|a| a.2 < AMBIGUITY_RATIO * best.2.max(1e-3));
         let mut face_names: Vec<&'static str> = faces.iter().map(|f| f.0.name()).collect();
         face_names.sort();

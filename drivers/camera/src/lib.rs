@@ -3,6 +3,7 @@
 //! [`softgrasp_engine::TargetCamera`] on top, and a renderer of synthetic cube images so the whole
 //! pipeline runs on real detection in tests.
 
+pub mod calibrate;
 pub mod camera;
 pub mod capture;
 pub mod cube;
@@ -12,6 +13,8 @@ pub mod error;
 pub mod intrinsics;
 pub mod refine;
 pub mod render;
+pub mod sheets;
+pub mod sim;
 
 pub use camera::{CubeCamera, RenderedCamera};
 pub use capture::{Capture, Source};

@@ -326,7 +326,7 @@ fn warp_face(scene: &mut Mat, tex: &Mat, quad: &[[f64; 2]; 4], shade: f64) -> Re
 }
 
 /// For each pixel of the distorted output, the point of the ideal pinhole image it sees.
-fn distortion_map(intr: &Intrinsics, w: i32, h: i32) -> Result<Mat> {
+pub(crate) fn distortion_map(intr: &Intrinsics, w: i32, h: i32) -> Result<Mat> {
     let mut pts: Vector<Point2f> = Vector::with_capacity((w * h) as usize);
     for y in 0..h {
         for x in 0..w {

@@ -1,0 +1,76 @@
+//! The simulator mode that runs the whole pipeline on real detection (`--camera sim-render`): the
+//! simulator's true cube poses are drawn as camera images ([`crate::render`]) and detected again with
+//! OpenCV ([`crate::detect`]), so the engine sees what a detector makes of a picture, not the
+//! simulator's ideal pose plus Gaussian noise.
+
+use crate::camera::RenderedCamera;
+use crate::cube::CubeSet;
+use crate::detect::Detector;
+use crate::error::Result;
+use crate::intrinsics::Intrinsics;
+use crate::render::RenderOptions;
+use softgrasp_engine::devices::{CameraObservation, CubeDetection, HAND_CUBE_ID};
+use softgrasp_engine::sim::{CameraConfig, SimHandle};
+use softgrasp_engine::{DeviceError, TargetCamera};
+
+/// The simulator camera's intrinsics: square pixels, principal point at the image centre, the focal
+/// length of its horizontal field of view. The simulator projects with `u = w/2 + f x/z` (pixel edges at
+/// integers), so the principal point is `w/2`, not OpenCV's pixel-centre `(w-1)/2`.
+pub fn sim_intrinsics(camera: &CameraConfig) -> Intrinsics {
+    let f = camera.focal_px();
+    let mut intr = Intrinsics::pinhole(camera.width, camera.height, f);
+    intr.camera_matrix[0][2] = 0.5 * camera.width as f64;
+    intr.camera_matrix[1][2] = 0.5 * camera.height as f64;
+    intr
+}
+
+/// True poses of the cubes the simulated camera can see (in view, near enough, a marked face toward
+/// the camera, not behind the arm), without the simulator's detection noise: the noise comes from the
+/// rendering and the detector instead.
+pub struct SimTruthCamera {
+    handle: SimHandle,
+}
+
+impl SimTruthCamera {
+    pub fn new(handle: SimHandle) -> SimTruthCamera {
+        SimTruthCamera { handle }
+    }
+}
+
+impl TargetCamera for SimTruthCamera {
+    fn observe(&mut self) -> std::result::Result<CameraObservation, DeviceError> {
+        let time = self.handle.now();
+        let mut cubes = Vec::new();
+        let hand = (HAND_CUBE_ID, self.handle.hand_cube_in_camera());
+        for (id, pose) in std::iter::once(hand).chain(self.handle.target_cubes()) {
+            if self.handle.cube_visible(id) {
+                cubes.push(CubeDetection {
+                    id,
+                    pose,
+                    reprojection_px: 0.0,
+                });
+            }
+        }
+        Ok(CameraObservation {
+            time,
+            cubes,
+            frame: None,
+        })
+    }
+    fn describe(&self) -> String {
+        "simulator (true poses)".into()
+    }
+}
+
+/// `--camera sim-render`: the simulator's scene rendered at the simulator camera's intrinsics and size,
+/// detected with the cubes of `cubes`. `seed` fixes the image noise (same seed, same run).
+pub fn sim_render_camera(handle: SimHandle, cubes: &CubeSet, seed: u64) -> Result<RenderedCamera> {
+    let intr = sim_intrinsics(&handle.config().camera);
+    let detector = Detector::new(&intr, cubes)?;
+    RenderedCamera::new(
+        Box::new(SimTruthCamera::new(handle)),
+        detector,
+        RenderOptions::default(),
+        seed,
+    )
+}
