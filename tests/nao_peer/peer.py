@@ -6,8 +6,15 @@ offers the signatures of NAOqi's C++ ALMotion for the calls softgrasp uses (AL::
 dynamic values `m`). The right arm follows commands at NAO's published max speeds, scaled by the
 fraction asked for, and only while its stiffness is above zero (a limp NAO joint does not move).
 
-Usage: peer.py [--port N] [--service-name ALMotion] [--mismatch getAngles]
-Prints `READY tcp://127.0.0.1:PORT` on stdout once listening. Control lines on stdin (one JSON object each),
+Usage: peer.py [--port N] [--service-name ALMotion] [--mismatch] [--tls-cert PEM --tls-key PEM]
+Prints `READY tcp://127.0.0.1:PORT` on stdout once listening (`READY tcps://...` with TLS).
+
+TLS: the qi wheel on PyPI cannot listen on `tcps://` itself: libqi refuses with "SSL certificates/key missing,
+the SSL configuration is incomplete", and its Python binding exposes no way to give the session a certificate
+(qi.Session() takes no configuration; there is no setIdentity). So with --tls-cert the libqi
+ServiceDirectory listens on a private loopback port and this script terminates TLS in front of it, from the
+first byte as libqi's tcps does (checked: libqi's own client, `qi.Session().connect("tcps://...")`, talks
+to a service through this front end). Control lines on stdin (one JSON object each),
 each answered by one `CTRL {json}` line on stdout:
   {"op": "fail", "method": "getAngles", "message": "...", "count": 1}  next `count` calls raise (-1: all)
   {"op": "delay", "method": "getAngles", "seconds": 2.0}               calls sleep before replying
@@ -18,6 +25,8 @@ each answered by one `CTRL {json}` line on stdout:
 
 import argparse
 import json
+import socket
+import ssl
 import sys
 import threading
 import time
@@ -278,19 +287,70 @@ class MismatchedMotion(Motion):
         return Motion.getAngles(self, names, useSensors)
 
 
+def _pump(src, dst):
+    try:
+        while True:
+            data = src.recv(65536)
+            if not data:
+                break
+            dst.sendall(data)
+    except OSError:
+        pass
+    for s in (src, dst):
+        try:
+            s.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+
+
+def tls_front(port, cert, key, backend_port):
+    """Listen on `port` with TLS; forward each connection's plaintext to libqi on `backend_port`."""
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    ctx.load_cert_chain(cert, key)
+    lsock = socket.socket()
+    lsock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    lsock.bind(("127.0.0.1", port))
+    lsock.listen(16)
+
+    def serve():
+        while True:
+            conn, _ = lsock.accept()
+            conn.settimeout(5.0)
+            try:
+                tls = ctx.wrap_socket(conn, server_side=True)
+            except (ssl.SSLError, OSError) as e:
+                print("peer: TLS handshake failed: %s" % e, file=sys.stderr, flush=True)
+                conn.close()
+                continue
+            tls.settimeout(None)
+            backend = socket.create_connection(("127.0.0.1", backend_port))
+            backend.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            tls.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            threading.Thread(target=_pump, args=(tls, backend), daemon=True).start()
+            threading.Thread(target=_pump, args=(backend, tls), daemon=True).start()
+
+    threading.Thread(target=serve, daemon=True).start()
+    return lsock.getsockname()[1]
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--port", type=int, default=0)
     p.add_argument("--service-name", default="ALMotion")
     p.add_argument("--mismatch", action="store_true",
                    help="offer getAngles::(sb) instead of NAOqi's getAngles::(mb)")
+    p.add_argument("--tls-cert", help="serve TLS on --port with this certificate (PEM)")
+    p.add_argument("--tls-key", help="the certificate's private key (PEM)")
     a = p.parse_args()
 
     session = qi.Session()
-    session.listenStandalone("tcp://127.0.0.1:%d" % a.port)
+    session.listenStandalone("tcp://127.0.0.1:%d" % (0 if a.tls_cert else a.port))
     motion = MismatchedMotion(True) if a.mismatch else Motion(False)
     session.registerService(a.service_name, motion)
     endpoint = [e for e in session.endpoints() if e.startswith("tcp://127.0.0.1")][0]
+    if a.tls_cert:
+        port = tls_front(a.port, a.tls_cert, a.tls_key, int(endpoint.rsplit(":", 1)[1]))
+        endpoint = "tcps://127.0.0.1:%d" % port
     print("READY %s" % endpoint, flush=True)
 
     for line in sys.stdin:

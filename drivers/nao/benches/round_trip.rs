@@ -135,6 +135,9 @@ fn main() {
     let start = Instant::now() + period;
     let (mut late, mut errors) = (0usize, 0usize);
     let mut lateness = Vec::with_capacity(periods);
+    // When setAngles for period k has been answered, relative to k's due time: what the robot sees.
+    let mut sent_late = Vec::with_capacity(periods);
+    let mut sent_missed = 0usize;
     let mut cycle = Vec::with_capacity(periods);
     for k in 0..periods {
         let due = start + period * k as u32;
@@ -150,7 +153,13 @@ fn main() {
         lateness.push(l.as_secs_f64() * 1e6);
         let phase = k as f64 * period.as_secs_f64();
         let target = JointAngles([0.3 * (phase * 2.0).sin(), -0.3, 0.0, 0.6, 0.0]);
-        if arm.command(&target).and_then(|_| arm.read()).is_err() {
+        let commanded = arm.command(&target);
+        let sent = Instant::now().saturating_duration_since(due);
+        if sent > Duration::from_millis(5) {
+            sent_missed += 1;
+        }
+        sent_late.push(sent.as_secs_f64() * 1e6);
+        if commanded.and_then(|_| arm.read()).is_err() {
             errors += 1;
         }
         cycle.push(t0.elapsed().as_secs_f64() * 1e6);
@@ -159,10 +168,11 @@ fn main() {
         &format!("100 Hz stream: start lateness ({seconds:.0} s)"),
         lateness.clone(),
     );
+    row("100 Hz stream: setAngles answered, after due", sent_late);
     row("100 Hz stream: command + read per period", cycle);
     println!(
-        "\n100 Hz stream for {seconds:.0} s: {periods} periods, {late} started > 5 ms late, {errors} failed calls, \
-         max lateness {:.2} ms",
+        "\n100 Hz stream for {seconds:.0} s: {periods} periods, {late} started > 5 ms late, {sent_missed} with \
+         setAngles answered > 5 ms after the due time, {errors} failed calls, max start lateness {:.2} ms",
         lateness.iter().copied().fold(0.0, f64::max) / 1000.0
     );
 }

@@ -199,6 +199,7 @@ impl NaoArm {
             0.5
         };
         let motion = Motion::connect(&endpoint, &config)?;
+        adopt_issued_token(&mut config, &motion);
         let link = Arc::new(Link {
             inner: Mutex::new(LinkInner {
                 state: LinkState::Connected,
@@ -209,6 +210,11 @@ impl NaoArm {
             }),
             changed: Condvar::new(),
         });
+        let describe = format!(
+            "{}://{}",
+            if endpoint.tls { "nao+tls" } else { "nao" },
+            endpoint.to_string().split("://").nth(1).unwrap_or_default()
+        );
         let sup_link = link.clone();
         let sup_config = config.clone();
         let supervisor = std::thread::Builder::new()
@@ -216,7 +222,7 @@ impl NaoArm {
             .spawn(move || supervise(sup_link, endpoint, sup_config))
             .map_err(|e| NaoError::Config(format!("cannot start the link supervisor thread: {e}")))?;
         Ok(NaoArm {
-            describe: format!("nao://{}", config.url.split("://").nth(1).unwrap_or(&config.url)),
+            describe,
             config,
             link,
             supervisor: Some(supervisor),
@@ -507,12 +513,19 @@ impl Drop for NaoArm {
     }
 }
 
+/// A robot that rotated the token at login accepts only the new one from then on (reconnects too).
+fn adopt_issued_token(config: &mut NaoConfig, motion: &Motion) {
+    if let (Some(token), Some(c)) = (motion.session.issued_token(), config.connect.credentials.as_mut()) {
+        c.token = token.to_string();
+    }
+}
+
 /// How often a connected link is checked for a dropped socket when no call notices it.
 const WATCH_INTERVAL: Duration = Duration::from_millis(50);
 
 /// Watch the link; when it is lost, reconnect with exponential backoff. Never sends any motion
 /// command: after reconnecting, the robot hears only what the engine sends next.
-fn supervise(link: Arc<Link>, endpoint: Endpoint, config: NaoConfig) {
+fn supervise(link: Arc<Link>, endpoint: Endpoint, mut config: NaoConfig) {
     let mut backoff = config.backoff_initial;
     loop {
         // Wait while connected (checking the socket), or for the backoff while lost.
@@ -560,6 +573,7 @@ fn supervise(link: Arc<Link>, endpoint: Endpoint, config: NaoConfig) {
         // Connect outside the lock: the arm's calls fail fast with Disconnected meanwhile.
         match Motion::connect(&endpoint, &config) {
             Ok(m) => {
+                adopt_issued_token(&mut config, &m);
                 let mut g = lock(&link.inner);
                 if g.shutdown {
                     return;

@@ -1,5 +1,5 @@
-//! A qi messaging client session over TCP: connect, authenticate (capability exchange), look services up
-//! in the ServiceDirectory, read metaObjects, and call methods with timeouts and cancellation.
+//! A qi messaging client session over TCP or TLS: connect, authenticate (capability exchange), look
+//! services up in the ServiceDirectory, read metaObjects, and call methods with timeouts and cancellation.
 //!
 //! One reader thread per connection takes every incoming message and hands replies to the caller waiting
 //! for that id, so several calls may be in flight at once (the arm sends getAngles and getStiffnesses
@@ -7,10 +7,10 @@
 
 use crate::message::{Address, FrameError, Message, MessageType, FLAG_DYNAMIC_PAYLOAD};
 use crate::signature::Sig;
+use crate::transport::{self, Reader, SplitError, TlsError, TlsTrust, Writer};
 use crate::value::{decode_all, encode, DecodeError, Value};
 use std::collections::HashMap;
-use std::io::Write;
-use std::net::{Shutdown, SocketAddr, TcpStream, ToSocketAddrs};
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{mpsc, Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -18,6 +18,8 @@ use std::time::Duration;
 
 /// NAOqi's port.
 pub const DEFAULT_PORT: u16 = 9559;
+/// NAOqi 2.9's TLS gateway port (`tcps://`).
+pub const DEFAULT_TLS_PORT: u16 = 9503;
 /// The server's control channel (service 0, object 0) and its `authenticate` action.
 const AUTHENTICATE: Address = Address {
     service: 0,
@@ -49,11 +51,12 @@ const AUTH_DONE: u32 = 3;
 pub enum ClientError {
     #[error("bad robot URL {url:?}: {reason}")]
     BadUrl { url: String, reason: String },
-    #[error(
-        "{url}: TLS (tcps) is not supported by this driver; connect with nao://HOST or tcp://HOST:9559 \
-         (NAOqi's plain qi port)"
-    )]
-    TlsUnsupported { url: String },
+    #[error("{endpoint}: {source}")]
+    Tls {
+        endpoint: String,
+        #[source]
+        source: TlsError,
+    },
     #[error("cannot resolve host {host:?}: {reason}")]
     Resolve { host: String, reason: String },
     #[error("connection refused by {addr}: is NAOqi running there, on that port?")]
@@ -110,28 +113,43 @@ impl ClientError {
 pub struct Endpoint {
     pub host: String,
     pub port: u16,
+    /// TLS from the first byte (`tcps://`), as NAOqi 2.9 serves on port 9503.
+    pub tls: bool,
 }
 
 impl std::fmt::Display for Endpoint {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "tcp://{}:{}", self.host, self.port)
+        let scheme = if self.tls { "tcps" } else { "tcp" };
+        if self.host.contains(':') {
+            write!(f, "{scheme}://[{}]:{}", self.host, self.port)
+        } else {
+            write!(f, "{scheme}://{}:{}", self.host, self.port)
+        }
     }
 }
 
-/// `nao://HOST[:PORT]` or `tcp://HOST[:PORT]` (port 9559 by default). `tcps://` is refused clearly.
+/// The URL schemes `--robot` takes for a NAO.
+pub const URL_SCHEMES: [&str; 4] = ["nao://", "tcp://", "nao+tls://", "tcps://"];
+
+/// `nao://HOST[:PORT]` or `tcp://HOST[:PORT]` (plain, port 9559 by default), `nao+tls://HOST[:PORT]` or
+/// `tcps://HOST[:PORT]` (TLS, port 9503 by default).
 pub fn parse_url(url: &str) -> Result<Endpoint, ClientError> {
     let bad = |reason: &str| ClientError::BadUrl {
         url: url.to_string(),
         reason: reason.to_string(),
     };
-    let rest = if let Some(r) = url.strip_prefix("nao://") {
-        r
+    let (rest, tls) = if let Some(r) = url.strip_prefix("nao://") {
+        (r, false)
     } else if let Some(r) = url.strip_prefix("tcp://") {
-        r
-    } else if url.starts_with("tcps://") {
-        return Err(ClientError::TlsUnsupported { url: url.to_string() });
+        (r, false)
+    } else if let Some(r) = url.strip_prefix("nao+tls://") {
+        (r, true)
+    } else if let Some(r) = url.strip_prefix("tcps://") {
+        (r, true)
     } else {
-        return Err(bad("expected nao://HOST[:PORT] or tcp://HOST[:PORT]"));
+        return Err(bad(
+            "expected nao://HOST[:PORT], tcp://HOST[:PORT], nao+tls://HOST[:PORT] or tcps://HOST[:PORT]",
+        ));
     };
     let rest = rest.trim_end_matches('/');
     if rest.is_empty() {
@@ -162,9 +180,10 @@ pub fn parse_url(url: &str) -> Result<Endpoint, ClientError> {
             .ok()
             .filter(|p| *p != 0)
             .ok_or_else(|| bad(&format!("port {p:?} is not a number 1..65535")))?,
+        None if tls => DEFAULT_TLS_PORT,
         None => DEFAULT_PORT,
     };
-    Ok(Endpoint { host, port })
+    Ok(Endpoint { host, port, tls })
 }
 
 /// User and token, for robots that ask for them (NAOqi 2.5+ with login enabled).
@@ -180,6 +199,8 @@ pub struct ConnectOptions {
     /// Timeout of the handshake calls (authenticate, service lookup, metaObject).
     pub call_timeout: Duration,
     pub credentials: Option<Credentials>,
+    /// Which certificate a `tcps://` robot may present.
+    pub tls_trust: TlsTrust,
 }
 
 impl Default for ConnectOptions {
@@ -188,6 +209,7 @@ impl Default for ConnectOptions {
             connect_timeout: Duration::from_secs(3),
             call_timeout: Duration::from_secs(3),
             credentials: None,
+            tls_trust: TlsTrust::Unset,
         }
     }
 }
@@ -279,7 +301,9 @@ type ReplySender = mpsc::Sender<Message>;
 
 struct Inner {
     endpoint: String,
-    writer: Mutex<TcpStream>,
+    writer: Mutex<Writer>,
+    /// A handle on the socket to shut it down (wakes the reader thread).
+    control: TcpStream,
     pending: Mutex<HashMap<u32, ReplySender>>,
     next_id: AtomicU32,
     alive: AtomicBool,
@@ -419,11 +443,19 @@ pub struct Session {
     inner: Arc<Inner>,
     reader: Option<JoinHandle<()>>,
     call_timeout: Duration,
+    issued_token: Option<String>,
 }
 
 impl Session {
     /// Connect and authenticate.
     pub fn connect(endpoint: &Endpoint, options: &ConnectOptions) -> Result<Session, ClientError> {
+        // Refuse a TLS robot without a trust decision before sending anything.
+        if endpoint.tls && options.tls_trust == TlsTrust::Unset {
+            return Err(ClientError::Tls {
+                endpoint: endpoint.to_string(),
+                source: TlsError::TrustUnset,
+            });
+        }
         let addrs: Vec<SocketAddr> = (endpoint.host.as_str(), endpoint.port)
             .to_socket_addrs()
             .map_err(|e| ClientError::Resolve {
@@ -470,10 +502,24 @@ impl Session {
         };
         // Small request/reply messages: Nagle's delay would dominate the round trip.
         stream.set_nodelay(true).map_err(io_err)?;
-        let read_half = stream.try_clone().map_err(io_err)?;
+        let tls = endpoint
+            .tls
+            .then_some((endpoint.host.as_str(), &options.tls_trust));
+        let split = match transport::split(stream, tls, options.connect_timeout) {
+            Ok(s) => s,
+            Err(SplitError::Io(e)) => return Err(io_err(e)),
+            Err(SplitError::Tls(source)) => {
+                return Err(ClientError::Tls {
+                    endpoint: endpoint.to_string(),
+                    source,
+                })
+            }
+        };
+        let read_half = split.reader;
         let inner = Arc::new(Inner {
             endpoint: endpoint.to_string(),
-            writer: Mutex::new(stream),
+            writer: Mutex::new(split.writer),
+            control: split.control,
             pending: Mutex::new(HashMap::new()),
             next_id: AtomicU32::new(1),
             alive: AtomicBool::new(true),
@@ -484,10 +530,11 @@ impl Session {
             .name("qi-reader".into())
             .spawn(move || read_loop(read_half, reader_inner))
             .map_err(io_err)?;
-        let session = Session {
+        let mut session = Session {
             inner,
             reader: Some(reader),
             call_timeout: options.call_timeout,
+            issued_token: None,
         };
         session.authenticate(options.credentials.as_ref())?;
         Ok(session)
@@ -566,7 +613,11 @@ impl Session {
         self.start(address, params, args, what)?.value(returns, timeout)
     }
 
-    fn authenticate(&self, credentials: Option<&Credentials>) -> Result<(), ClientError> {
+    /// The capability exchange, with login when the robot asks for it. libqi's server answers with
+    /// `__qi_auth_state`: 3 done, 1 refused (`__qi_auth_err_reason`), 2 continue, which NAOqi uses to
+    /// rotate a token (`auth_newToken`): the client then logs in again with the new token, and must use
+    /// it from then on ([`Session::issued_token`]).
+    fn authenticate(&mut self, credentials: Option<&Credentials>) -> Result<(), ClientError> {
         let what = format!("{}: authenticate", self.inner.endpoint);
         let params = Sig::Map(Box::new(Sig::String), Box::new(Sig::Dynamic));
         let flag = |k: &str, b: bool| {
@@ -575,9 +626,15 @@ impl Session {
                 Value::Dynamic(Sig::Bool, Box::new(Value::Bool(b))),
             )
         };
+        let login = |user: &str, token: &str| {
+            vec![
+                (Value::String("auth_user".into()), Value::dyn_string(user)),
+                (Value::String("auth_token".into()), Value::dyn_string(token)),
+            ]
+        };
         // Only what this client handles: replies without flags, cancellable calls. No objects
         // travel, so ObjectPtrUID / MetaObjectCache are off.
-        let mut caps = vec![
+        let mut request = vec![
             flag("ClientServerSocket", true),
             flag("MessageFlags", false),
             flag("MetaObjectCache", false),
@@ -585,18 +642,19 @@ impl Session {
             flag("RelativeEndpointURI", true),
             flag("RemoteCancelableCalls", true),
         ];
-        let mut sent_credentials = false;
         if let Some(c) = credentials {
-            caps.push((Value::String("auth_user".into()), Value::dyn_string(&c.user)));
-            caps.push((Value::String("auth_token".into()), Value::dyn_string(&c.token)));
-            sent_credentials = true;
+            request.extend(login(&c.user, &c.token));
         }
-        // Two rounds at most: capabilities (+ credentials), then credentials when the robot asks.
-        for _round in 0..2 {
+        let auth_error = |reason: String| ClientError::Auth {
+            endpoint: self.inner.endpoint.clone(),
+            reason,
+        };
+        // Capabilities (+ credentials), then at most one login with a rotated token.
+        for round in 0..2 {
             let reply = self.call(
                 AUTHENTICATE,
                 &params,
-                &Value::Map(caps.clone()),
+                &Value::Map(request.clone()),
                 &params,
                 self.call_timeout,
                 &what,
@@ -615,31 +673,41 @@ impl Session {
                     let reason = reply
                         .get("__qi_auth_err_reason")
                         .and_then(Value::as_str)
-                        .unwrap_or("the robot gave no reason")
-                        .to_string();
-                    return Err(ClientError::Auth {
-                        endpoint: self.inner.endpoint.clone(),
-                        reason,
-                    });
+                        .unwrap_or("the robot gave no reason");
+                    return Err(auth_error(format!("the robot refused the login: {reason}")));
                 }
-                AUTH_CONTINUE => match credentials {
-                    Some(c) if !sent_credentials || _round == 0 => {
-                        caps = vec![
-                            (Value::String("auth_user".into()), Value::dyn_string(&c.user)),
-                            (Value::String("auth_token".into()), Value::dyn_string(&c.token)),
-                        ];
-                        sent_credentials = true;
-                    }
-                    Some(_) => break,
-                    None => {
-                        return Err(ClientError::Auth {
-                            endpoint: self.inner.endpoint.clone(),
-                            reason: "the robot asks for a user and token; give them with \
-                                     SOFTGRASP_NAO_USER / SOFTGRASP_NAO_TOKEN"
+                AUTH_CONTINUE => {
+                    let Some(c) = credentials else {
+                        return Err(auth_error(
+                            "the robot asks for a user and token; give them with SOFTGRASP_NAO_USER / \
+                             SOFTGRASP_NAO_TOKEN"
                                 .into(),
-                        })
+                        ));
+                    };
+                    let new_token = reply.get("auth_newToken").and_then(Value::as_str);
+                    match new_token {
+                        Some(t) if round == 0 => {
+                            tracing::warn!(
+                                user = %c.user,
+                                "the robot issued a new token for this user; it replaces SOFTGRASP_NAO_TOKEN"
+                            );
+                            request = login(&c.user, t);
+                            self.issued_token = Some(t.to_string());
+                        }
+                        Some(_) => {
+                            return Err(auth_error(
+                                "the robot rotated the token a second time in one login".into(),
+                            ))
+                        }
+                        None => {
+                            return Err(auth_error(
+                                "the robot asks to continue the login but sent no new token \
+                                 (auth_newToken)"
+                                    .into(),
+                            ))
+                        }
                     }
-                },
+                }
                 other => {
                     return Err(ClientError::BadReply {
                         what,
@@ -648,10 +716,14 @@ impl Session {
                 }
             }
         }
-        Err(ClientError::Auth {
-            endpoint: self.inner.endpoint.clone(),
-            reason: "the robot still asks for more after the user and token were sent".into(),
-        })
+        Err(auth_error(
+            "the robot still asks to continue after logging in with its new token".into(),
+        ))
+    }
+
+    /// A token the robot issued during login (it replaces the one given): use it for the next login.
+    pub fn issued_token(&self) -> Option<&str> {
+        self.issued_token.as_deref()
     }
 
     /// Look a service up in the ServiceDirectory.
@@ -732,14 +804,14 @@ pub fn service_info_sig() -> Sig {
 impl Drop for Session {
     fn drop(&mut self) {
         self.inner.lose("session closed".into());
-        let _ = lock(&self.inner.writer).shutdown(Shutdown::Both);
+        transport::shutdown(&self.inner.control);
         if let Some(r) = self.reader.take() {
             let _ = r.join();
         }
     }
 }
 
-fn read_loop(mut stream: TcpStream, inner: Arc<Inner>) {
+fn read_loop(mut stream: Reader, inner: Arc<Inner>) {
     loop {
         match Message::read_from(&mut stream) {
             Ok(m) => match m.kind {
@@ -780,19 +852,24 @@ mod tests {
             parse_url("nao://192.168.1.10").unwrap(),
             Endpoint {
                 host: "192.168.1.10".into(),
-                port: 9559
+                port: 9559,
+                tls: false,
             }
         );
         assert_eq!(parse_url("tcp://localhost:1234").unwrap().port, 1234);
         assert_eq!(parse_url("nao://[::1]:9600").unwrap().host, "::1");
-        assert!(matches!(
-            parse_url("tcps://nao.local:9503"),
-            Err(ClientError::TlsUnsupported { .. })
-        ));
-        assert!(parse_url("tcps://nao.local:9503")
-            .unwrap_err()
-            .to_string()
-            .contains("not supported"));
+        assert_eq!(
+            parse_url("nao://[::1]:9600").unwrap().to_string(),
+            "tcp://[::1]:9600"
+        );
+        let tls = parse_url("tcps://nao.local").unwrap();
+        assert_eq!((tls.port, tls.tls), (DEFAULT_TLS_PORT, true));
+        assert_eq!(tls.to_string(), "tcps://nao.local:9503");
+        assert_eq!(
+            parse_url("nao+tls://10.0.0.2:9600").unwrap().to_string(),
+            "tcps://10.0.0.2:9600"
+        );
+        assert!(!parse_url("nao://h").unwrap().tls);
         for bad in ["nao://", "http://x", "nao://h:0", "nao://h:99999", "nao://h:x"] {
             assert!(matches!(parse_url(bad), Err(ClientError::BadUrl { .. })), "{bad}");
         }

@@ -12,7 +12,7 @@ use softgrasp_nao::client::{parse_url, ClientError, ConnectOptions, Session};
 use softgrasp_nao::message::Address;
 use softgrasp_nao::signature::Sig;
 use softgrasp_nao::value::Value;
-use softgrasp_nao::{NaoArm, NaoConfig, NaoError};
+use softgrasp_nao::{NaoArm, NaoConfig, NaoError, TlsTrust};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -252,8 +252,12 @@ fn clear_errors_for_wrong_host_refused_port_missing_service_and_mismatched_signa
         "{e}"
     );
 
+    // TLS without a trust decision is refused before anything is sent.
     let e = connect("tcps://127.0.0.1:9503").unwrap();
-    assert!(e.contains("TLS (tcps) is not supported"), "{e}");
+    assert!(
+        e.contains("--nao-cert FILE") && e.contains("--nao-insecure"),
+        "{e}"
+    );
 
     let peer = Peer::start_with(0, &["--service-name", "ALMotionNot"]);
     let e = NaoArm::connect(NaoConfig::new(&peer.url), clock()).err().unwrap();
@@ -276,4 +280,118 @@ fn clear_errors_for_wrong_host_refused_port_missing_service_and_mismatched_signa
         e.contains("getAngles::(sb) -> [f]") && e.contains("expected getAngles::(mb) -> [f]"),
         "{e}"
     );
+}
+
+fn tls_config(url: &str, trust: TlsTrust) -> NaoConfig {
+    let mut cfg = NaoConfig::new(url);
+    cfg.connect.tls_trust = trust;
+    cfg
+}
+
+#[test]
+fn tls_with_the_pinned_certificate_drives_the_arm() {
+    let mut peer = common::start_tls(0, &[]);
+    assert!(peer.url.starts_with("tcps://127.0.0.1:"), "{}", peer.url);
+    let (cert, _) = common::tls_files("robot");
+    let mut arm = NaoArm::connect(
+        tls_config(&peer.url, TlsTrust::Pinned(cert)),
+        Arc::new(WallClock::new()),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        arm.describe().starts_with("nao+tls://127.0.0.1:"),
+        "{}",
+        arm.describe()
+    );
+    arm.set_stiffness(1.0).unwrap();
+    let target = JointAngles([0.2, -0.3, 0.4, 0.7, 0.1]);
+    arm.command(&target).unwrap();
+    wait_for(
+        "the arm to reach the target over TLS",
+        Duration::from_secs(3),
+        || {
+            let m = arm.read().unwrap().measured;
+            (0..5).all(|i| (m.0[i] - target.0[i]).abs() < 1e-3)
+        },
+    );
+    let st = peer.state();
+    assert!(
+        (st["angles"]["RElbowRoll"].as_f64().unwrap() - 0.7).abs() < 1e-3,
+        "{st}"
+    );
+    assert_eq!(peer.calls_of("setAngles").len(), 1);
+}
+
+#[test]
+fn tls_refuses_an_unpinned_certificate_and_explains_each_failure() {
+    let clock = || Arc::new(WallClock::new());
+    let peer = common::start_tls(0, &[]);
+    let connect = |trust: TlsTrust| NaoArm::connect(tls_config(&peer.url, trust), clock());
+
+    let (other, _) = common::tls_files("other");
+    let e = connect(TlsTrust::Pinned(other.clone()))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("presented a certificate other than the one in") && e.contains("other.pem"),
+        "{e}"
+    );
+    let e = connect(TlsTrust::Pinned("/no/such/cert.pem".into()))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("cannot read the robot certificate file /no/such/cert.pem"),
+        "{e}"
+    );
+    // A key is not a certificate.
+    let (_, key) = common::tls_files("robot");
+    let e = connect(TlsTrust::Pinned(key)).err().unwrap().to_string();
+    assert!(e.contains("no PEM certificate"), "{e}");
+
+    // The explicit insecure choice connects to whatever certificate is there.
+    let mut arm = connect(TlsTrust::AnyCertificate).unwrap_or_else(|e| panic!("{e}"));
+    assert!(arm.read().unwrap().measured.0.iter().all(|a| a.is_finite()));
+    drop(arm);
+
+    // TLS toward a plain qi port: a clear handshake error within the connect timeout, no hang.
+    let plain = Peer::start();
+    let mut cfg = tls_config(
+        &format!("tcps://127.0.0.1:{}", plain.port),
+        TlsTrust::AnyCertificate,
+    );
+    cfg.connect.connect_timeout = Duration::from_millis(500);
+    let t0 = Instant::now();
+    let e = NaoArm::connect(cfg, clock()).err().unwrap().to_string();
+    assert!(e.contains("TLS handshake failed"), "{e}");
+    assert!(t0.elapsed() < Duration::from_secs(3), "took {:?}", t0.elapsed());
+}
+
+#[test]
+fn tls_link_killed_and_restarted_reconnects_without_replay() {
+    let port = free_port();
+    let peer = common::start_tls(port, &[]);
+    let (cert, _) = common::tls_files("robot");
+    let mut cfg = tls_config(&peer.url, TlsTrust::Pinned(cert));
+    cfg.backoff_initial = Duration::from_millis(50);
+    cfg.backoff_max = Duration::from_millis(400);
+    let mut arm = NaoArm::connect(cfg, Arc::new(WallClock::new())).unwrap();
+    arm.command(&JointAngles([0.1, -0.2, 0.3, 0.5, 0.0])).unwrap();
+    peer.kill();
+    wait_for("the TLS link to be seen lost", Duration::from_secs(2), || {
+        arm.link() != LinkState::Connected
+    });
+    let e = arm.command(&JointAngles([1.0, -1.0, 1.0, 1.0, 1.0])).unwrap_err();
+    assert!(e.is_link_loss(), "{e:?}");
+    let mut peer = common::start_tls(port, &[]);
+    wait_for("the TLS link to come back", Duration::from_secs(5), || {
+        arm.link() == LinkState::Connected
+    });
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(
+        peer.calls_of("setAngles").is_empty(),
+        "a stale command was replayed"
+    );
+    assert!(arm.read().is_ok());
 }

@@ -5,11 +5,27 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 
+/// The workspace root: the folder above this package holding tests/nao_peer (this file is shared by
+/// drivers/nao's tests and the binary's tests/arm_nao_cli.rs, whose manifests sit at different depths).
+pub fn workspace_root() -> PathBuf {
+    let mut dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    loop {
+        if dir.join("tests/nao_peer/peer.py").exists() {
+            return dir;
+        }
+        assert!(
+            dir.pop(),
+            "no tests/nao_peer/peer.py above {}",
+            env!("CARGO_MANIFEST_DIR")
+        );
+    }
+}
+
 /// The venv's python: SOFTGRASP_PYTHON, or the workspace's `.venv`.
 pub fn python() -> PathBuf {
     let p = match std::env::var_os("SOFTGRASP_PYTHON") {
         Some(p) => PathBuf::from(p),
-        None => PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python")),
+        None => workspace_root().join(".venv/bin/python"),
     };
     assert!(
         p.exists(),
@@ -21,10 +37,7 @@ pub fn python() -> PathBuf {
 }
 
 pub fn peer_script() -> PathBuf {
-    PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../tests/nao_peer/peer.py"
-    ))
+    workspace_root().join("tests/nao_peer/peer.py")
 }
 
 pub struct Peer {
@@ -67,11 +80,16 @@ impl Peer {
             .next()
             .and_then(|p| p.parse().ok())
             .expect("port in READY line");
+        let scheme = if endpoint.starts_with("tcps://") {
+            "tcps"
+        } else {
+            "nao"
+        };
         Peer {
             child,
             stdin,
             stdout,
-            url: format!("nao://127.0.0.1:{port}"),
+            url: format!("{scheme}://127.0.0.1:{port}"),
             port,
         }
     }
@@ -128,6 +146,21 @@ fn read_prefixed(r: &mut impl BufRead, prefix: &str) -> Option<String> {
             return Some(rest.trim_end().to_string());
         }
     }
+}
+
+/// The test-only TLS certificates of tests/nao_peer/tls: (certificate, key) paths of `name`.
+pub fn tls_files(name: &str) -> (PathBuf, PathBuf) {
+    let dir = workspace_root().join("tests/nao_peer/tls");
+    (dir.join(format!("{name}.pem")), dir.join(format!("{name}.key")))
+}
+
+/// The peer behind TLS with the `robot` test certificate.
+pub fn start_tls(port: u16, extra: &[&str]) -> Peer {
+    let (cert, key) = tls_files("robot");
+    let (cert, key) = (cert.display().to_string(), key.display().to_string());
+    let mut args = vec!["--tls-cert", cert.as_str(), "--tls-key", key.as_str()];
+    args.extend_from_slice(extra);
+    Peer::start_with(port, &args)
 }
 
 /// A loopback port nobody listens on (bound then released).
