@@ -29,6 +29,11 @@ struct Row {
     gap_p50_ms: f64,
     gap_p99_ms: f64,
     gap_max_ms: f64,
+    /// Waits of 500 ms with the link up and no frame, and link losses (silence, session end, port error).
+    stalls: u64,
+    link_losses: u64,
+    board_errors: u64,
+    last_board_error: String,
 }
 
 fn soak(board: &'static str, tactile: &mut SerialTactile, seconds: f64, clock: &dyn Clock) -> Row {
@@ -37,6 +42,7 @@ fn soak(board: &'static str, tactile: &mut SerialTactile, seconds: f64, clock: &
     let mut times = Vec::with_capacity((seconds * 110.0) as usize);
     let mut first_seq = None;
     let mut last_seq = 0;
+    let mut stalls = 0;
     while Instant::now() < end {
         match tactile.next_frame(Duration::from_millis(500)) {
             Ok(f) => {
@@ -44,7 +50,15 @@ fn soak(board: &'static str, tactile: &mut SerialTactile, seconds: f64, clock: &
                 last_seq = f.seq;
                 times.push(f.time);
             }
-            Err(e) => panic!("{board}: link failed during the soak: {e}"),
+            // Counted, not fatal: the row says what happened and the run fails at the end.
+            Err(e) if e.is_link_loss() => {
+                eprintln!("{board}: {e}");
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(e) => {
+                eprintln!("{board}: {e}");
+                stalls += 1;
+            }
         }
     }
     let _ = clock;
@@ -56,7 +70,8 @@ fn soak(board: &'static str, tactile: &mut SerialTactile, seconds: f64, clock: &
             .copied()
             .unwrap_or(f64::NAN)
     };
-    let s = tactile.snapshot().stats;
+    let snap = tactile.snapshot();
+    let s = snap.stats;
     Row {
         board,
         seconds: elapsed,
@@ -69,6 +84,13 @@ fn soak(board: &'static str, tactile: &mut SerialTactile, seconds: f64, clock: &
         gap_p50_ms: pct(0.5),
         gap_p99_ms: pct(0.99),
         gap_max_ms: gaps.last().copied().unwrap_or(f64::NAN),
+        stalls,
+        link_losses: s.link_losses,
+        board_errors: s.board_errors,
+        last_board_error: snap
+            .last_board_error
+            .map(|e| format!("{} ({}): {}", e.code, e.detail, e.text))
+            .unwrap_or_else(|| "-".into()),
     }
 }
 
@@ -127,11 +149,11 @@ fn main() {
         eprintln!("g++ not available: firmware row skipped");
     }
 
-    println!("| board | seconds | frames sent | frames received | seq span | dropped | corrupt | rate (Hz) | gap p50 (ms) | gap p99 (ms) | gap max (ms) |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| board | seconds | frames sent | frames received | seq span | dropped | corrupt | rate (Hz) | gap p50 (ms) | gap p99 (ms) | gap max (ms) | stalls | link losses | board errors |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         println!(
-            "| {} | {:.1} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            "| {} | {:.1} | {} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {} |",
             r.board,
             r.seconds,
             r.sent.map(|s| s.to_string()).unwrap_or_else(|| "-".into()),
@@ -142,15 +164,21 @@ fn main() {
             r.rate,
             r.gap_p50_ms,
             r.gap_p99_ms,
-            r.gap_max_ms
+            r.gap_max_ms,
+            r.stalls,
+            r.link_losses,
+            r.board_errors
         );
+    }
+    for r in rows.iter().filter(|r| r.board_errors > 0) {
+        println!("{}: last board error {}", r.board, r.last_board_error);
     }
     let lost: u64 = rows
         .iter()
-        .map(|r| r.dropped + r.corrupt + (r.seq_span - r.received))
+        .map(|r| r.dropped + r.corrupt + (r.seq_span - r.received) + r.stalls + r.link_losses)
         .sum();
     if lost > 0 {
-        eprintln!("FAIL: {lost} frames lost");
+        eprintln!("FAIL: {lost} frames lost, stalls or link losses");
         std::process::exit(1);
     }
 }

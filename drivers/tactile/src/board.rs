@@ -153,6 +153,9 @@ enum Down {
     Silent,
     /// Board answered with another protocol version.
     Incompatible(u8),
+    /// The board ended the session itself (its host watchdog expired): it still heartbeats but no longer
+    /// streams, so the host must handshake again.
+    SessionEnded(String),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -201,6 +204,7 @@ impl Inner {
         self.down.as_ref().map(|d| match d {
             Down::Port(r) => r.clone(),
             Down::Silent => format!("board silent for more than {} ms", link_timeout.as_millis()),
+            Down::SessionEnded(r) => format!("board ended the session: {r}"),
             Down::Incompatible(v) => {
                 format!("board speaks protocol {v}, this host speaks {PROTOCOL_VERSION}")
             }
@@ -360,14 +364,29 @@ fn snapshot_of(guard: &LinkGuard) -> LinkSnapshot {
     }
 }
 
-fn describe_of(guard: &LinkGuard, what: &str) -> String {
+/// `what on PATH (firmware x.y.z, protocol p, r Hz)`, or the link state when it is not up; with
+/// `counters`, the dropped and corrupt frame counts too, so wherever the device is named (the TUI header)
+/// the operator sees them.
+fn describe_of(guard: &LinkGuard, what: &str, counters: bool) -> String {
     let inner = guard.shared.lock();
-    match (&inner.version, inner.link) {
+    let link = match (&inner.version, inner.link) {
         (Some(v), LinkState::Connected) => format!(
-            "{what} on {} (firmware {}.{}.{}, protocol {}, {} Hz)",
-            guard.path, v.firmware.0, v.firmware.1, v.firmware.2, v.protocol, guard.config.rate_hz
+            "firmware {}.{}.{}, protocol {}, {} Hz",
+            v.firmware.0, v.firmware.1, v.firmware.2, v.protocol, guard.config.rate_hz
         ),
-        (_, link) => format!("{what} on {} ({link:?})", guard.path).to_lowercase(),
+        (_, LinkState::Connected) => "connected".to_string(),
+        (_, LinkState::Connecting) => "connecting".to_string(),
+        (_, LinkState::Lost) => "link lost".to_string(),
+        (_, LinkState::Reconnecting) => "reconnecting".to_string(),
+    };
+    if counters {
+        let d = inner.stats.decoder;
+        format!(
+            "{what} on {} ({link}; {} dropped, {} corrupt)",
+            guard.path, d.dropped, d.corrupt
+        )
+    } else {
+        format!("{what} on {} ({link})", guard.path)
     }
 }
 
@@ -436,7 +455,7 @@ impl Tactile for SerialTactile {
     }
 
     fn describe(&self) -> String {
-        describe_of(&self.guard, "tactile board")
+        describe_of(&self.guard, "tactile board", true)
     }
 }
 
@@ -552,7 +571,7 @@ impl Gripper for SerialGripper {
     }
 
     fn describe(&self) -> String {
-        describe_of(&self.guard, "pump")
+        describe_of(&self.guard, "pump", false)
     }
 }
 
@@ -776,6 +795,21 @@ impl Worker {
                     tracing::warn!(path = %self.path, code = e.code, detail = e.detail, text = %e.text,
                         "tactile board reports an error");
                     inner.stats.board_errors += 1;
+                    if e.code == protocol::error_code::WATCHDOG && self.phase == Phase::Connected {
+                        // The board heartbeats on but streams nothing until a new Hello: a link in all
+                        // but name, so it is reported as lost and the handshake starts again at once.
+                        let reason = format!(
+                            "no host frame reached it for {} ms, so it deflated and stopped streaming",
+                            e.detail
+                        );
+                        tracing::warn!(path = %self.path, %reason, "tactile board ended the session");
+                        self.phase = Phase::Handshaking;
+                        self.next_hello = now_wall;
+                        self.hellos_unanswered = 0;
+                        inner.link = LinkState::Lost;
+                        inner.down = Some(Down::SessionEnded(reason));
+                        inner.stats.link_losses += 1;
+                    }
                     inner.last_board_error = Some(e);
                 }
                 other => {

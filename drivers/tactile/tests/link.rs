@@ -123,6 +123,9 @@ fn wrong_checksums_are_counted_and_skipped() {
         );
     }
     let s = tactile.snapshot().stats.decoder;
+    // The counters are in the device's description, which the TUI header shows.
+    let d = tactile.describe();
+    assert!(d.contains(" dropped, ") && !d.contains(" 0 corrupt)"), "{d}");
     let corrupted = emu.record(|r| r.tactile_corrupted);
     assert!(s.corrupt >= 15, "{s:?}");
     assert!(s.corrupt <= corrupted, "{s:?} vs {corrupted}");
@@ -184,6 +187,40 @@ fn silent_board_is_noticed_within_200_ms_and_comes_back() {
         "{after:?}"
     );
     gripper.command(GripperCommand::Inflate).unwrap();
+}
+
+#[test]
+fn board_ending_the_session_is_a_link_loss_and_the_host_handshakes_again() {
+    let emu = Emulator::pair(Behaviour::default());
+    let (mut tactile, _g) = TactileBoard::open(&emu.host_path, test_config(), clock()).unwrap();
+    collect(&mut tactile, 10);
+    // As the firmware does when its host watchdog expires: error 3, no more data, heartbeats go on.
+    emu.set(|b| b.end_session = true);
+    let t0 = Instant::now();
+    // The new handshake follows within milliseconds, so the loss is seen in the counters (a read might
+    // fall between the two and never see it).
+    wait_for(Duration::from_secs(1), || {
+        (tactile.snapshot().stats.link_losses == 1).then_some(())
+    })
+    .expect("session end noticed");
+    let noticed = t0.elapsed();
+    assert!(noticed < Duration::from_millis(200), "noticed after {noticed:?}");
+    // A new Hello at once, and the data comes back without reopening the port.
+    let f = wait_for(Duration::from_secs(1), || {
+        tactile.next_frame(Duration::from_millis(20)).ok()
+    })
+    .expect("data after the new handshake");
+    assert_is_reading(&f);
+    let snap = tactile.snapshot();
+    assert_eq!(snap.link, LinkState::Connected);
+    assert_eq!(
+        (snap.stats.link_losses, snap.stats.reconnects),
+        (1, 1),
+        "{:?}",
+        snap.stats
+    );
+    assert_eq!(emu.record(|r| (r.sessions_ended, r.hellos)), (1, 2));
+    assert_eq!(snap.last_board_error.map(|e| e.code), Some(3));
 }
 
 #[test]

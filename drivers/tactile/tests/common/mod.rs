@@ -4,8 +4,8 @@
 
 use serialport::{SerialPort, TTYPort};
 use softgrasp_tactile::protocol::{
-    encode, Ack, AckStatus, BoardStatus, Decoder, Message, PumpAction, PumpCommand, PumpStatus, TactileData,
-    Version, CHANNELS, NO_PRESSURE,
+    encode, error_code, Ack, AckStatus, BoardStatus, Decoder, ErrorReport, Message, PumpAction, PumpCommand,
+    PumpStatus, TactileData, Version, CHANNELS, NO_PRESSURE,
 };
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -46,6 +46,9 @@ pub struct Behaviour {
     pub ignore_pump: bool,
     /// Protocol version reported in Version.
     pub protocol: u8,
+    /// Once: end the session as the firmware does when its host watchdog expires (error report 3, stop
+    /// streaming, keep heartbeating) until the next Hello. Cleared when done.
+    pub end_session: bool,
 }
 
 impl Default for Behaviour {
@@ -58,6 +61,7 @@ impl Default for Behaviour {
             pump_ack: AckStatus::Ok,
             ignore_pump: false,
             protocol: 1,
+            end_session: false,
         }
     }
 }
@@ -72,6 +76,7 @@ pub struct Record {
     pub hellos: u64,
     pub rate_hz: u8,
     pub pump: Option<PumpStatus>,
+    pub sessions_ended: u64,
 }
 
 impl Record {
@@ -301,6 +306,21 @@ fn run(mut line: Line, control: Arc<Mutex<Control>>) {
                 }
                 _ => {}
             }
+        }
+        if behaviour.end_session {
+            board.session = false;
+            board.rate_hz = 0;
+            board.pump = PumpStatus::Deflating;
+            board.inflation = 0;
+            let e = Message::Error(ErrorReport {
+                code: error_code::WATCHDOG,
+                detail: 512,
+                text: "host heartbeat lost: deflated".into(),
+            });
+            out.push(board.frame(&e));
+            let mut c = control.lock().unwrap();
+            c.behaviour.end_session = false;
+            c.record.sessions_ended += 1;
         }
         if !behaviour.silent {
             let now = Instant::now();
