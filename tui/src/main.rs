@@ -3,6 +3,7 @@
 
 mod app;
 mod cli_arm;
+mod cli_camera;
 mod cli_eval;
 mod cli_grasp;
 mod cli_sessions;
@@ -80,6 +81,12 @@ pub enum Cmd {
         #[command(subcommand)]
         command: cli_vision::VisionCmd,
     },
+    /// The camera: `camera calibrate VIEWS... --out FILE` (ChArUco), `camera sheets --out DIR` (printable
+    /// cube faces), `camera board --out PNG` (the ChArUco board to print).
+    Camera {
+        #[command(subcommand)]
+        command: cli_camera::CameraCmd,
+    },
 }
 
 fn main() -> ExitCode {
@@ -109,5 +116,6 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Cmd::Sessions { command }) => cli_sessions::run(&cli.devices.sessions_dir, &command),
         Some(Cmd::Replay(args)) => cli_sessions::replay(&cli.devices.sessions_dir, &args),
         Some(Cmd::Vision { command }) => cli_vision::run(&command),
+        Some(Cmd::Camera { command }) => cli_camera::run(&command),
     }
 }

@@ -10,9 +10,18 @@ use std::sync::Arc;
 
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct DeviceArgs {
-    /// The arm: `sim` (default) or `nao://HOST[:PORT]`.
+    /// The arm: `sim` (default), `nao://HOST[:PORT]` (qi over TCP, port 9559) or `tcps://HOST[:PORT]`
+    /// (qi over TLS, NAOqi 2.9, port 9503; `nao+tls://` is the same). Login: SOFTGRASP_NAO_USER and
+    /// SOFTGRASP_NAO_TOKEN when the robot asks.
     #[arg(long, global = true, default_value = "sim")]
     pub robot: String,
+    /// With a TLS robot: its certificate (PEM); the robot must present exactly this one.
+    #[arg(long, global = true, value_name = "FILE")]
+    pub nao_cert: Option<PathBuf>,
+    /// With a TLS robot: accept whatever certificate it presents. The link is encrypted but NOT
+    /// authenticated (anyone on the network could pose as the robot): an explicit choice only.
+    #[arg(long, global = true, conflicts_with = "nao_cert")]
+    pub nao_insecure: bool,
     /// Seed of the simulator (same seed, same run).
     #[arg(long, global = true, default_value_t = 1)]
     pub seed: u64,
@@ -29,6 +38,19 @@ pub struct DeviceArgs {
     /// Where sessions are recorded and looked up.
     #[arg(long, global = true, value_name = "DIR", default_value = "sessions")]
     pub sessions_dir: PathBuf,
+    /// The camera: `sim` (the simulator's ideal detector, default), `sim-render` (the simulator's scene
+    /// rendered as images and detected with OpenCV), or a capture SOURCE: a device (/dev/videoN or N), a
+    /// video file, an image sequence (frames/%04d.png) or a stream URL. Give it before the subcommand
+    /// (`vision` has its own `--camera FILE`).
+    #[arg(long, value_name = "SOURCE", default_value = "sim")]
+    pub camera: String,
+    /// Intrinsics of the --camera SOURCE: OpenCV FileStorage YAML/XML (`softgrasp camera calibrate`).
+    #[arg(long, value_name = "FILE")]
+    pub intrinsics: Option<PathBuf>,
+    /// Cube description files (TOML) the camera detects; default: the shipped cubes/hand.toml and
+    /// cubes/target.toml.
+    #[arg(long, value_name = "FILE")]
+    pub cubes: Vec<PathBuf>,
 }
 
 /// Which clock: simulated time runs as fast as it can headless; the TUI watches the simulator at wall time.
@@ -44,8 +66,9 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     // A real robot runs on wall time whatever pace the front end asked for: simulated time would not
     // wait for it.
     let real_robot = args.robot != "sim";
+    let camera_choice = crate::cli_camera::CameraChoice::parse(&args.camera)?;
     let clock: Arc<dyn Clock> = match pace {
-        _ if real_robot => Arc::new(WallClock::new()),
+        _ if real_robot || camera_choice.is_live() => Arc::new(WallClock::new()),
         Pace::AsFastAsPossible => Arc::new(SimClock::new()),
         Pace::WallTime => Arc::new(WallClock::new()),
         Pace::Scaled(k) => Arc::new(softgrasp_engine::clock::ScaledClock::new(k)),
@@ -54,13 +77,24 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     let safety = SafetyConfig::default();
     let nao_arm: Option<Box<dyn softgrasp_engine::Arm>> = match args.robot.as_str() {
         "sim" => None,
-        url if url.starts_with("nao://") || url.starts_with("tcp://") || url.starts_with("tcps://") => {
-            let config = softgrasp_nao::NaoConfig::new(url).with_env_credentials();
+        url if softgrasp_nao::client::URL_SCHEMES.iter().any(|s| url.starts_with(s)) => {
+            let mut config = softgrasp_nao::NaoConfig::new(url).with_env_credentials();
+            config.connect.tls_trust = match (&args.nao_cert, args.nao_insecure) {
+                (Some(path), _) => softgrasp_nao::TlsTrust::Pinned(path.clone()),
+                (None, true) => softgrasp_nao::TlsTrust::AnyCertificate,
+                (None, false) => softgrasp_nao::TlsTrust::Unset,
+            };
+            if args.nao_insecure {
+                eprintln!("warning: --nao-insecure: any certificate the robot presents is accepted");
+            }
+            // The link's first state; the engine's header shows the later ones (connected, lost,
+            // reconnecting). stderr: stdout stays clean for --json.
+            eprintln!("robot: connecting to {url} ...");
             let arm = softgrasp_nao::NaoArm::connect(config, clock.clone())
                 .with_context(|| format!("--robot {url}"))?;
             Some(Box::new(arm))
         }
-        other => anyhow::bail!("--robot {other}: expected `sim` or nao://HOST[:PORT]"),
+        other => anyhow::bail!("--robot {other}: expected `sim`, nao://HOST[:PORT] or tcps://HOST[:PORT]"),
     };
     let config = match &args.sim_config {
         Some(p) => softgrasp_engine::sim::SimConfig::load(p)
@@ -69,6 +103,15 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     };
     let sim = softgrasp_engine::sim::Simulator::new(config, args.seed, clock.clone());
     let parts = sim.parts();
+    let camera = crate::cli_camera::build_camera(
+        &camera_choice,
+        args.intrinsics.as_ref(),
+        &args.cubes,
+        sim.handle(),
+        args.seed,
+        clock.clone(),
+    )?
+    .unwrap_or(parts.camera);
     let (tactile, gripper): (
         Box<dyn softgrasp_engine::Tactile>,
         Box<dyn softgrasp_engine::Gripper>,
@@ -89,9 +132,9 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     let tap = softgrasp_engine::session::tap::Tap::new(clock.clone());
     let devices = Devices {
         // Only the arm is real with --robot nao://; the camera, tactile and gripper stay simulated
-        // unless their own options name devices.
+        // unless their own options (--camera, --tactile) name devices.
         arm: safe_arm(tap.arm(nao_arm.unwrap_or(parts.arm)), &safety, estop.clone()),
-        camera: tap.camera(parts.camera),
+        camera: tap.camera(camera),
         tactile: tap.tactile(tactile),
         gripper: tap.gripper(gripper),
     };
@@ -100,7 +143,10 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     engine.set_session_settings(softgrasp_engine::session::SessionSettings {
         root: args.sessions_dir.clone(),
         seed: (!real_robot).then_some(args.seed),
-        extra: vec![("robot".to_string(), args.robot.clone())],
+        extra: vec![
+            ("robot".to_string(), args.robot.clone()),
+            ("camera".to_string(), args.camera.clone()),
+        ],
     });
     if let Some(name) = &args.record {
         let cmd: softgrasp_engine::Command = format!("record {name}")

@@ -58,7 +58,7 @@ impl TargetCamera for SimTruthCamera {
         })
     }
     fn describe(&self) -> String {
-        "simulator (true poses)".into()
+        "simulator-truth".into()
     }
 }
 

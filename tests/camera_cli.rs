@@ -1,0 +1,407 @@
+//! `--camera` end to end through the real binary: a headless run that babbles and reaches on detection
+//! from rendered images (`--camera sim-render`), a run on a real capture source (an image sequence
+//! through OpenCV's videoio) that ends mid-run with a clear error, `camera calibrate` on board views
+//! and `camera sheets`, and the option errors.
+
+use softgrasp_camera::calibrate::{render_board_view, CharucoSpec};
+use softgrasp_camera::detect::save_image;
+use softgrasp_camera::{render_cubes, CubeSet, Intrinsics};
+use softgrasp_engine::eval::{hand_cube_at, sim_engine};
+use softgrasp_engine::joints::JointAngles;
+use softgrasp_engine::sim::SimConfig;
+use softgrasp_engine::Pose;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_softgrasp"));
+    c.env("SOFTGRASP_LOG_DIR", std::env::temp_dir());
+    c
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "status {:?}\n--- stdout\n{}\n--- stderr\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn pose_arg(p: &Pose) -> String {
+    p.position
+        .iter()
+        .chain(&p.rotvec)
+        .map(|v| format!("{v:.6}"))
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// Models trained once on the simulator's ideal camera (the learned maps do not depend on how the
+/// camera finds the cubes; only the detections do).
+fn trained_session() -> &'static PathBuf {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("tempdir").keep();
+        let session = dir.join("session");
+        let script = format!(
+            "save {s}\nstiffness 1\nbabble modulation samples=200 seed=3\ntrain modulation\n\
+             babble ik samples=2000 seed=3\ntrain ik epochs=200\nsave {s}\n",
+            s = session.display()
+        );
+        let path = dir.join("train.txt");
+        std::fs::write(&path, script).expect("script");
+        let o = bin().arg("run").arg(&path).output().expect("run");
+        assert!(o.status.success(), "{}", text(&o));
+        session
+    })
+}
+
+/// Events of a `run --json`: one JSON object a line.
+fn events(o: &Output) -> Vec<serde_json::Value> {
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+/// The summary of the last finished reach job.
+fn last_reach(ev: &[serde_json::Value]) -> serde_json::Value {
+    let s = ev.iter().rev().find_map(|e| {
+        let text = e.to_string();
+        (text.contains("\"reach\"") && text.contains("\"measured\"") && text.contains("\"observed\""))
+            .then(|| find_key(e, "measured").map(|_| e.clone()))
+            .flatten()
+    });
+    s.unwrap_or_else(|| panic!("no reach summary in {} events", ev.len()))
+}
+
+fn find_key<'a>(v: &'a serde_json::Value, key: &str) -> Option<&'a serde_json::Value> {
+    match v {
+        serde_json::Value::Object(m) => m.get(key).or_else(|| m.values().find_map(|x| find_key(x, key))),
+        serde_json::Value::Array(a) => a.iter().find_map(|x| find_key(x, key)),
+        _ => None,
+    }
+}
+
+fn floats(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+        .unwrap_or_default()
+}
+
+#[test]
+fn sim_render_babbles_and_reaches_on_detection_from_rendered_images() {
+    let session = trained_session();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (_engine, handle) = sim_engine(&SimConfig::default(), 1);
+    let target = hand_cube_at(&handle, &JointAngles([0.3, -0.4, 0.9, 0.8, 0.0]));
+    // The default target cube sits where the gripper goes and would hide the hand cube in the picture;
+    // this reach is to a pose, so it is taken away first.
+    // A copy of the session, so babbling does not append to the shared one.
+    let copy = dir.path().join("copy");
+    copy_dir(session, &copy);
+    let script = format!(
+        "load {s}\nexpect devices.camera == rendered(simulator-truth)\nstiffness 1\nremove 1\nbabble ik samples=10 seed=9\nexpect learned.ik_samples == 2010\n\
+         reach pose={t} refine=true\nexpect last.error_cm < 1.0\n",
+        s = copy.display(),
+        t = pose_arg(&target)
+    );
+    let path = dir.path().join("reach.txt");
+    std::fs::write(&path, script).expect("script");
+    let o = bin()
+        .args(["--camera", "sim-render", "run"])
+        .arg(&path)
+        .arg("--json")
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", text(&o));
+    let ev = events(&o);
+    let summary = last_reach(&ev);
+    let measured = floats(find_key(&summary, "measured").expect("measured"));
+    let observed = find_key(&summary, "observed").expect("observed");
+    let observed = Pose::new(
+        floats(&observed["position"]).try_into().expect("position"),
+        floats(&observed["rotvec"]).try_into().expect("rotvec"),
+    );
+    // Ground truth: where the hand cube really is with the arm at its final joints.
+    let q: [f64; 5] = measured.try_into().expect("five joints");
+    let truth = hand_cube_at(&handle, &JointAngles(q));
+    let reached_cm = truth.distance_to(&target) * 100.0;
+    let detection_mm = observed.distance_to(&truth) * 1000.0;
+    println!("sim-render reach: true error {reached_cm:.2} cm, detection error {detection_mm:.2} mm");
+    assert!(
+        reached_cm < 1.5,
+        "the hand ended {reached_cm:.2} cm from the target"
+    );
+    assert!(
+        detection_mm < 8.0,
+        "the rendered detection is {detection_mm:.2} mm off the truth"
+    );
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for e in std::fs::read_dir(from).expect("read_dir") {
+        let e = e.expect("entry");
+        let dst = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &dst);
+        } else {
+            std::fs::copy(e.path(), &dst).expect("copy");
+        }
+    }
+}
+
+#[test]
+fn image_sequence_camera_feeds_a_reach_then_ends_with_a_clear_error() {
+    let session = trained_session();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let sim = SimConfig::default();
+    let intr = softgrasp_camera::sim::sim_intrinsics(&sim.camera);
+    let cam = dir.path().join("cam.yml");
+    intr.save(&cam, &[]).expect("intrinsics");
+    let set = CubeSet::builtin();
+    let (_engine, handle) = sim_engine(&sim, 1);
+    let target = hand_cube_at(&handle, &JointAngles([0.5, -0.2, 1.2, 0.6, 0.0]));
+    // Frame 0: the target cube; then 25 frames of the hand cube 4 mm beside it, as a camera would see
+    // the hand after the move. 26 frames in all: the second reach finds the stream at its end.
+    let frames = dir.path().join("frames");
+    std::fs::create_dir_all(&frames).expect("mkdir");
+    let mut beside = target;
+    beside.position[0] += 0.004;
+    for i in 0..26u64 {
+        let (id, pose) = if i == 0 { (1, target) } else { (0, beside) };
+        let img = render_cubes(
+            &intr,
+            &[(set.get(id).expect("cube").clone(), pose)],
+            640,
+            480,
+            i + 1,
+        )
+        .expect("render");
+        save_image(&frames.join(format!("{i:03}.png")), &img).expect("frame");
+    }
+    let script = dir.path().join("reach.txt");
+    std::fs::write(
+        &script,
+        format!(
+            "load {}\nstiffness 1\nreach target=1\nexpect last.error_cm < 1.0\nreach target=1\n",
+            session.display()
+        ),
+    )
+    .expect("script");
+    let o = bin()
+        .arg("--camera")
+        .arg(frames.join("%03d.png"))
+        .arg("--intrinsics")
+        .arg(&cam)
+        .arg("run")
+        .arg(&script)
+        .output()
+        .expect("run");
+    let out = text(&o);
+    assert!(!o.status.success(), "the second reach should fail: {out}");
+    assert!(
+        out.contains("ok: last.error_cm"),
+        "the first reach did not finish: {out}"
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("stopped delivering frames") && stderr.contains("after 26 frames"),
+        "{out}"
+    );
+    assert!(!stderr.contains("panicked"), "{out}");
+}
+
+#[test]
+fn camera_options_and_sources_are_checked() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let script = dir.path().join("s.txt");
+    std::fs::write(&script, "stiffness 1\n").expect("script");
+    let run = |args: &[&str]| {
+        let o = bin().args(args).arg("run").arg(&script).output().expect("run");
+        assert!(!o.status.success(), "{args:?} should fail: {}", text(&o));
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let e = run(&["--camera", "/no/such/video.avi"]);
+    assert!(
+        e.contains("no such video file") && e.contains("--camera /no/such/video.avi"),
+        "{e}"
+    );
+    let video = dir.path().join("v.avi");
+    std::fs::write(&video, b"not a video").expect("write");
+    let e = run(&["--camera", video.to_str().expect("utf8")]);
+    assert!(e.contains("needs --intrinsics FILE"), "{e}");
+    let cam = dir.path().join("cam.yml");
+    Intrinsics::pinhole(640, 480, 554.0)
+        .save(&cam, &[])
+        .expect("intrinsics");
+    let e = run(&[
+        "--camera",
+        video.to_str().expect("utf8"),
+        "--intrinsics",
+        cam.to_str().expect("utf8"),
+    ]);
+    assert!(e.contains("cannot open it"), "{e}");
+    let e = run(&[
+        "--camera",
+        "sim-render",
+        "--intrinsics",
+        cam.to_str().expect("utf8"),
+    ]);
+    assert!(
+        e.contains("renders at the simulator camera's own intrinsics"),
+        "{e}"
+    );
+    let bad_cubes = dir.path().join("c.toml");
+    std::fs::write(
+        &bad_cubes,
+        "[[cube]]\nid = 1\nedge = 0.06\ndictionary = \"DICT_9X9_1\"\n",
+    )
+    .expect("write");
+    let e = run(&[
+        "--camera",
+        "sim-render",
+        "--cubes",
+        bad_cubes.to_str().expect("utf8"),
+    ]);
+    assert!(e.contains("c.toml"), "{e}");
+}
+
+#[test]
+fn calibrate_and_sheets_commands_write_their_files() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let truth = Intrinsics {
+        camera_matrix: [[600.0, 0.0, 318.0], [0.0, 600.0, 242.0], [0.0, 0.0, 1.0]],
+        distortion: vec![-0.08, 0.02, 0.0, 0.0, 0.0],
+        width: 640,
+        height: 480,
+    };
+    let spec = CharucoSpec::default();
+    let views = dir.path().join("views");
+    std::fs::create_dir_all(&views).expect("mkdir");
+    let poses = [
+        ([0.0, 0.0, 0.45], [0.0, 0.0, 0.0]),
+        ([-0.1, -0.06, 0.5], [0.45, 0.3, 0.1]),
+        ([0.1, -0.06, 0.5], [0.45, -0.35, -0.1]),
+        ([-0.1, 0.07, 0.5], [-0.4, 0.35, 0.05]),
+        ([0.1, 0.07, 0.5], [-0.4, -0.4, 0.2]),
+        ([0.0, 0.0, 0.6], [0.6, 0.0, 0.0]),
+        ([0.0, 0.0, 0.6], [0.0, 0.6, 0.3]),
+    ];
+    for (i, (p, r)) in poses.iter().enumerate() {
+        let img = render_board_view(&spec, &truth, &Pose::new(*p, *r), i as u64 + 1).expect("view");
+        save_image(&views.join(format!("v{i}.png")), &img).expect("save");
+    }
+    std::fs::write(views.join("junk.png"), b"not an image").expect("junk");
+    let out = dir.path().join("cam.yml");
+    // A junk image among the views is a clear error naming it.
+    let o = bin()
+        .args(["camera", "calibrate"])
+        .arg(&views)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run");
+    assert!(
+        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("junk.png"),
+        "{}",
+        text(&o)
+    );
+    std::fs::remove_file(views.join("junk.png")).expect("rm");
+    let o = bin()
+        .args(["camera", "calibrate"])
+        .arg(&views)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", text(&o));
+    let got = Intrinsics::load(&out).expect("load");
+    for (want, have) in [
+        (truth.fx(), got.fx()),
+        (truth.fy(), got.fy()),
+        (truth.cx(), got.cx()),
+        (truth.cy(), got.cy()),
+    ] {
+        assert!(
+            (have - want).abs() / want < 0.02,
+            "{have} vs {want}\n{}",
+            text(&o)
+        );
+    }
+    // The calibration is usable by `vision detect` as it is: a cube seen through the true camera (with
+    // its distortion) comes out where it is.
+    let set = CubeSet::builtin();
+    let cube_pose = Pose::new([0.04, -0.03, 0.7], [0.5, 0.8, -0.3]);
+    let img = render_cubes(
+        &truth,
+        &[(set.get(1).expect("target").clone(), cube_pose)],
+        640,
+        480,
+        3,
+    )
+    .expect("render");
+    let png = dir.path().join("cube.png");
+    save_image(&png, &img).expect("save");
+    let o = bin()
+        .args(["vision", "detect"])
+        .arg(&png)
+        .arg("--camera")
+        .arg(&out)
+        .arg("--json")
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let c = &v["cubes"][0];
+    let got_pose = Pose::new(
+        floats(&c["position"]).try_into().expect("position"),
+        floats(&c["rotvec"]).try_into().expect("rotvec"),
+    );
+    let mm = got_pose.distance_to(&cube_pose) * 1000.0;
+    assert!(
+        mm < 10.0 && got_pose.angle_to(&cube_pose) < 3f64.to_radians(),
+        "{mm:.1} mm: {v}"
+    );
+    let sheets = dir.path().join("sheets");
+    let o = bin()
+        .args(["camera", "sheets", "--out"])
+        .arg(&sheets)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", text(&o));
+    for f in [
+        "cube-0-hand.png",
+        "cube-1-target.png",
+        "cube-2-target2.png",
+        "cubes.pdf",
+    ] {
+        assert!(sheets.join(f).is_file(), "{f} missing: {}", text(&o));
+    }
+    // The printed sheet, photographed head-on by a camera of the sheet's size: all 24 hand cube markers.
+    let sheet_cam = dir.path().join("sheet-cam.yml");
+    Intrinsics::pinhole(2480, 3508, 3000.0)
+        .save(&sheet_cam, &[])
+        .expect("intrinsics");
+    let o = bin()
+        .args(["vision", "markers"])
+        .arg(sheets.join("cube-0-hand.png"))
+        .arg("--camera")
+        .arg(&sheet_cam)
+        .args(["--marker-length", "0.025", "--json"])
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let mut ids: Vec<u64> = v["markers"]
+        .as_array()
+        .expect("markers")
+        .iter()
+        .filter_map(|m| m["id"].as_u64())
+        .collect();
+    ids.sort();
+    assert_eq!(ids, (0..24).collect::<Vec<u64>>(), "hand cube sheet ids");
+}
