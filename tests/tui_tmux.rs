@@ -48,6 +48,16 @@ impl Tmux {
         String::from_utf8_lossy(&tmux(&["capture-pane", "-p", "-t", &self.session]).stdout).into_owned()
     }
 
+    /// Type a `:` command line and run it.
+    fn command(&self, line: &str) {
+        self.keys(&[":"]);
+        // -l: literal text, so words like `Enter` or `Space` in the line are typed, not pressed.
+        assert!(tmux(&["send-keys", "-t", &self.session, "-l", line])
+            .status
+            .success());
+        self.keys(&["Enter"]);
+    }
+
     fn keys(&self, keys: &[&str]) {
         let mut args = vec!["send-keys", "-t", &self.session];
         args.extend_from_slice(keys);
@@ -127,4 +137,75 @@ fn resizing_to_40x12_says_too_small_and_recovers() {
     t.resize(100, 30);
     t.wait_for("e-stop ready", T);
     t.keys(&["q"]);
+}
+
+/// Long steps (babbling, training) on a loaded 2-core CI machine.
+const SLOW: Duration = Duration::from_secs(90);
+
+/// The whole job as an operator does it, from the keyboard only: babble a small set, train both kinds of
+/// network, look at the training figures, pick the target cube on the camera screen, grasp, quit.
+#[test]
+fn whole_job_babble_train_pick_grasp_quit() {
+    let t = Tmux::start("job", 160, 48, "--sim-speed 200");
+    t.wait_for("arm simulator", T);
+    // A line that is not a command is refused with the parser's reason, and the prompt stays open.
+    t.command("babble sideways");
+    t.wait_for("babble sideways: ", T);
+    t.keys(&["Escape"]);
+
+    t.command("babble modulation samples=30");
+    t.wait_for("babble modulation started", T);
+    let s = t.wait_for("babble modulation done", SLOW);
+    assert!(s.contains("modulation_samples: "), "{s}");
+    t.command("train modulation");
+    t.wait_for("train modulation done", SLOW);
+    t.command("babble ik samples=300");
+    t.wait_for("babble ik done", SLOW);
+    let s = t.screen();
+    assert!(s.contains("ik_samples: "), "{s}");
+    t.command("train ik epochs=100");
+    t.wait_for("train ik done", SLOW);
+
+    // Training screen: loss curves per net, the IK error histograms and the modulation curves.
+    t.keys(&["2"]);
+    let s = t.wait_for("IK error per joint", T);
+    assert!(s.contains("(Fig. 3)") && s.contains("(Fig. 2)"), "{s}");
+    assert!(s.contains("ShoulderPitch ±") && s.contains("rmse "), "{s}");
+    assert!(s.contains("ik #100"), "{s}");
+
+    // Camera screen: the target cube is listed with its pose; enter picks it.
+    t.keys(&["3"]);
+    let s = t.wait_for("1 target", T);
+    assert!(s.contains("0 hand"), "{s}");
+    t.keys(&["Enter"]);
+    t.wait_for("> select 1", T);
+    t.wait_for("★ 1 target", T);
+
+    // Task screen: grasp straight through; the phases appear as the task enters them.
+    t.keys(&["5", "g"]);
+    t.wait_for("grasp started", T);
+    t.wait_for("phases reach", SLOW);
+    let start = Instant::now();
+    let s = loop {
+        let s = t.screen();
+        if s.contains("task finished") || s.contains("task failed") {
+            break s;
+        }
+        assert!(start.elapsed() < SLOW, "the grasp never ended:\n{s}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    // With this small data set the grasp usually ends holding the cube; when it does not, the reason is
+    // on the screen (and the test shows it).
+    assert!(
+        s.contains("task finished: holding"),
+        "grasp did not hold the cube:\n{s}"
+    );
+    assert!(s.contains("reach → servo → grasp → holding"), "{s}");
+    assert!(s.contains("pump simulator pump holding"), "{s}");
+    t.keys(&["q"]);
+    let start = Instant::now();
+    while t.screen().contains("e-stop ready") {
+        assert!(start.elapsed() < T, "the app did not quit on q:\n{}", t.screen());
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }

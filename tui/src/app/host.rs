@@ -30,18 +30,35 @@ pub struct EngineHost {
     pub tx: Sender<Request>,
     pub rx: Receiver<Snapshot>,
     thread: Option<JoinHandle<()>>,
+    /// Disconnects when the engine thread ends (its sender lives in that thread).
+    done: Option<Receiver<()>>,
 }
 
 impl EngineHost {
     pub fn spawn(mut engine: Engine) -> EngineHost {
         let (tx, req_rx) = mpsc::channel::<Request>();
         let (snap_tx, rx) = mpsc::channel::<Snapshot>();
+        let (done_tx, done) = mpsc::channel::<()>();
         engine.set_monitor(Some(Monitor::new(0.1, 0.05)));
         let thread = std::thread::Builder::new()
             .name("engine".into())
-            .spawn(move || host_loop(engine, req_rx, snap_tx))
+            .spawn(move || {
+                host_loop(engine, req_rx, snap_tx);
+                drop(done_tx);
+            })
             .ok();
-        EngineHost { tx, rx, thread }
+        EngineHost {
+            tx,
+            rx,
+            thread,
+            done: Some(done),
+        }
+    }
+
+    /// A way to stop the engine from another thread and learn when it has finished: for the hang-up
+    /// watchdog, which must not depend on the UI thread (that may be stuck reading a closed terminal).
+    pub fn take_stopper(&mut self) -> Option<(Sender<Request>, Receiver<()>)> {
+        self.done.take().map(|d| (self.tx.clone(), d))
     }
 
     pub fn send(&self, r: Request) {

@@ -24,6 +24,8 @@ pub enum UiAction {
     SelectNext,
     /// Make the highlighted cube the grasp target (`select ID`).
     PickTarget,
+    /// Open the `:` command line, which takes any command text line (`babble ik samples=200`).
+    CommandLine,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -43,6 +45,7 @@ impl Binding {
                 "select-prev" => UiAction::SelectPrev,
                 "select-next" => UiAction::SelectNext,
                 "pick-target" => UiAction::PickTarget,
+                "command" => UiAction::CommandLine,
                 t if t.starts_with("tab-") => match t[4..].parse::<usize>() {
                     Ok(n) if (1..=super::model::Tab::ALL.len()).contains(&n) => UiAction::Tab(n - 1),
                     _ => return Err(format!("{text:?}: no such tab")),
@@ -69,6 +72,7 @@ impl Binding {
                 UiAction::SelectPrev => "previous cube".into(),
                 UiAction::SelectNext => "next cube".into(),
                 UiAction::PickTarget => "pick highlighted cube as target".into(),
+                UiAction::CommandLine => "command line (any command)".into(),
             },
         }
     }
@@ -83,6 +87,7 @@ pub fn key_name(k: &KeyEvent) -> Option<String> {
         KeyCode::Tab => "tab".into(),
         KeyCode::BackTab => "backtab".into(),
         KeyCode::Esc => "esc".into(),
+        KeyCode::Backspace => "backspace".into(),
         KeyCode::Up => "up".into(),
         KeyCode::Down => "down".into(),
         KeyCode::Left => "left".into(),
@@ -104,6 +109,9 @@ pub struct KeyMap {
 
 const DEFAULTS: &[(&str, &str)] = &[
     ("space", "estop operator pressed space"),
+    // Inside the `:` command line space types a space; ctrl-space still stops the arm there.
+    ("ctrl-space", "estop operator pressed ctrl-space"),
+    (":", "ui:command"),
     ("R", "reset"),
     ("q", "ui:quit"),
     ("?", "ui:help"),
@@ -216,7 +224,10 @@ mod tests {
         std::fs::write(&p, "[keys]\n\"g\" = \"fly away\"\n").unwrap();
         let e = KeyMap::load(&p).unwrap_err();
         assert!(e.contains("\"g\"") && e.contains("unknown command"), "{e}");
+        // Unbinding one e-stop key is fine while another stays; unbinding all of them is refused.
         std::fs::write(&p, "[keys]\n\"space\" = \"\"\n").unwrap();
+        assert!(KeyMap::load(&p).is_ok());
+        std::fs::write(&p, "[keys]\n\"space\" = \"\"\n\"ctrl-space\" = \"\"\n").unwrap();
         assert!(KeyMap::load(&p).unwrap_err().contains("estop"));
     }
 }

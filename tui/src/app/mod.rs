@@ -9,7 +9,9 @@ pub mod view;
 
 use crate::setup::{build_engine, DeviceArgs, Pace};
 use anyhow::{Context, Result};
-use crossterm::event::{self, Event as TermEvent, KeyEventKind, MouseButton, MouseEventKind};
+use crossterm::event::{
+    self, Event as TermEvent, KeyCode, KeyEvent, KeyEventKind, KeyModifiers, MouseButton, MouseEventKind,
+};
 use host::{EngineHost, Request};
 use keymap::{Binding, KeyMap, UiAction};
 use model::{LogLevel, Tab, UiModel};
@@ -44,7 +46,10 @@ pub fn run(devices: &DeviceArgs, app: &AppArgs) -> Result<()> {
     let over_ssh = std::env::var_os("SSH_CONNECTION").is_some();
     let fps = app.fps.unwrap_or(if over_ssh { 15 } else { 30 }).clamp(1, 60);
     let quit = crate::setup::watch_signals(engine.estop_handle())?;
-    let host = EngineHost::spawn(engine);
+    let mut host = EngineHost::spawn(engine);
+    if let Some((stop, done)) = host.take_stopper() {
+        spawn_hangup_watchdog(quit.clone(), stop, done);
+    }
     let mut terminal = ratatui::init();
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
     let result = ui_loop(&mut terminal, &host, &keys, fps, &quit);
@@ -52,6 +57,30 @@ pub fn run(devices: &DeviceArgs, app: &AppArgs) -> Result<()> {
     ratatui::restore();
     host.shutdown();
     result
+}
+
+/// After SIGHUP/SIGTERM/SIGINT the UI loop normally sees the quit flag and leaves within a frame. When
+/// the terminal is gone (an SSH drop, a closed tmux pane), crossterm's poll can spin forever reading
+/// the closed tty and never return to the loop (seen on crossterm 0.29), so this thread finishes the
+/// job: it stops the engine (the e-stop is already latched, the recording gets closed), restores what
+/// it can of the terminal and exits.
+fn spawn_hangup_watchdog(
+    quit: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    stop: std::sync::mpsc::Sender<Request>,
+    done: std::sync::mpsc::Receiver<()>,
+) {
+    let _ = std::thread::Builder::new().name("hangup".into()).spawn(move || {
+        while !quit.load(std::sync::atomic::Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        // Grace for the normal path, which ends the process before this wakes up.
+        std::thread::sleep(Duration::from_secs(2));
+        tracing::warn!("the UI did not leave after a signal; stopping the engine from the watchdog");
+        let _ = stop.send(Request::Quit);
+        let _ = done.recv_timeout(Duration::from_secs(5));
+        ratatui::restore();
+        std::process::exit(1);
+    });
 }
 
 /// Apply one binding to the model (UI actions) or forward it to the engine. Returns true to quit.
@@ -70,7 +99,76 @@ pub fn apply_binding(b: &Binding, m: &mut UiModel, send: &mut dyn FnMut(Command)
                 Some(id) => send(Command::Select { id }),
                 None => m.push_log(0.0, LogLevel::Warn, "no target cube in view to pick".into()),
             },
+            UiAction::CommandLine => {
+                m.prompt = Some(String::new());
+                m.history_pos = None;
+            }
         },
+    }
+    false
+}
+
+/// A key while the `:` command line is open. Printable keys edit the line (space types a space); enter
+/// parses it as a [`Command`] and sends it, or leaves it open with the parse error in the status line;
+/// esc closes it; up/down recall earlier lines. Keys with ctrl keep their bindings, so ctrl-space
+/// still latches the e-stop. Returns true to quit (`:quit`).
+pub fn prompt_key(k: &KeyEvent, keys: &KeyMap, m: &mut UiModel, send: &mut dyn FnMut(Command)) -> bool {
+    let Some(line) = m.prompt.as_mut() else {
+        return false;
+    };
+    if k.modifiers.contains(KeyModifiers::CONTROL) {
+        if let Some(b) = keys.lookup(k) {
+            return apply_binding(b, m, send);
+        }
+        return false;
+    }
+    match k.code {
+        KeyCode::Esc => m.prompt = None,
+        KeyCode::Backspace => {
+            line.pop();
+        }
+        KeyCode::Char(c) => line.push(c),
+        KeyCode::Up | KeyCode::Down if !m.history.is_empty() => {
+            let last = m.history.len() - 1;
+            let pos = match (k.code, m.history_pos) {
+                (KeyCode::Up, None) => Some(last),
+                (KeyCode::Up, Some(p)) => Some(p.saturating_sub(1)),
+                (_, Some(p)) if p < last => Some(p + 1),
+                _ => None,
+            };
+            m.history_pos = pos;
+            *line = pos.map(|p| m.history[p].clone()).unwrap_or_default();
+        }
+        KeyCode::Enter => {
+            let text = line.trim().to_string();
+            if text.is_empty() {
+                m.prompt = None;
+                return false;
+            }
+            match text.parse::<Command>() {
+                Ok(cmd) => {
+                    m.prompt = None;
+                    m.history_pos = None;
+                    if m.history.last() != Some(&text) {
+                        m.history.push(text);
+                    }
+                    if cmd == Command::Quit {
+                        return true;
+                    }
+                    m.status = format!("sent: {cmd}");
+                    send(cmd);
+                }
+                Err(e) => {
+                    let msg = format!(":{text}: {e}");
+                    m.push_log(
+                        m.state.as_ref().map(|s| s.time).unwrap_or(0.0),
+                        LogLevel::Warn,
+                        msg,
+                    );
+                }
+            }
+        }
+        _ => {}
     }
     false
 }
@@ -121,6 +219,12 @@ fn ui_loop(
         }
         let mut send = |c: Command| host.send(Request::Submit(c));
         match event::read()? {
+            TermEvent::Key(k) if k.kind != KeyEventKind::Release && m.prompt.is_some() => {
+                if prompt_key(&k, keys, &mut m, &mut send) {
+                    return Ok(());
+                }
+                dirty = true;
+            }
             TermEvent::Key(k) if k.kind != KeyEventKind::Release => {
                 match keys.lookup(&k) {
                     Some(b) => {

@@ -75,6 +75,22 @@ pub struct UiModel {
     pub log: VecDeque<LogLine>,
     pub status: String,
     pub engine_alive: bool,
+    /// The `:` command line while it is open: any [`softgrasp_engine::Command`] text line.
+    pub prompt: Option<String>,
+    /// Command lines run from the prompt, oldest first (up/down recall them).
+    pub history: Vec<String>,
+    /// Which history entry the prompt shows (None: the line being typed).
+    pub history_pos: Option<usize>,
+    /// The grasp task as its events told it: the phases entered (latest task only) and the reach errors
+    /// the camera measured, so the task screen still shows how the last task went after it ended.
+    pub task_phases: Vec<String>,
+    pub reach_errors_cm: Vec<Option<f64>>,
+    /// The latest plan the task published before acting: (step, action, plan).
+    pub task_plan: Option<(usize, String, serde_json::Value)>,
+    /// How the latest task ended (`holding ...`, `failed: ...`).
+    pub task_outcome: Option<String>,
+    /// Where the 12 electrodes sit, for the tactile map and the centre of stimulation (eq. 9).
+    pub layout: softgrasp_engine::tactile::SensorLayout,
 }
 
 impl Default for UiModel {
@@ -89,6 +105,14 @@ impl Default for UiModel {
             log: VecDeque::new(),
             status: "starting the engine".into(),
             engine_alive: true,
+            prompt: None,
+            history: Vec::new(),
+            history_pos: None,
+            task_phases: Vec::new(),
+            reach_errors_cm: Vec::new(),
+            task_plan: None,
+            task_outcome: None,
+            layout: softgrasp_engine::tactile::SensorLayout::default_layout(),
         }
     }
 }
@@ -139,9 +163,28 @@ impl UiModel {
                     test: *test_rmse,
                 });
             }
+            Event::TaskPhase { phase, .. } if self.task_phases.last() != Some(phase) => {
+                self.task_phases.push(phase.clone());
+            }
+            Event::TaskPlanned {
+                step, action, plan, ..
+            } => self.task_plan = Some((*step, action.clone(), plan.clone())),
+            Event::ReachResult { error_cm, .. } => self.reach_errors_cm.push(*error_cm),
             Event::Command { time, line } => self.push_log(*time, LogLevel::Info, format!("> {line}")),
-            Event::JobStarted { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} started")),
+            Event::JobStarted { time, job } => {
+                if job == "grasp" {
+                    self.task_phases.clear();
+                    self.reach_errors_cm.clear();
+                    self.task_plan = None;
+                    self.task_outcome = None;
+                }
+                self.push_log(*time, LogLevel::Info, format!("{job} started"))
+            }
             Event::JobFinished { time, job, .. } => {
+                if job == "grasp" {
+                    let last = self.task_phases.last().cloned().unwrap_or_else(|| "done".into());
+                    self.task_outcome = Some(format!("finished: {last}"));
+                }
                 self.push_log(*time, LogLevel::Info, format!("{job} done"))
             }
             Event::JobCancelled { time, job } => {
@@ -150,6 +193,9 @@ impl UiModel {
             Event::JobPaused { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} paused")),
             Event::JobResumed { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} resumed")),
             Event::JobFailed { time, job, reason } => {
+                if job == "grasp" {
+                    self.task_outcome = Some(format!("failed: {reason}"));
+                }
                 self.push_log(*time, LogLevel::Error, format!("{job} failed: {reason}"))
             }
             Event::EStop { time, reason } => {

@@ -3,7 +3,7 @@
 
 use super::keymap::{Binding, KeyMap};
 use super::model::{Tab, UiModel};
-use super::{apply_binding, render_to_buffer};
+use super::{apply_binding, prompt_key, render_to_buffer};
 use crate::setup::{build_engine, DeviceArgs, Pace};
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use softgrasp_engine::engine::Monitor;
@@ -32,7 +32,7 @@ fn live_model(commands: &[&str]) -> UiModel {
     let mut m = UiModel::default();
     for c in commands {
         let _ = engine.submit(c.parse::<Command>().unwrap());
-        let _ = engine.run_until_idle(60.0);
+        let _ = engine.run_until_idle(3600.0);
     }
     for _ in 0..3 {
         engine.tick().unwrap();
@@ -110,4 +110,114 @@ fn keys_drive_the_model_and_send_commands() {
         &mut m,
         &mut |_| {}
     ));
+}
+
+fn press(code: KeyCode, mods: KeyModifiers) -> KeyEvent {
+    KeyEvent::new(code, mods)
+}
+
+fn type_line(line: &str, keys: &KeyMap, m: &mut UiModel, sent: &mut Vec<Command>) -> bool {
+    for c in line.chars() {
+        assert!(!prompt_key(&key(c), keys, m, &mut |cmd| sent.push(cmd)));
+    }
+    prompt_key(&press(KeyCode::Enter, KeyModifiers::NONE), keys, m, &mut |cmd| {
+        sent.push(cmd)
+    })
+}
+
+#[test]
+fn command_line_sends_any_command_and_keeps_bad_lines_open() {
+    let keys = KeyMap::default();
+    let mut m = live_model(&[]);
+    let mut sent = Vec::new();
+    apply_binding(keys.lookup(&key(':')).unwrap(), &mut m, &mut |c| sent.push(c));
+    assert_eq!(m.prompt.as_deref(), Some(""));
+    // Space types a space here, it does not stop the arm.
+    assert!(!type_line("babble ik samples=25", &keys, &mut m, &mut sent));
+    assert_eq!(m.prompt, None);
+    assert_eq!(
+        sent,
+        vec![Command::Babble {
+            kind: softgrasp_engine::command::BabbleKind::Ik,
+            samples: Some(25),
+            seed: None
+        }]
+    );
+    // A bad line stays open, the parser's reason in the status line and the log.
+    apply_binding(keys.lookup(&key(':')).unwrap(), &mut m, &mut |c| sent.push(c));
+    type_line("babble sideways", &keys, &mut m, &mut sent);
+    assert_eq!(m.prompt.as_deref(), Some("babble sideways"));
+    assert!(m.status.starts_with(":babble sideways: "), "{}", m.status);
+    let s = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
+    assert!(s.contains(":babble sideways█"), "{s}");
+    // ctrl-space still latches the e-stop while the line is open; esc closes it.
+    let ctrl_space = press(KeyCode::Char(' '), KeyModifiers::CONTROL);
+    prompt_key(&ctrl_space, &keys, &mut m, &mut |c| sent.push(c));
+    assert!(matches!(sent.last(), Some(Command::Estop { .. })), "{sent:?}");
+    prompt_key(
+        &press(KeyCode::Esc, KeyModifiers::NONE),
+        &keys,
+        &mut m,
+        &mut |c| sent.push(c),
+    );
+    assert_eq!(m.prompt, None);
+    // Up recalls the last line run; `quit` leaves.
+    apply_binding(keys.lookup(&key(':')).unwrap(), &mut m, &mut |c| sent.push(c));
+    prompt_key(&press(KeyCode::Up, KeyModifiers::NONE), &keys, &mut m, &mut |c| {
+        sent.push(c)
+    });
+    assert_eq!(m.prompt.as_deref(), Some("babble ik samples=25"));
+    for _ in 0.."babble ik samples=25".len() {
+        prompt_key(
+            &press(KeyCode::Backspace, KeyModifiers::NONE),
+            &keys,
+            &mut m,
+            &mut |c| sent.push(c),
+        );
+    }
+    assert!(type_line("quit", &keys, &mut m, &mut sent));
+}
+
+#[test]
+fn training_screen_shows_the_engines_histograms_and_modulation_curves() {
+    let keys = KeyMap::default();
+    let mut m = live_model(&[
+        "babble modulation samples=12",
+        "train modulation epochs=50",
+        "babble ik samples=300",
+        "train ik epochs=20",
+    ]);
+    m.tab = Tab::Train;
+    let l = &m.state.as_ref().unwrap().learned;
+    assert_eq!(l.modulation.len(), 4);
+    let ik = l.ik.as_ref().expect("trained IK summary");
+    for size in [(80, 24), (160, 48)] {
+        let s = text(&render_to_buffer(&m, &keys, size.0, size.1).unwrap());
+        assert!(s.contains("(Fig. 3)") && s.contains("(Fig. 2)"), "{size:?}\n{s}");
+        assert!(
+            s.contains("ik #20") && s.contains("modulation #"),
+            "{size:?}\n{s}"
+        );
+    }
+    let s = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    // Each joint's histogram is titled with its range, which the engine computed (3 RMSE).
+    let half = ik.joints[0].histogram.hi.to_degrees();
+    assert!(s.contains(&format!("ShoulderPitch ±{half:.1}°")), "{s}");
+    assert!(s.contains("ElbowRoll"), "{s}");
+}
+
+#[test]
+fn tactile_map_marks_the_centre_of_stimulation() {
+    let keys = KeyMap::default();
+    // A fingertip on the inner finger (+y in the gripper frame).
+    let mut m = live_model(&["poke 0.05,0.03,0.0", "wait 0.3"]);
+    m.tab = Tab::Tactile;
+    let s = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    assert!(s.contains("centre y +"), "{s}");
+    assert!(s.contains("✚"), "{s}");
+    let m = live_model(&["wait 0.3"]);
+    let mut m2 = m;
+    m2.tab = Tab::Tactile;
+    let s = text(&render_to_buffer(&m2, &keys, 160, 48).unwrap());
+    assert!(s.contains("gripper: no contact"), "{s}");
 }

@@ -8,11 +8,12 @@ use ratatui::style::{Color, Modifier, Style};
 use ratatui::symbols;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{
-    Axis, Block, Borders, Chart, Clear, Dataset, Gauge, GraphType, Paragraph, Row, Table, Tabs, Wrap,
+    Axis, Bar, BarChart, BarGroup, Block, Borders, Chart, Clear, Dataset, Gauge, GraphType, Paragraph, Row,
+    Table, Tabs, Wrap,
 };
 use ratatui::Frame;
 use softgrasp_engine::devices::{HAND_CUBE_ID, TACTILE_CHANNELS};
-use softgrasp_engine::joints::{Joint, RIGHT_ARM};
+use softgrasp_engine::joints::{Joint, LEARNED_JOINTS, RIGHT_ARM};
 use softgrasp_engine::Command;
 
 pub const MIN_WIDTH: u16 = 60;
@@ -72,10 +73,12 @@ pub fn draw(f: &mut Frame, m: &UiModel, keys: &KeyMap) {
     }
 }
 
+/// The e-stop key to show: the plainest one bound (`space` rather than `ctrl-space`).
 fn estop_key(keys: &KeyMap) -> String {
     keys.keys
         .iter()
-        .find(|(_, b)| matches!(b, Binding::Engine(Command::Estop { .. })))
+        .filter(|(_, b)| matches!(b, Binding::Engine(Command::Estop { .. })))
+        .min_by_key(|(k, _)| k.len())
         .map(|(k, _)| k.clone())
         .unwrap_or_else(|| "?".into())
 }
@@ -298,6 +301,20 @@ fn summary_lines(v: &serde_json::Value) -> Vec<Line<'static>> {
             serde_json::Value::Array(a) if a.len() > 6 => {
                 out.push(Line::from(format!("{prefix}: [{} values]", a.len())))
             }
+            serde_json::Value::Array(a) if a.iter().all(|x| x.is_number()) => {
+                let items: Vec<String> = a
+                    .iter()
+                    .filter_map(|x| x.as_f64())
+                    .map(|x| {
+                        if x.fract() != 0.0 {
+                            format!("{x:.3}")
+                        } else {
+                            format!("{x}")
+                        }
+                    })
+                    .collect();
+                out.push(Line::from(format!("{prefix}: [{}]", items.join(", "))))
+            }
             serde_json::Value::Number(n) => {
                 let s = match n.as_f64() {
                     Some(x) if x.fract() != 0.0 => format!("{x:.5}"),
@@ -314,6 +331,28 @@ fn summary_lines(v: &serde_json::Value) -> Vec<Line<'static>> {
 }
 
 fn train(f: &mut Frame, area: Rect, m: &UiModel) {
+    let learned = m.state.as_ref().map(|s| &s.learned);
+    let has_figures = learned.is_some_and(|l| l.ik.is_some() || !l.modulation.is_empty());
+    let rows = Layout::default()
+        .direction(Direction::Vertical)
+        .constraints(if has_figures {
+            [Constraint::Percentage(45), Constraint::Percentage(55)]
+        } else {
+            [Constraint::Percentage(100), Constraint::Length(0)]
+        })
+        .split(area);
+    loss_curves(f, rows[0], m);
+    if let Some(l) = learned.filter(|_| has_figures) {
+        let cols = Layout::default()
+            .direction(Direction::Horizontal)
+            .constraints([Constraint::Percentage(55), Constraint::Percentage(45)])
+            .split(rows[1]);
+        ik_histograms(f, cols[0], l.ik.as_ref());
+        modulation_curves(f, cols[1], &l.modulation);
+    }
+}
+
+fn loss_curves(f: &mut Frame, area: Rect, m: &UiModel) {
     if m.loss.is_empty() {
         f.render_widget(
             Paragraph::new(
@@ -325,58 +364,217 @@ fn train(f: &mut Frame, area: Rect, m: &UiModel) {
         );
         return;
     }
-    let n = m.loss.len() as u32;
+    // One chart per family: the inverse model (train and test), and the modulation nets (test RMSE of
+    // each joint's net and its restarts, coloured by joint: the nets train side by side).
+    let families: Vec<&str> = ["ik", "modulation"]
+        .into_iter()
+        .filter(|fam| m.loss.keys().any(|k| family(k) == *fam))
+        .collect();
+    let n = families.len().max(1) as u32;
     let cells = Layout::default()
         .direction(Direction::Horizontal)
         .constraints((0..n).map(|_| Constraint::Ratio(1, n)).collect::<Vec<_>>())
         .split(area);
-    for ((net, curve), cell) in m.loss.iter().zip(cells.iter()) {
-        // log10 of RMSE: losses span decades during training.
-        let train: Vec<(f64, f64)> = curve
+    let joint_colors = [Color::Cyan, Color::Yellow, Color::Green, Color::Magenta];
+    for (fam, cell) in families.iter().zip(cells.iter()) {
+        let mut series: Vec<Series> = Vec::new();
+        let mut best: Option<(f64, &str)> = None;
+        let mut last_epoch = 0usize;
+        for (net, curve) in m.loss.iter().filter(|(k, _)| family(k) == *fam) {
+            let log = |v: f64| v.max(1e-12).log10();
+            last_epoch = last_epoch.max(curve.last().map(|e| e.epoch).unwrap_or(0));
+            if let Some(e) = curve.last() {
+                if best.is_none_or(|(b, _)| e.test < b) {
+                    best = Some((e.test, net.as_str()));
+                }
+            }
+            let joint = net.strip_prefix("modulation.").unwrap_or(net);
+            let joint = joint.split('#').next().unwrap_or(joint);
+            let color = LEARNED_JOINTS
+                .iter()
+                .position(|j| j.name() == joint)
+                .map(|i| joint_colors[i])
+                .unwrap_or(Color::Yellow);
+            if *fam == "ik" {
+                series.push((
+                    "train".into(),
+                    Color::Cyan,
+                    curve.iter().map(|e| (e.epoch as f64, log(e.train))).collect(),
+                ));
+            }
+            let name = if *fam == "ik" {
+                "test".to_string()
+            } else {
+                joint[1..].to_string()
+            };
+            series.push((
+                name,
+                color,
+                curve.iter().map(|e| (e.epoch as f64, log(e.test))).collect(),
+            ));
+        }
+        let xmax = (last_epoch as f64).max(1.0);
+        let (lo, hi) = series
             .iter()
-            .map(|e| (e.epoch as f64, e.train.max(1e-12).log10()))
-            .collect();
-        let test: Vec<(f64, f64)> = curve
-            .iter()
-            .map(|e| (e.epoch as f64, e.test.max(1e-12).log10()))
-            .collect();
-        let xmax = curve.last().map(|e| e.epoch as f64).unwrap_or(1.0).max(1.0);
-        let (lo, hi) = train
-            .iter()
-            .chain(test.iter())
+            .flat_map(|(_, _, d)| d.iter())
             .fold((f64::MAX, f64::MIN), |(lo, hi), (_, y)| (lo.min(*y), hi.max(*y)));
-        let (lo, hi) = (lo.floor(), hi.ceil().max(lo.floor() + 1.0));
-        let last = curve.last().copied();
-        let title = match last {
-            Some(e) => format!("{net}: epoch {} train {:.5} test {:.5}", e.epoch, e.train, e.test),
-            None => net.clone(),
+        let (lo, hi) = if lo > hi {
+            (-1.0, 0.0)
+        } else {
+            (lo.floor(), hi.ceil().max(lo.floor() + 1.0))
         };
-        let chart = Chart::new(vec![
-            Dataset::default()
-                .name("train")
-                .marker(symbols::Marker::Braille)
-                .graph_type(GraphType::Line)
-                .style(Style::default().fg(Color::Cyan))
-                .data(&train),
-            Dataset::default()
-                .name("test")
-                .marker(symbols::Marker::Braille)
-                .graph_type(GraphType::Line)
-                .style(Style::default().fg(Color::Yellow))
-                .data(&test),
-        ])
-        .block(block(&title))
-        .x_axis(
-            Axis::default()
-                .bounds([0.0, xmax])
-                .labels(vec![Line::from("0"), Line::from(format!("{xmax:.0}"))]),
-        )
-        .y_axis(Axis::default().bounds([lo, hi]).labels(vec![
-            Line::from(format!("1e{lo:.0}")),
-            Line::from(format!("1e{hi:.0}")),
-        ]));
+        let title = match (fam, best) {
+            (&"ik", Some((b, _))) => format!("ik #{last_epoch} test RMSE {b:.4} rad"),
+            (_, Some((b, net))) => format!(
+                "modulation #{last_epoch} best test {b:.4} ({})",
+                net.strip_prefix("modulation.").unwrap_or(net)
+            ),
+            _ => fam.to_string(),
+        };
+        let datasets: Vec<Dataset> = series
+            .iter()
+            .map(|(name, color, data)| {
+                Dataset::default()
+                    .name(name.clone())
+                    .marker(symbols::Marker::Braille)
+                    .graph_type(GraphType::Line)
+                    .style(Style::default().fg(*color))
+                    .data(data)
+            })
+            .collect();
+        let chart = Chart::new(datasets)
+            .legend_position(Some(ratatui::widgets::LegendPosition::TopRight))
+            .hidden_legend_constraints((Constraint::Ratio(1, 3), Constraint::Ratio(2, 3)))
+            .block(block(&title))
+            .x_axis(
+                Axis::default()
+                    .bounds([0.0, xmax])
+                    .labels(vec![Line::from("0"), Line::from(format!("{xmax:.0}"))]),
+            )
+            .y_axis(Axis::default().bounds([lo, hi]).labels(vec![
+                Line::from(format!("1e{lo:.0}")),
+                Line::from(format!("1e{hi:.0}")),
+            ]));
         f.render_widget(chart, *cell);
     }
+}
+
+/// A named, coloured line of (x, y) points.
+type Series = (String, Color, Vec<(f64, f64)>);
+
+/// `ik` or `modulation`, from a net's name (`modulation.RElbowRoll#2`).
+fn family(net: &str) -> &str {
+    net.split('.').next().unwrap_or(net)
+}
+
+/// Merge neighbouring bins until they fit `width` columns (one column a bar).
+fn fit_bins(counts: &[u64], width: usize) -> Vec<u64> {
+    if width == 0 || counts.len() <= width {
+        return counts.to_vec();
+    }
+    let per = counts.len().div_ceil(width);
+    counts.chunks(per).map(|c| c.iter().sum()).collect()
+}
+
+/// Paper Fig. 3 (bottom): the inverse model's signed error per joint on the test split.
+fn ik_histograms(f: &mut Frame, area: Rect, ik: Option<&softgrasp_engine::learned::IkNetSummary>) {
+    let outer = block("IK error per joint, test split (Fig. 3)");
+    let inner = outer.inner(area);
+    f.render_widget(outer, area);
+    let Some(ik) = ik else {
+        f.render_widget(
+            Paragraph::new("inverse model not trained yet").wrap(Wrap { trim: true }),
+            inner,
+        );
+        return;
+    };
+    let n = ik.joints.len().max(1) as u32;
+    let cells = Layout::default()
+        .direction(Direction::Horizontal)
+        .constraints((0..n).map(|_| Constraint::Ratio(1, n)).collect::<Vec<_>>())
+        .split(inner);
+    for (je, cell) in ik.joints.iter().zip(cells.iter()) {
+        let h = &je.histogram;
+        let inner_width = cell.width.saturating_sub(2) as usize;
+        let bins = fit_bins(&h.counts, inner_width);
+        // Widen the bars to fill the cell, so the histogram's centre (zero error) sits mid-cell.
+        let bar_width = (inner_width / bins.len().max(1)).max(1) as u16;
+        let bars: Vec<Bar> = bins
+            .iter()
+            .map(|c| Bar::default().value(*c).text_value(String::new()))
+            .collect();
+        let title = format!("{} ±{:.1}°", &je.joint.name()[1..], h.hi.to_degrees());
+        let chart = BarChart::default()
+            .block(
+                Block::default()
+                    .borders(Borders::ALL)
+                    .title(title)
+                    .title_bottom(format!("rmse {:.1}°", je.rmse_rad.to_degrees())),
+            )
+            .bar_width(bar_width)
+            .bar_gap(0)
+            .bar_style(Style::default().fg(Color::Cyan))
+            .data(BarGroup::default().bars(&bars));
+        f.render_widget(chart, *cell);
+    }
+}
+
+/// Paper Fig. 2: each modulation net's α over the babbled Δθ range.
+fn modulation_curves(f: &mut Frame, area: Rect, nets: &[softgrasp_engine::learned::ModulationNetSummary]) {
+    if nets.is_empty() {
+        f.render_widget(
+            Paragraph::new("modulation nets not trained yet")
+                .block(block("modulation α(Δθ) (Fig. 2)"))
+                .wrap(Wrap { trim: true }),
+            area,
+        );
+        return;
+    }
+    let colors = [Color::Cyan, Color::Yellow, Color::Green, Color::Magenta];
+    let series: Vec<Vec<(f64, f64)>> = nets
+        .iter()
+        .map(|n| n.curve.iter().map(|p| (p.delta.to_degrees(), p.alpha)).collect())
+        .collect();
+    let (mut xlo, mut xhi, mut ylo, mut yhi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (x, y) in series.iter().flatten() {
+        xlo = xlo.min(*x);
+        xhi = xhi.max(*x);
+        ylo = ylo.min(*y);
+        yhi = yhi.max(*y);
+    }
+    if xlo > xhi {
+        (xlo, xhi, ylo, yhi) = (-1.0, 1.0, -1.0, 1.0);
+    }
+    if yhi - ylo < 1e-9 {
+        (ylo, yhi) = (ylo - 1.0, yhi + 1.0);
+    }
+    let datasets: Vec<Dataset> = nets
+        .iter()
+        .zip(series.iter())
+        .zip(colors.iter().cycle())
+        .map(|((n, s), c)| {
+            Dataset::default()
+                .name(n.joint.name()[1..].to_string())
+                .marker(symbols::Marker::Braille)
+                .graph_type(GraphType::Line)
+                .style(Style::default().fg(*c))
+                .data(s)
+        })
+        .collect();
+    let chart = Chart::new(datasets)
+        .block(block("modulation α vs Δθ° (Fig. 2)"))
+        // α rises with Δθ, so the top left corner is empty.
+        .legend_position(Some(ratatui::widgets::LegendPosition::TopLeft))
+        .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)))
+        .x_axis(Axis::default().bounds([xlo, xhi]).labels(vec![
+            Line::from(format!("{xlo:.0}")),
+            Line::from(format!("{xhi:.0}°")),
+        ]))
+        .y_axis(Axis::default().bounds([ylo, yhi]).labels(vec![
+            Line::from(format!("{ylo:.2}")),
+            Line::from(format!("{yhi:.2}")),
+        ]));
+    f.render_widget(chart, area);
 }
 
 fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
@@ -479,11 +677,6 @@ fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
     f.render_widget(table, cols[1]);
 }
 
-/// MPR121 touch threshold, counts below baseline (the board's usual 12).
-const TOUCH_THRESHOLD: f64 = 12.0;
-/// Counts below baseline drawn as a full bar.
-const BAR_FULL_SCALE: f64 = 120.0;
-
 fn tactile(f: &mut Frame, area: Rect, m: &UiModel) {
     let frame = m.state.as_ref().and_then(|s| s.tactile.clone());
     let Some(frame) = frame else {
@@ -493,61 +686,153 @@ fn tactile(f: &mut Frame, area: Rect, m: &UiModel) {
         );
         return;
     };
-    let mut lines = Vec::new();
+    let proc = &m.layout.processing;
     if frame.filtered.len() != TACTILE_CHANNELS {
-        lines.push(Line::styled(
-            format!(
-                "frame has {} channels, expected {TACTILE_CHANNELS}: not shown",
-                frame.filtered.len()
-            ),
-            Style::default().fg(Color::Red),
-        ));
-    } else {
-        let width = (area.width as usize).saturating_sub(34).clamp(8, 60);
-        let thr = ((TOUCH_THRESHOLD / BAR_FULL_SCALE) * width as f64).round() as usize;
-        for finger in 0..4 {
-            lines.push(Line::styled(
-                format!("finger {}", finger + 1),
-                Style::default().add_modifier(Modifier::BOLD),
-            ));
-            for s in 0..3 {
-                let ch = finger * 3 + s;
-                let filtered = frame.filtered[ch];
-                let base = frame
-                    .baseline
-                    .as_ref()
-                    .and_then(|b| b.get(ch).copied())
-                    .unwrap_or(filtered);
-                let delta = base - filtered;
-                let n = ((delta.max(0.0) / BAR_FULL_SCALE).min(1.0) * width as f64).round() as usize;
-                let bar: String = (0..width)
-                    .map(|i| {
-                        if i < n {
-                            '█'
-                        } else if i == thr {
-                            '│'
-                        } else {
-                            '·'
-                        }
-                    })
-                    .collect();
-                let touched = delta >= TOUCH_THRESHOLD;
-                lines.push(Line::from(vec![
-                    Span::raw(format!(" ch{ch:02} ")),
-                    Span::styled(
-                        bar,
-                        Style::default().fg(if touched { Color::Yellow } else { Color::DarkGray }),
-                    ),
-                    Span::raw(format!(" {filtered:4.0}/{base:4.0} Δ{delta:4.0}")),
-                ]));
-            }
+        f.render_widget(
+            Paragraph::new(Line::styled(
+                format!(
+                    "frame has {} channels, expected {TACTILE_CHANNELS}: not shown",
+                    frame.filtered.len()
+                ),
+                Style::default().fg(Color::Red),
+            ))
+            .block(block("tactile")),
+            area,
+        );
+        return;
+    }
+    // Counts below baseline per channel (the board's baseline when it sends one).
+    let deficit: Vec<f64> = (0..TACTILE_CHANNELS)
+        .map(|ch| {
+            let base = frame
+                .baseline
+                .as_ref()
+                .and_then(|b| b.get(ch).copied())
+                .unwrap_or(frame.filtered[ch]);
+            base - frame.filtered[ch]
+        })
+        .collect();
+    let map_width = if area.width >= 90 { area.width / 3 } else { 26 };
+    let cols = Layout::default()
+        .direction(Direction::Horizontal)
+        .constraints([Constraint::Min(40), Constraint::Length(map_width)])
+        .split(area);
+    let width = (cols[0].width as usize).saturating_sub(34).clamp(8, 60);
+    let thr = ((proc.touch_threshold / proc.full_scale) * width as f64).round() as usize;
+    let mut lines = Vec::new();
+    // Channels grouped by finger, in the layout's order of fingers.
+    let mut fingers: Vec<&str> = Vec::new();
+    for s in &m.layout.sensors {
+        if !fingers.contains(&s.finger.as_str()) {
+            fingers.push(&s.finger);
+        }
+    }
+    for finger in &fingers {
+        for s in m.layout.sensors.iter().filter(|s| s.finger == *finger) {
+            let ch = s.channel;
+            let Some(&d) = deficit.get(ch) else { continue };
+            let n = ((d.max(0.0) / proc.full_scale).min(1.0) * width as f64).round() as usize;
+            let bar: String = (0..width)
+                .map(|i| {
+                    if i < n {
+                        '█'
+                    } else if i == thr {
+                        '│'
+                    } else {
+                        '·'
+                    }
+                })
+                .collect();
+            let touched = d >= proc.touch_threshold;
+            let base = frame.filtered[ch] + d;
+            lines.push(Line::from(vec![
+                Span::raw(format!("{:>6} {ch:2} ", finger)),
+                Span::styled(
+                    bar,
+                    Style::default().fg(if touched { Color::Yellow } else { Color::DarkGray }),
+                ),
+                Span::raw(format!(" {:4.0}/{base:4.0} Δ{d:4.0}", frame.filtered[ch])),
+            ]));
         }
     }
     let title = format!(
-        "tactile seq {} · bars: counts below baseline, │ threshold {TOUCH_THRESHOLD:.0}",
-        frame.seq
+        "tactile #{} · Δ below baseline · │ touch {:.0}",
+        frame.seq, proc.touch_threshold
     );
-    f.render_widget(Paragraph::new(lines).block(block(&title)), area);
+    f.render_widget(Paragraph::new(lines).block(block(&title)), cols[0]);
+    tactile_map(f, cols[1], m, &deficit);
+}
+
+/// The gripper seen along its approach axis (y right, z up, metres): each finger's three electrodes
+/// drawn outward from the centre, proximal first, lit when touched, and the centre of stimulation of
+/// eq. (9) as a cross.
+fn tactile_map(f: &mut Frame, area: Rect, m: &UiModel, deficit: &[f64]) {
+    use ratatui::widgets::canvas::{Canvas, Circle, Line as CLine};
+    use softgrasp_engine::tactile::{centre_of_stimulation, ChannelStatus, Stimulation};
+    let proc = &m.layout.processing;
+    let normalised: Vec<f64> = deficit
+        .iter()
+        .map(|d| {
+            if *d >= proc.touch_threshold {
+                (d / proc.full_scale).clamp(0.0, 1.0)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let status = vec![ChannelStatus::Ok; normalised.len()];
+    let stim = centre_of_stimulation(&m.layout, &normalised, &status);
+    let title = match stim {
+        Stimulation::NoContact => "gripper: no contact".to_string(),
+        Stimulation::Contact(c) => format!("centre y {:+.0} z {:+.0} mm", c.y_c * 1000.0, c.z_c * 1000.0),
+    };
+    // Where a sensor is drawn: its finger's direction in the y-z plane, pushed outward by its x along
+    // the finger so the three electrodes of a finger do not sit on top of each other.
+    let drawn = |p: [f64; 3]| -> (f64, f64) {
+        let (y, z) = (p[1], p[2]);
+        let r = (y * y + z * z).sqrt().max(1e-9);
+        let out = 0.030 + p[0];
+        (y / r * out, z / r * out)
+    };
+    let canvas = Canvas::default()
+        .block(block(&title))
+        .marker(symbols::Marker::Braille)
+        .x_bounds([-0.06, 0.06])
+        .y_bounds([-0.06, 0.06])
+        .paint(|ctx| {
+            for s in &m.layout.sensors {
+                let (y, z) = drawn(s.position);
+                let r = (y * y + z * z).sqrt().max(1e-9);
+                ctx.draw(&CLine {
+                    x1: y / r * 0.008,
+                    y1: z / r * 0.008,
+                    x2: y,
+                    y2: z,
+                    color: Color::DarkGray,
+                });
+            }
+            ctx.layer();
+            for s in &m.layout.sensors {
+                let (y, z) = drawn(s.position);
+                let d = deficit.get(s.channel).copied().unwrap_or(0.0);
+                let touched = d >= proc.touch_threshold;
+                ctx.draw(&Circle {
+                    x: y,
+                    y: z,
+                    radius: 0.004 + 0.004 * (d.max(0.0) / proc.full_scale).min(1.0),
+                    color: if touched { Color::Yellow } else { Color::Gray },
+                });
+            }
+            if let Stimulation::Contact(c) = stim {
+                ctx.layer();
+                ctx.print(
+                    c.y_c,
+                    c.z_c,
+                    Span::styled("✚", Style::default().fg(Color::Red).add_modifier(Modifier::BOLD)),
+                );
+            }
+        });
+    f.render_widget(canvas, area);
 }
 
 fn task(f: &mut Frame, area: Rect, m: &UiModel) {
@@ -570,6 +855,39 @@ fn task(f: &mut Frame, area: Rect, m: &UiModel) {
             "no task: g grasps straight through, G one step at a time",
         )],
     };
+    if !m.task_phases.is_empty() {
+        lines.push(Line::from(""));
+        lines.push(Line::from(vec![
+            Span::styled("phases ", Style::default().add_modifier(Modifier::BOLD)),
+            Span::raw(m.task_phases.join(" → ")),
+        ]));
+    }
+    if !m.reach_errors_cm.is_empty() {
+        let errs: Vec<String> = m
+            .reach_errors_cm
+            .iter()
+            .map(|e| e.map(|cm| format!("{cm:.1}")).unwrap_or_else(|| "unseen".into()))
+            .collect();
+        lines.push(Line::from(format!("reach error cm: {}", errs.join(", "))));
+    }
+    if let Some((step, action, plan)) = &m.task_plan {
+        lines.push(Line::styled(
+            format!("plan of step {step}: {action}"),
+            Style::default().add_modifier(Modifier::BOLD),
+        ));
+        lines.extend(summary_lines(plan));
+    }
+    if let Some(outcome) = &m.task_outcome {
+        let color = if outcome.starts_with("failed") {
+            Color::Red
+        } else {
+            Color::Green
+        };
+        lines.push(Line::styled(
+            format!("task {outcome}"),
+            Style::default().fg(color),
+        ));
+    }
     if let Some(last) = m.state.as_ref().map(|s| &s.last).filter(|v| !v.is_null()) {
         lines.push(Line::from(""));
         lines.push(Line::styled(
@@ -674,6 +992,15 @@ fn status(f: &mut Frame, area: Rect, m: &UiModel) {
 
 /// The few keys that matter on each screen, then the ones that matter everywhere.
 fn footer(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
+    if let Some(line) = &m.prompt {
+        let hint = "  enter runs · esc closes · ↑↓ history · ctrl-space e-stops";
+        let text = Line::from(vec![
+            Span::styled(format!(":{line}█"), Style::default().add_modifier(Modifier::BOLD)),
+            Span::styled(hint, Style::default().fg(Color::DarkGray)),
+        ]);
+        f.render_widget(Paragraph::new(text), area);
+        return;
+    }
     let here: &[&str] = match m.tab {
         Tab::Babble => &["babble modulation", "babble ik", "pause", "resume", "cancel"],
         Tab::Train => &["train modulation", "train ik"],
@@ -683,11 +1010,12 @@ fn footer(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
         Tab::Replay => &[],
     };
     let mut spans = Vec::new();
-    for b in here.iter().chain(["ui:help", "ui:quit"].iter()) {
+    for b in here.iter().chain(["ui:command", "ui:help", "ui:quit"].iter()) {
         let Ok(binding) = Binding::parse(b) else { continue };
         if let Some(k) = keys.key_for(&binding) {
             let label = match &binding {
                 Binding::Ui(UiAction::PickTarget) => "pick".to_string(),
+                Binding::Ui(UiAction::CommandLine) => "command".to_string(),
                 other => other.describe(),
             };
             spans.push(Span::styled(
