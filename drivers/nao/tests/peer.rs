@@ -395,3 +395,42 @@ fn tls_link_killed_and_restarted_reconnects_without_replay() {
     );
     assert!(arm.read().is_ok());
 }
+
+#[test]
+fn reconnect_attempts_back_off_exponentially_up_to_the_cap() {
+    let port = free_port();
+    let peer = Peer::start_with(port, &[]);
+    let mut cfg = NaoConfig::new(&peer.url);
+    cfg.backoff_initial = Duration::from_millis(50);
+    cfg.backoff_max = Duration::from_millis(400);
+    let arm = NaoArm::connect(cfg, Arc::new(WallClock::new())).unwrap();
+    peer.kill();
+    // In the robot's place, a listener that takes each attempt and hangs up at once: every reconnect
+    // fails at the handshake, and the times of the attempts show the backoff.
+    let listener = std::net::TcpListener::bind(("127.0.0.1", port)).expect("rebind the peer's port");
+    let t0 = Instant::now();
+    let mut attempts = Vec::new();
+    listener.set_nonblocking(true).unwrap();
+    while t0.elapsed() < Duration::from_millis(3000) {
+        match listener.accept() {
+            Ok((s, _)) => {
+                attempts.push(t0.elapsed().as_secs_f64());
+                drop(s);
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(2)),
+        }
+    }
+    assert_eq!(arm.link(), LinkState::Reconnecting);
+    let gaps: Vec<f64> = attempts.windows(2).map(|w| w[1] - w[0]).collect();
+    // 50 ms doubling to the 400 ms cap: ~0.1, 0.2, 0.4, 0.4, ... -> 7-10 attempts in 3 s, not 60.
+    assert!(
+        (5..=14).contains(&attempts.len()),
+        "{} attempts: {attempts:?}",
+        attempts.len()
+    );
+    assert!(
+        gaps.iter().skip(2).all(|g| (0.3..0.7).contains(g)),
+        "gaps after the ramp should sit at the 400 ms cap: {gaps:?}"
+    );
+    assert!(gaps[0] < gaps[2], "the wait grows: {gaps:?}");
+}
