@@ -25,9 +25,12 @@ struct Answer {
     extra: Vec<(&'static str, &'static str)>,
 }
 
+/// One authenticate request as the server received it: key -> value (undynamic).
+type Request = Vec<(String, Value)>;
+
 /// Serve one connection: answer the authenticate calls with `answers` in order, send every request
 /// received (decoded) back to the test, then hold the socket until the client closes it.
-fn script(answers: Vec<Answer>) -> (String, mpsc::Receiver<Vec<(String, Value)>>, JoinHandle<()>) {
+fn script(answers: Vec<Answer>) -> (String, mpsc::Receiver<Request>, JoinHandle<()>) {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let url = format!("nao://{}", listener.local_addr().unwrap());
     let (tx, rx) = mpsc::channel();
@@ -44,7 +47,7 @@ fn script(answers: Vec<Answer>) -> (String, mpsc::Receiver<Vec<(String, Value)>>
                 "authenticate is service 0, object 0, action 8"
             );
             let v = decode_all(&caps_sig(), &call.payload, "authenticate request").unwrap();
-            let entries: Vec<(String, Value)> = v
+            let entries: Request = v
                 .as_map()
                 .unwrap()
                 .iter()
