@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use softgrasp_engine::clock::{Clock, WallClock};
 use softgrasp_engine::devices::{DeviceError, TactileFrame};
-use softgrasp_tactile::{BoardConfig, LinkSnapshot, TactileBoard};
+use softgrasp_tactile::{BoardConfig, LinkLossAction, LinkSnapshot, TactileBoard};
 use std::io::{IsTerminal, Write};
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -26,7 +26,17 @@ pub enum TactileCmd {
         /// Streaming rate asked of the board, 1..=100 Hz.
         #[arg(long, default_value_t = 100)]
         rate: u8,
+        /// What the pump is told when the link is lost and again when it is back: `deflate` (let go) or
+        /// `hold` (keep a grasp). The board itself still deflates when it hears no host for its watchdog.
+        #[arg(long, value_enum, default_value = "deflate")]
+        on_link_loss: OnLinkLoss,
     },
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy)]
+pub enum OnLinkLoss {
+    Deflate,
+    Hold,
 }
 
 pub fn run(cmd: &TactileCmd) -> Result<ExitCode> {
@@ -36,7 +46,18 @@ pub fn run(cmd: &TactileCmd) -> Result<ExitCode> {
             json,
             seconds,
             rate,
-        } => monitor(port, *json, *seconds, *rate),
+            on_link_loss,
+        } => {
+            let config = BoardConfig {
+                rate_hz: *rate,
+                on_link_loss: match on_link_loss {
+                    OnLinkLoss::Deflate => LinkLossAction::Deflate,
+                    OnLinkLoss::Hold => LinkLossAction::Hold,
+                },
+                ..BoardConfig::default()
+            };
+            monitor(port, *json, *seconds, config)
+        }
     }
 }
 
@@ -44,7 +65,7 @@ pub fn run(cmd: &TactileCmd) -> Result<ExitCode> {
 const FULL_SCALE_COUNTS: f64 = 100.0;
 const BAR_WIDTH: usize = 30;
 
-fn monitor(port: &str, json: bool, seconds: Option<f64>, rate: u8) -> Result<ExitCode> {
+fn monitor(port: &str, json: bool, seconds: Option<f64>, config: BoardConfig) -> Result<ExitCode> {
     if let Some(s) = seconds {
         anyhow::ensure!(
             s.is_finite() && s > 0.0,
@@ -52,10 +73,6 @@ fn monitor(port: &str, json: bool, seconds: Option<f64>, rate: u8) -> Result<Exi
         );
     }
     let clock: Arc<dyn Clock> = Arc::new(WallClock::new());
-    let config = BoardConfig {
-        rate_hz: rate,
-        ..BoardConfig::default()
-    };
     let (mut tactile, _gripper) =
         TactileBoard::open(port, config, clock).with_context(|| format!("tactile monitor --port {port}"))?;
     let end = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
@@ -76,7 +93,7 @@ fn monitor(port: &str, json: bool, seconds: Option<f64>, rate: u8) -> Result<Exi
                 frames += 1;
                 if !was_up {
                     was_up = true;
-                    link_line(&mut out, json, &tactile.snapshot())?;
+                    link_line(&mut out, json, redraw, port, &tactile.snapshot())?;
                 }
                 let snap = tactile.snapshot();
                 if json {
@@ -96,7 +113,7 @@ fn monitor(port: &str, json: bool, seconds: Option<f64>, rate: u8) -> Result<Exi
             Err(e) => {
                 if was_up {
                     was_up = false;
-                    link_line(&mut out, json, &tactile.snapshot())?;
+                    link_line(&mut out, json, redraw, port, &tactile.snapshot())?;
                     if !json {
                         eprintln!("softgrasp: tactile board: {e}; waiting for it to come back");
                     }
@@ -115,13 +132,40 @@ fn monitor(port: &str, json: bool, seconds: Option<f64>, rate: u8) -> Result<Exi
     Ok(ExitCode::SUCCESS)
 }
 
-fn link_line(out: &mut impl Write, json: bool, snap: &LinkSnapshot) -> Result<()> {
+/// A change of the link, in the monitor's current form: a JSON object, a text line, or (on a terminal) a
+/// screen that replaces the readings, so a frozen screen never looks live.
+fn link_line(out: &mut impl Write, json: bool, redraw: bool, port: &str, snap: &LinkSnapshot) -> Result<()> {
+    let s = snap.stats;
     if json {
         let v = serde_json::json!({
             "link": snap.link,
             "reason": snap.reason,
+            "dropped": s.decoder.dropped,
+            "corrupt": s.decoder.corrupt,
+            "link_losses": s.link_losses,
+            "reconnects": s.reconnects,
         });
         writeln!(out, "{v}")?;
+        return Ok(());
+    }
+    let text = match &snap.reason {
+        Some(reason) => format!(
+            "link {:?}: {reason}; waiting for the board to come back",
+            snap.link
+        ),
+        None => format!("link {:?}", snap.link),
+    };
+    let counters = format!(
+        "dropped {} corrupt {} link losses {} reconnects {}",
+        s.decoder.dropped, s.decoder.corrupt, s.link_losses, s.reconnects
+    );
+    if redraw {
+        write!(
+            out,
+            "\x1b[H\x1b[2Jtactile board {port}   {text}\r\n{counters}\r\n"
+        )?;
+    } else {
+        writeln!(out, "{text} | {counters}")?;
     }
     Ok(())
 }

@@ -769,6 +769,11 @@ impl Worker {
                     }
                     inner.version = Some(v);
                 }
+                // Data before the handshake is complete (a board that was silent and resumes, or one
+                // that ended the session) is not handed out: its link is not up.
+                Message::Tactile(_) if self.phase != Phase::Connected => {
+                    tracing::debug!(seq, "tactile data outside a session ignored");
+                }
                 Message::Tactile(d) => {
                     let ext = self.extend_seq(seq);
                     let frame = tactile_frame(t, ext, &d);
