@@ -428,7 +428,10 @@ fn headless_script_drives_the_boards_pump() {
     let emu = Emulator::pair(Behaviour::default());
     let dir = tempfile::tempdir().unwrap();
     let script = dir.path().join("pump.txt");
-    std::fs::write(&script, "release\nexpect gripper.pump == deflating\n").unwrap();
+    // `wait` runs on the engine's clock, which must be wall time with a real board (the pump inflates in
+    // wall time): simulated time would let this script finish at once.
+    std::fs::write(&script, "release\nexpect gripper.pump == deflating\nwait 1\n").unwrap();
+    let started = Instant::now();
     let run = Running::start(&[
         "--tactile",
         &emu.host_path,
@@ -439,6 +442,11 @@ fn headless_script_drives_the_boards_pump() {
         "--json",
     ]);
     let (status, stderr, out) = run.finish(Duration::from_secs(20));
+    let took = started.elapsed();
+    assert!(
+        took >= Duration::from_secs(1),
+        "script with `wait 1` took {took:?}: not wall time"
+    );
     let events: Vec<serde_json::Value> = out.iter().map(|l| json(l)).collect();
     let released = events
         .iter()

@@ -68,7 +68,8 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     let real_robot = args.robot != "sim";
     let camera_choice = crate::cli_camera::CameraChoice::parse(&args.camera)?;
     let clock: Arc<dyn Clock> = match pace {
-        _ if real_robot || camera_choice.is_live() => Arc::new(WallClock::new()),
+        // So does a real tactile board: its pump inflates and its frames arrive in wall time.
+        _ if real_robot || camera_choice.is_live() || args.tactile.is_some() => Arc::new(WallClock::new()),
         Pace::AsFastAsPossible => Arc::new(SimClock::new()),
         Pace::WallTime => Arc::new(WallClock::new()),
         Pace::Scaled(k) => Arc::new(softgrasp_engine::clock::ScaledClock::new(k)),
