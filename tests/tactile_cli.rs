@@ -614,3 +614,42 @@ fn tui_with_tactile_shows_the_boards_readings_and_link_counters() {
     assert!(nums[1] > 0 && nums[0] >= nums[1] - 1, "{counters}");
     let _ = tmux(&["send-keys", "-t", &t.session, "q"]);
 }
+
+#[test]
+fn monitor_on_a_terminal_redraws_and_replaces_a_stale_screen_on_link_loss() {
+    let emu = Emulator::pair(Behaviour::default());
+    let session = format!("sg-tmon-{}", std::process::id());
+    let cmd = format!("{BIN} tactile monitor --port {}; sleep 30", emu.host_path);
+    let out = tmux(&["new-session", "-d", "-s", &session, "-x", "120", "-y", "30", &cmd]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let t = Tmux { session };
+    let s = t.wait_for("ch11", Duration::from_secs(10));
+    assert!(
+        s.contains("Connected") && s.contains("dropped 0   corrupt 0"),
+        "{s}"
+    );
+    // `chNN filtered / baseline  bar  depth`: exact values of the reading shown.
+    let seq: u64 = s
+        .split("seq ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    let row = s.lines().find(|l| l.starts_with("ch00")).unwrap();
+    let nums: Vec<&str> = row.split_whitespace().collect();
+    let want = reading(seq);
+    // The screen is redrawn at 10 Hz from one frame, so its seq and rows agree.
+    assert_eq!(nums[1], want.filtered[0].to_string(), "{row} at seq {seq}");
+    assert_eq!(nums[3], want.baseline[0].to_string(), "{row} at seq {seq}");
+
+    emu.set(|b| b.silent = true);
+    let s = t.wait_for("waiting for the board to come back", Duration::from_secs(2));
+    assert!(
+        s.contains("link Lost") && !s.contains("ch00"),
+        "the stale readings are gone:\n{s}"
+    );
+    emu.set(|b| b.silent = false);
+    let s = t.wait_for("reconnects 1", Duration::from_secs(5));
+    assert!(s.contains("Connected") && s.contains("ch00"), "{s}");
+}
