@@ -258,6 +258,9 @@ impl Job for ModulationBabble {
         serde_json::json!({"kept": self.kept, "dropped": self.dropped,
             "cpg": self.motion.as_ref().map(|m| m.0.cpg_state())})
     }
+    fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
+        self.motion.as_ref().map(|m| m.0.cpg_state())
+    }
     fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {
         if !self.started {
             self.started = true;
@@ -390,6 +393,9 @@ impl Job for IkBabble {
     fn snapshot(&self) -> serde_json::Value {
         serde_json::json!({"kept": self.kept, "moves": self.moves, "undetected": self.undetected})
     }
+    fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
+        self.motion.as_ref().map(CpgMotion::cpg_state)
+    }
     fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {
         if !self.started {
             self.started = true;
@@ -474,7 +480,7 @@ impl Job for IkBabble {
 /// Training: one epoch per step for every net still training.
 pub struct TrainJob {
     kind: crate::command::NetKind,
-    /// One trainer (IK) or four (modulation, chain order).
+    /// One trainer (IK) or four times the restarts (modulation, chain order, joint-major).
     trainers: Vec<(String, Trainer, bool)>,
     samples: Vec<usize>,
 }
@@ -502,14 +508,21 @@ impl TrainJob {
             }
             let inputs: Vec<[f64; 1]> = data.iter().map(|s| [s.delta]).collect();
             let targets: Vec<[f64; 1]> = data.iter().map(|s| [s.alpha]).collect();
-            let t = Trainer::new(
-                &ModelShape::modulation(),
-                &inputs,
-                &targets,
-                train_config(&learned.config.modulation_training, epochs),
-            )
-            .map_err(|e| EngineError::Invalid(format!("train modulation {j}: {e}")))?;
-            trainers.push((format!("modulation.{}", j.name()), t, false));
+            // Several restarts from other initial weights (the split stays the same, so their test
+            // RMSEs compare); the best one is kept. A 1-25-1 net trains in milliseconds, and one
+            // unlucky start can stall an optimiser at ten times the error of the others.
+            let base = train_config(&learned.config.modulation_training, epochs);
+            for r in 0..learned.config.modulation_restarts.max(1) {
+                let mut config = base.clone();
+                config.init_seed = Some(base.seed.wrapping_add(1 + r as u64));
+                let t = Trainer::new(&ModelShape::modulation(), &inputs, &targets, config)
+                    .map_err(|e| EngineError::Invalid(format!("train modulation {j}: {e}")))?;
+                let name = match r {
+                    0 => format!("modulation.{}", j.name()),
+                    _ => format!("modulation.{}#{}", j.name(), r + 1),
+                };
+                trainers.push((name, t, false));
+            }
             samples.push(data.len());
         }
         Ok(TrainJob {
@@ -546,7 +559,15 @@ impl TrainJob {
         match self.kind {
             crate::command::NetKind::Modulation => {
                 let mut summaries = Vec::new();
-                for (i, ((_, t, _), n)) in self.trainers.iter().zip(&self.samples).enumerate() {
+                let restarts = self.trainers.len() / self.samples.len().max(1);
+                for (i, n) in self.samples.iter().enumerate() {
+                    // The restart with the best test RMSE (the trainers are joint-major).
+                    let Some((_, t, _)) = self.trainers[i * restarts..(i + 1) * restarts]
+                        .iter()
+                        .min_by(|a, b| a.1.best_test_rmse().total_cmp(&b.1.best_test_rmse()))
+                    else {
+                        continue;
+                    };
                     let model = t.best_model();
                     let joint = LEARNED_JOINTS[i];
                     let data: Vec<&ModulationSample> = learned

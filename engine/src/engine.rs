@@ -94,6 +94,10 @@ pub trait Job: Send {
     fn snapshot(&self) -> serde_json::Value {
         serde_json::Value::Null
     }
+    /// The CPG action the job is running, if any: recorded on the `cpg` stream every control period.
+    fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
+        None
+    }
     /// True while the job waits for the operator (a step-by-step task showing its next plan): the
     /// engine counts it as idle, so a script's line ends there and the next line can be `step`.
     fn awaiting_operator(&self) -> bool {
@@ -715,6 +719,16 @@ impl Engine {
             let mut ctx = self.ctx();
             job.step(&mut ctx)
         };
+        if let Some(rec) = self.recorder.as_mut() {
+            if let Some(state) = job.cpg_state() {
+                let now = self.clock.now();
+                // Four significant digits: the CPG state is for plots and diagnosis (replay recomputes
+                // it), and full f64 digits would make it the largest stream of a session.
+                let mut cpg = serde_json::to_value(state).unwrap_or_default();
+                round_numbers(&mut cpg, 4);
+                rec.record("cpg", now, &serde_json::json!({"time": now, "cpg": cpg}));
+            }
+        }
         match result {
             Ok(JobStatus::Running) => {
                 self.job = Some(job);
@@ -973,5 +987,25 @@ impl Job for MoveJob {
     }
     fn progress(&self) -> (u64, u64) {
         ((self.elapsed * 1000.0) as u64, (self.duration * 1000.0) as u64)
+    }
+}
+
+/// Round every non-integer number in `v` to `digits` significant digits (for diagnostic streams).
+fn round_numbers(v: &mut serde_json::Value, digits: usize) {
+    match v {
+        serde_json::Value::Number(n) if n.is_f64() => {
+            if let Some(x) = n.as_f64() {
+                let rounded = format!("{:.*e}", digits.saturating_sub(1), x)
+                    .parse::<f64>()
+                    .ok()
+                    .and_then(serde_json::Number::from_f64);
+                if let Some(r) = rounded {
+                    *n = r;
+                }
+            }
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(|x| round_numbers(x, digits)),
+        serde_json::Value::Object(o) => o.values_mut().for_each(|x| round_numbers(x, digits)),
+        _ => {}
     }
 }

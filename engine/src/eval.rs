@@ -100,6 +100,13 @@ pub struct TrajectoryPoint {
     pub reached: [f64; 3],
     /// |reached - desired| per axis, cm, in the paper's order Y, X, Z.
     pub error_yxz_cm: [f64; 3],
+    /// Distance of the way-point's goal to the nearest IK training sample (normalised input space).
+    #[serde(default)]
+    pub nearest_sample: f64,
+    /// The goal lay outside the trained workspace (reached anyway, with a warning: a trajectory is
+    /// judged over all its points, and run A's fixed orientation is not one a 4-joint arm can keep).
+    #[serde(default)]
+    pub outside_workspace: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -134,6 +141,8 @@ pub fn trajectory_point(step: usize, desired: [f64; 3], reached: [f64; 3]) -> Tr
         desired,
         reached,
         error_yxz_cm: yxz_abs_cm(&desired, &reached),
+        nearest_sample: f64::NAN,
+        outside_workspace: false,
     }
 }
 
@@ -450,7 +459,7 @@ pub struct ReachSpec {
 }
 
 /// `eval reach`: `trials` reaches, each to a random reachable pose (the hand cube's true pose at random
-/// joints inside the workspace, 5 % in from its edges) or to the given targets; the arm starts at the
+/// joints inside the workspace, 5 % in from its edges, where the camera sees it) or to the given targets; the arm starts at the
 /// workspace centre and goes from target to target.
 pub fn eval_reach(
     engine: &mut Engine,
@@ -477,7 +486,15 @@ pub fn eval_reach(
         let target = match targets {
             Some(t) => t[trial],
             None => {
-                let q = random_joints(engine.learned(), &mut rng, 0.05);
+                // A target the camera can see: the paper's targets are cubes in the camera's view, and
+                // a hand cube the camera cannot see at the goal leaves nothing to refine on.
+                let mut q = random_joints(engine.learned(), &mut rng, 0.05);
+                for _ in 0..100 {
+                    if handle.hand_cube_visible_at(&q) {
+                        break;
+                    }
+                    q = random_joints(engine.learned(), &mut rng, 0.05);
+                }
                 hand_cube_at(handle, &q)
             }
         };
@@ -571,28 +588,43 @@ pub fn trajectory_run_on(
     // way-point in the camera frame, the only frame it knows.
     let mut orientation = handle.hand_cube_in_camera().rotvec;
     let mut points = Vec::new();
-    for (k, off) in shape.offsets().iter().enumerate() {
-        let desired = [
-            start_torso[0] + off[0],
-            start_torso[1] + off[1],
-            start_torso[2] + off[2],
-        ];
-        let target = Pose::new(handle.torso_to_camera(desired), orientation);
-        let summary = run_command(
-            engine,
-            Command::Reach {
-                target: ReachTarget::Pose(target),
-                refine,
-            },
-            sink,
-        )?;
-        if update_orientation {
-            if let Some((observed, _)) = reach_observed(&summary) {
-                orientation = observed.rotvec;
+    // Way-points off the trained workspace are reached with a warning and marked in the report
+    // (restored afterwards, whatever happens).
+    let policy = engine.learned().config.out_of_workspace;
+    engine.learned_mut().config.out_of_workspace = crate::learned::OutOfWorkspace::Warn;
+    let result = (|| -> Result<(), EngineError> {
+        for (k, off) in shape.offsets().iter().enumerate() {
+            let desired = [
+                start_torso[0] + off[0],
+                start_torso[1] + off[1],
+                start_torso[2] + off[2],
+            ];
+            let target = Pose::new(handle.torso_to_camera(desired), orientation);
+            let summary = run_command(
+                engine,
+                Command::Reach {
+                    target: ReachTarget::Pose(target),
+                    refine,
+                },
+                sink,
+            )?;
+            if update_orientation {
+                if let Some((observed, _)) = reach_observed(&summary) {
+                    orientation = observed.rotvec;
+                }
             }
+            let mut point = trajectory_point(k + 1, desired, hand_cube_in_torso(handle));
+            point.nearest_sample = summary["nearest_sample"].as_f64().unwrap_or(f64::NAN);
+            point.outside_workspace = summary["warnings"].as_array().is_some_and(|w| {
+                w.iter()
+                    .any(|m| m.as_str().is_some_and(|m| m.contains("outside the trained")))
+            });
+            points.push(point);
         }
-        points.push(trajectory_point(k + 1, desired, hand_cube_in_torso(handle)));
-    }
+        Ok(())
+    })();
+    engine.learned_mut().config.out_of_workspace = policy;
+    result?;
     let (variant, paper) = match (shape, update_orientation) {
         (Shape::Line, false) => ("A", Some(PAPER_LINE_A_CM)),
         (Shape::Line, true) => ("B", Some(PAPER_LINE_B_CM)),

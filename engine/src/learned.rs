@@ -72,12 +72,21 @@ pub struct LearningConfig {
     pub cpg: CpgParams,
     /// Optimiser and limits for the modulation nets.
     pub modulation_training: TrainConfig,
+    /// Each modulation net is trained this many times from different initial weights and the best
+    /// on the test split is kept.
+    pub modulation_restarts: usize,
     /// Optimiser and limits for the inverse model.
     pub ik_training: TrainConfig,
-    /// Largest distance from a reach target to its nearest training sample, in the inverse model's
-    /// normalised input space (each input scaled to 0..1 over the training data), still counted as
-    /// inside the trained workspace.
+    /// Smallest radius of the trained workspace: a reach target whose nearest training sample lies
+    /// farther than the radius, in the inverse model's normalised input space (each input scaled to 0..1
+    /// over the training data), is outside it. The radius actually used is the larger of this and
+    /// `workspace_spacing_factor` times the data set's own sample spacing (see [`WorkspaceIndex`]), so
+    /// that a sparse data set (a few hundred samples, or a real arm's first hour) does not refuse
+    /// targets that lie between its samples.
     pub workspace_radius: f64,
+    /// Multiple of the data set's sample spacing (99th percentile of each sample's distance to its
+    /// nearest neighbour) still counted as inside the trained workspace.
+    pub workspace_spacing_factor: f64,
     pub out_of_workspace: OutOfWorkspace,
     /// Closed-loop refinement: at most this many corrections after the first move.
     pub refine_iterations: usize,
@@ -97,10 +106,13 @@ impl Default for LearningConfig {
             patience: 400,
             ..TrainConfig::default()
         };
+        // Measured on 10,000 simulator samples (docs/PERFORMANCE.md, "Learning and reaching"): Adam's
+        // test RMSE keeps falling for thousands of epochs (0.032 rad after 400, 0.016 after 3000); 1500
+        // epochs (about 35 s of one core) is what the 60 s babble + train + reach budget leaves.
         let ik_training = TrainConfig {
             optimizer: Optimizer::Adam,
-            max_epochs: 400,
-            patience: 60,
+            max_epochs: 1500,
+            patience: 150,
             ..TrainConfig::default()
         };
         LearningConfig {
@@ -109,14 +121,16 @@ impl Default for LearningConfig {
             ik_samples: 10_000,
             modulation_samples: 300,
             limit_guard: 3f64.to_radians(),
-            settle_readings: 3,
+            settle_readings: 8,
             settle_tolerance: 0.006,
             settle_timeout: 2.0,
             progress_every: 100,
             cpg: CpgParams::default(),
             modulation_training,
+            modulation_restarts: 3,
             ik_training,
-            workspace_radius: 0.12,
+            workspace_radius: 0.05,
+            workspace_spacing_factor: 2.5,
             out_of_workspace: OutOfWorkspace::Refuse,
             refine_iterations: 4,
             refine_tolerance: 0.0003,
@@ -208,9 +222,23 @@ pub struct LearnedSummary {
 
 /// Normalised IK inputs of the training data, for the nearest-sample (trained workspace) check. Brute
 /// force: 10,000 samples × 6 inputs take a few tens of microseconds, far below one control period.
+///
+/// Its `spacing` is how far apart the training samples lie: the 99th percentile, over (up to
+/// [`SPACING_PROBES`] evenly picked) samples, of the distance to the nearest other sample. 10,000
+/// samples of a 4-joint arm fill a 4-dimensional sheet in the 6-dimensional input space, about ten
+/// samples along each of its directions, so a target midway between samples can lie 0.1 from the
+/// nearest one; a fixed radius cannot suit both that and a few hundred samples.
 #[derive(Debug, Clone, Default)]
 pub struct WorkspaceIndex {
     points: Vec<[f64; 6]>,
+    spacing: f64,
+}
+
+/// Samples whose nearest-neighbour distance estimates the spacing (each probe costs one scan).
+pub const SPACING_PROBES: usize = 1000;
+
+fn squared_distance(a: &[f64; 6], b: &[f64; 6]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
 impl WorkspaceIndex {
@@ -222,8 +250,39 @@ impl WorkspaceIndex {
                 model.normalizer.normalize_into(&s.pose.features(), &mut p);
                 p
             })
+            .collect::<Vec<[f64; 6]>>();
+        let stride = points.len().div_ceil(SPACING_PROBES).max(1);
+        let mut nn: Vec<f64> = (0..points.len())
+            .step_by(stride)
+            .map(|i| {
+                points
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, _)| *k != i)
+                    .map(|(_, p)| squared_distance(p, &points[i]))
+                    .fold(f64::INFINITY, f64::min)
+                    .sqrt()
+            })
+            .filter(|d| d.is_finite())
             .collect();
-        WorkspaceIndex { points }
+        nn.sort_by(f64::total_cmp);
+        let spacing = match nn.len() {
+            0 => 0.0,
+            n => nn[((n - 1) as f64 * 0.99).round() as usize],
+        };
+        WorkspaceIndex { points, spacing }
+    }
+
+    /// The training samples' spacing (see the type's docs), normalised input units.
+    pub fn spacing(&self) -> f64 {
+        self.spacing
+    }
+
+    /// The radius of the trained workspace under `config` (see `LearningConfig::workspace_radius`).
+    pub fn radius(&self, config: &LearningConfig) -> f64 {
+        config
+            .workspace_radius
+            .max(config.workspace_spacing_factor * self.spacing)
     }
 
     pub fn len(&self) -> usize {
@@ -241,7 +300,7 @@ impl WorkspaceIndex {
         model.normalizer.normalize_into(features, &mut q);
         let mut best = (f64::INFINITY, None);
         for (i, p) in self.points.iter().enumerate() {
-            let d: f64 = p.iter().zip(&q).map(|(a, b)| (a - b) * (a - b)).sum();
+            let d = squared_distance(p, &q);
             if d < best.0 {
                 best = (d, Some(i));
             }
@@ -555,6 +614,51 @@ mod tests {
             }
         }
         assert_eq!(invert_plateau(100.0, 0, &p), ALPHA_RANGE);
+    }
+
+    #[test]
+    fn workspace_radius_follows_the_data_sets_spacing() {
+        use crate::mlp::ModelShape;
+        use crate::pose::Pose;
+        // Samples on a regular 4-D grid of positions/orientations; after normalisation to 0..1 their
+        // nearest neighbours lie 1/(k-1) apart.
+        let k = 5;
+        let mut samples = Vec::new();
+        for a in 0..k {
+            for b in 0..k {
+                for c in 0..k {
+                    for d in 0..k {
+                        let f = |i: usize| i as f64 / (k - 1) as f64;
+                        samples.push(IkSample {
+                            pose: Pose::new([f(a), f(b), f(c)], [f(d), 0.0, 0.0]),
+                            joints: [0.0; 4],
+                        });
+                    }
+                }
+            }
+        }
+        let inputs: Vec<[f64; 6]> = samples.iter().map(|s| s.pose.features()).collect();
+        let targets: Vec<[f64; 4]> = samples.iter().map(|s| s.joints).collect();
+        let trainer = crate::mlp::Trainer::with_split(
+            &ModelShape::inverse_model(),
+            (&inputs, &targets),
+            (&inputs[..4], &targets[..4]),
+            TrainConfig::default(),
+        )
+        .unwrap();
+        let model = trainer.best_model();
+        let index = WorkspaceIndex::build(&model, &samples);
+        assert!((index.spacing() - 0.25).abs() < 1e-9, "{}", index.spacing());
+        let config = LearningConfig::default();
+        assert!((index.radius(&config) - config.workspace_spacing_factor * 0.25).abs() < 1e-9);
+        // A point between grid nodes is inside; one far off the grid is not.
+        let (near, _) = index.nearest(&model, &Pose::new([0.1, 0.1, 0.1], [0.1, 0.0, 0.0]).features());
+        assert!(near < index.radius(&config));
+        let (far, _) = index.nearest(&model, &Pose::new([3.0, 0.5, 0.5], [0.5, 0.0, 0.0]).features());
+        assert!(far > index.radius(&config), "{far}");
+        // An empty data set has no spacing and falls back to the configured floor.
+        let empty = WorkspaceIndex::build(&model, &[]);
+        assert_eq!(empty.radius(&config), config.workspace_radius);
     }
 
     #[test]

@@ -968,6 +968,9 @@ pub struct TrainConfig {
     pub patience: usize,
     /// Seeds the split, the initial weights and the minibatch order.
     pub seed: u64,
+    /// Seeds the initial weights instead of `seed`, when given (restarts from other weights on the
+    /// same split).
+    pub init_seed: Option<u64>,
     /// Fraction of samples held out as the test split (0.2 = the paper's 80/20).
     pub test_fraction: f64,
     /// Stop as soon as the test RMSE (target units) reaches this value.
@@ -988,6 +991,7 @@ impl Default for TrainConfig {
             lr_final_fraction: 0.05,
             patience: 100,
             seed: 1,
+            init_seed: None,
             test_fraction: 0.2,
             target_test_rmse: None,
             lbfgs_memory: 20,
@@ -1130,7 +1134,12 @@ impl Trainer {
         config: TrainConfig,
     ) -> Result<Trainer, MlpError> {
         shape.validate()?;
-        let mlp = Mlp::try_new(&shape.layer_sizes, shape.hidden, shape.output, config.seed)?;
+        let mlp = Mlp::try_new(
+            &shape.layer_sizes,
+            shape.hidden,
+            shape.output,
+            config.init_seed.unwrap_or(config.seed),
+        )?;
         Self::build(mlp, None, None, inputs, targets, config)
     }
 
@@ -1143,7 +1152,12 @@ impl Trainer {
         config: TrainConfig,
     ) -> Result<Trainer, MlpError> {
         shape.validate()?;
-        let mlp = Mlp::try_new(&shape.layer_sizes, shape.hidden, shape.output, config.seed)?;
+        let mlp = Mlp::try_new(
+            &shape.layer_sizes,
+            shape.hidden,
+            shape.output,
+            config.init_seed.unwrap_or(config.seed),
+        )?;
         if train.0.len() != train.1.len() || test.0.len() != test.1.len() {
             return Err(MlpError::Data(format!(
                 "train: {} inputs / {} targets, test: {} inputs / {} targets",

@@ -9,7 +9,7 @@
 //! `refine_iterations` more moves. No kinematics, no ground truth: only the camera and the nets.
 //!
 //! A target far from every training sample (distance in the IK net's normalised input space above
-//! `workspace_radius`) is outside the trained workspace: refused with an error naming the distance, or
+//! the radius `WorkspaceIndex::radius` gives) is outside the trained workspace: refused with an error naming the distance, or
 //! reached with a warning, as [`crate::learned::OutOfWorkspace`] says.
 
 use crate::babble::{clamp_command, CpgMotion};
@@ -81,6 +81,27 @@ pub fn plan(
         p.alpha[i] = learned.alpha_for(i, p.delta[i]);
     }
     Ok(p)
+}
+
+/// The trained-workspace check of a plan: `Ok(None)` inside; outside, an error (policy `Refuse`) or
+/// the warning text (policy `Warn`). `what` names the goal in the message ("reach: target").
+pub fn workspace_check(learned: &Learned, p: &ReachPlan, what: &str) -> Result<Option<String>, EngineError> {
+    let radius = learned.workspace.radius(&learned.config);
+    if p.nearest_sample <= radius {
+        return Ok(None);
+    }
+    let msg = format!(
+        "{what} {:?} is outside the trained workspace: the nearest training sample is {:.3} away in \
+         normalised input space (limit {:.3}), {:.1} cm in position",
+        p.goal.position,
+        p.nearest_sample,
+        radius,
+        p.nearest_sample_m * 100.0
+    );
+    match learned.config.out_of_workspace {
+        OutOfWorkspace::Refuse => Err(EngineError::Invalid(msg)),
+        OutOfWorkspace::Warn => Ok(Some(msg)),
+    }
 }
 
 /// `goal + (target - observed)`: positions add, rotations compose.
@@ -176,25 +197,14 @@ impl ReachJob {
         };
         start[Joint::RWristYaw] = ctx.learned.config.wrist_yaw;
         let p = plan(ctx.learned, &goal, &start, self.iteration)?;
-        if self.iteration == 0 && p.nearest_sample > ctx.learned.config.workspace_radius {
-            let msg = format!(
-                "reach: target {:?} is outside the trained workspace: the nearest training sample is {:.3} \
-                 away in normalised input space (limit {:.3}), {:.1} cm in position",
-                goal.position,
-                p.nearest_sample,
-                ctx.learned.config.workspace_radius,
-                p.nearest_sample_m * 100.0
-            );
-            match ctx.learned.config.out_of_workspace {
-                OutOfWorkspace::Refuse => return Err(EngineError::Invalid(msg)),
-                OutOfWorkspace::Warn => {
-                    let time = ctx.now();
-                    ctx.emit(Event::Warning {
-                        time,
-                        message: msg.clone(),
-                    });
-                    self.warnings.push(msg);
-                }
+        if self.iteration == 0 {
+            if let Some(msg) = workspace_check(ctx.learned, &p, "reach: target")? {
+                let time = ctx.now();
+                ctx.emit(Event::Warning {
+                    time,
+                    message: msg.clone(),
+                });
+                self.warnings.push(msg);
             }
         }
         let time = ctx.now();
@@ -237,6 +247,12 @@ impl Job for ReachJob {
     }
     fn moves_arm(&self) -> bool {
         true
+    }
+    fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
+        match &self.phase {
+            Phase::Moving(m) => Some(m.cpg_state()),
+            _ => None,
+        }
     }
     fn snapshot(&self) -> serde_json::Value {
         serde_json::json!({

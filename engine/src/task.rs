@@ -386,16 +386,8 @@ impl GraspTask {
     fn plan_reach(&mut self, ctx: &mut JobCtx<'_>, goal: Pose) -> Result<(), EngineError> {
         let start = Self::start_angles(ctx)?;
         let p = plan(ctx.learned, &goal, &start, self.reaches + self.corrections)?;
-        if p.nearest_sample > ctx.learned.config.workspace_radius {
-            let msg = format!(
-                "grasp: the reach goal {:?} is {:.3} from the nearest training sample (limit {:.3}): outside \
-                 the trained workspace",
-                goal.position, p.nearest_sample, ctx.learned.config.workspace_radius
-            );
-            match ctx.learned.config.out_of_workspace {
-                crate::learned::OutOfWorkspace::Refuse => return Err(EngineError::Invalid(msg)),
-                crate::learned::OutOfWorkspace::Warn => self.warn(ctx, msg),
-            }
+        if let Some(msg) = crate::reach::workspace_check(ctx.learned, &p, "grasp: the reach goal")? {
+            self.warn(ctx, msg);
         }
         self.goal = Some(goal);
         let plan = Self::joint_plan(&p, &start);
@@ -726,6 +718,12 @@ impl Job for GraspTask {
     }
     fn progress(&self) -> (u64, u64) {
         (self.actions as u64, 0)
+    }
+    fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
+        match &self.stage {
+            Stage::Moving { motion, .. } => Some(motion.cpg_state()),
+            _ => None,
+        }
     }
     fn snapshot(&self) -> serde_json::Value {
         let plan = match &self.stage {

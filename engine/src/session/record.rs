@@ -73,6 +73,9 @@ impl McapRecorder {
         };
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
+            // Level 9 (default 3): a third smaller sessions (measured on the example sessions) for a
+            // compression cost still far below the 2 % recording budget, see docs/PERFORMANCE.md.
+            .compression_level(9)
             // Compress on the engine's thread: worker threads would compete with the control loop.
             .compression_threads(0)
             .profile("")

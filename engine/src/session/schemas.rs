@@ -100,6 +100,28 @@ pub fn schema_for(stream: &str) -> (String, Value) {
             "type": "object",
             "properties": {"event": {"type": "string"}, "time": time(), "net": {"type": "string"},
                 "epoch": {"type": "integer"}, "train_rmse": {"type": "number"}, "test_rmse": {"type": "number"}}}),
+        "cpg" => {
+            let neuron = json!({"type": "object", "description": "one RG neuron and its PF and MN layers",
+                "properties": {"v": {"type": "number"}, "q": {"type": "number"},
+                    "pf": {"type": "number"}, "mn": {"type": "number"}}});
+            json!({
+            "title": "softgrasp.CpgState",
+            "description": "The running CPG action, one per control period: phase and every learned joint's neurons",
+            "type": "object",
+            "properties": {
+                "time": time(),
+                "cpg": {"type": "object", "properties": {
+                    "time": {"type": "number", "description": "seconds since the action started"},
+                    "phase": {"type": "string", "enum": ["pulse", "plateau", "release", "done"]},
+                    "joints": {"type": "array", "description": "chain order RShoulderPitch..RElbowRoll",
+                        "items": {"type": "object", "properties": {
+                        "theta_init": {"type": "number", "description": "rad"},
+                        "alpha": {"type": "number"}, "k_gain": {"type": "number"},
+                        "extensor": neuron, "flexor": neuron,
+                        "delta_theta": {"type": "number", "description": "K (MN_E - MN_F), rad"},
+                        "target": {"type": "number", "description": "joint target published, rad"}}}}}}},
+            "required": ["time", "cpg"]})
+        }
         "camera" => return (FOXGLOVE_RAW_IMAGE.to_string(), foxglove_raw_image()),
         "log" => return (FOXGLOVE_LOG.to_string(), foxglove_log()),
         other => json!({

@@ -145,6 +145,19 @@ impl SimHandle {
         };
         w.cube_in_camera(id).is_some_and(|p| w.visible(&p, unmarked))
     }
+    /// Would the camera see the hand cube with the arm at `q` (ignoring noise)? The world is not
+    /// changed: the joints are swapped in and back under one lock, so no tick sees them.
+    pub fn hand_cube_visible_at(&self, q: &JointAngles) -> bool {
+        let mut w = lock(&self.0);
+        let (saved_q, saved_command) = (w.true_joints(), w.commanded());
+        w.set_joints(q);
+        let unmarked = w.hand_cube_mount_face();
+        let seen = w
+            .cube_in_camera(HAND_CUBE_ID)
+            .is_some_and(|p| w.visible(&p, unmarked));
+        w.restore_joints(saved_q, saved_command);
+        seen
+    }
     /// The gripper centre in the camera frame, metres.
     pub fn gripper_centre_in_camera(&self) -> [f64; 3] {
         let w = lock(&self.0);

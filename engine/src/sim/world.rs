@@ -273,6 +273,13 @@ impl World {
         self.commanded = q;
     }
 
+    /// Put back joints and command saved from `true_joints` and `commanded` (no clamping: they were
+    /// the world's own).
+    pub fn restore_joints(&mut self, q: JointAngles, commanded: JointAngles) {
+        self.q = q;
+        self.commanded = commanded;
+    }
+
     pub fn arm_poses(&self) -> ArmPoses {
         kinematics::forward_with(&self.q, &self.mount)
     }
