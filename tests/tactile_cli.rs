@@ -367,8 +367,9 @@ fn monitor_reports_unplug_and_resumes_after_replug() {
         assert_eq!((dropped, corrupt), (0, 0), "{l}");
     }
 
-    socat.unplug();
+    // Timed from just before the kill: socat is gone (and the monitor may have spoken) when unplug returns.
     let unplugged = Instant::now();
+    socat.unplug();
     let ((at, lost), _) = run.until("the link-lost line", Duration::from_secs(2), |l| {
         l.starts_with("link ")
     });
