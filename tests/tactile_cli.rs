@@ -436,6 +436,8 @@ fn headless_script_drives_the_boards_pump() {
     let run = Running::start(&[
         "--tactile",
         &emu.host_path,
+        "--tactile-on-loss",
+        "hold",
         "--sessions-dir",
         dir.path().to_str().unwrap(),
         "run",
@@ -461,10 +463,11 @@ fn headless_script_drives_the_boards_pump() {
         "{out:?}"
     );
     assert!(status.success(), "{stderr}");
-    // The handshake's link-loss deflate, then the one `release` asked for, both acknowledged.
+    // The handshake's link-loss command as configured (hold), then the deflate `release` asked for.
     let pumps = emu.record(|r| r.pumps_after_hello(1));
-    let deflates = pumps.iter().filter(|c| c.action == PumpAction::Deflate).count();
-    assert!(deflates >= 2, "{pumps:?}");
+    let actions: Vec<PumpAction> = pumps.iter().map(|c| c.action).collect();
+    assert_eq!(actions.first(), Some(&PumpAction::Hold), "{pumps:?}");
+    assert!(actions[1..].contains(&PumpAction::Deflate), "{pumps:?}");
     let hellos = emu.record(|r| {
         r.received
             .iter()

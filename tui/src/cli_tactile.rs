@@ -33,10 +33,20 @@ pub enum TactileCmd {
     },
 }
 
-#[derive(clap::ValueEnum, Debug, Clone, Copy)]
+#[derive(clap::ValueEnum, Debug, Clone, Copy, Default)]
 pub enum OnLinkLoss {
+    #[default]
     Deflate,
     Hold,
+}
+
+impl OnLinkLoss {
+    pub fn action(self) -> LinkLossAction {
+        match self {
+            OnLinkLoss::Deflate => LinkLossAction::Deflate,
+            OnLinkLoss::Hold => LinkLossAction::Hold,
+        }
+    }
 }
 
 pub fn run(cmd: &TactileCmd) -> Result<ExitCode> {
@@ -50,10 +60,7 @@ pub fn run(cmd: &TactileCmd) -> Result<ExitCode> {
         } => {
             let config = BoardConfig {
                 rate_hz: *rate,
-                on_link_loss: match on_link_loss {
-                    OnLinkLoss::Deflate => LinkLossAction::Deflate,
-                    OnLinkLoss::Hold => LinkLossAction::Hold,
-                },
+                on_link_loss: on_link_loss.action(),
                 ..BoardConfig::default()
             };
             monitor(port, *json, *seconds, config)

@@ -32,6 +32,10 @@ pub struct DeviceArgs {
     /// simulator's tactile sensor and gripper.
     #[arg(long, global = true, value_name = "PATH")]
     pub tactile: Option<String>,
+    /// What the --tactile board's pump is told when the link is lost, and again when it is back:
+    /// `deflate` (let go) or `hold` (keep a grasp). The board deflates on its own watchdog regardless.
+    #[arg(long, global = true, value_enum, default_value = "deflate")]
+    pub tactile_on_loss: crate::cli_tactile::OnLinkLoss,
     /// Record the run to `SESSIONS_DIR/NAME/session.mcap` from the start (like the `record NAME` command).
     #[arg(long, global = true, value_name = "NAME")]
     pub record: Option<String>,
@@ -120,7 +124,10 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
         Some(path) => {
             let (t, g) = softgrasp_tactile::TactileBoard::open(
                 path,
-                softgrasp_tactile::BoardConfig::default(),
+                softgrasp_tactile::BoardConfig {
+                    on_link_loss: args.tactile_on_loss.action(),
+                    ..softgrasp_tactile::BoardConfig::default()
+                },
                 clock.clone(),
             )
             .with_context(|| format!("--tactile {path}"))?;
