@@ -6,7 +6,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(libopencv-dev libopencv-contrib-dev clang libclang-dev pkg-config socat tmux python3-venv)
+# g++, arduino-core-avr, arduino-builder and universal-ctags: the tactile board firmware is built for the
+# host and for an ATmega328P in drivers/tactile/tests/firmware.rs (drivers/firmware/build-avr.sh).
+APT_PACKAGES=(libopencv-dev libopencv-contrib-dev clang libclang-dev pkg-config socat tmux python3-venv
+  g++ arduino-core-avr arduino-builder universal-ctags)
 PIP_PACKAGES=(qi==3.1.5 mcap "opencv-contrib-python-headless>=4.7,<5" numpy)
 
 missing=()
