@@ -326,7 +326,7 @@ fn the_link_state_shows_lost_reconnecting_and_connected_again() {
     say("wait 8");
     say("expect devices.arm_link == connected");
     say("quit");
-    drop(say);
+    // End of the script: the binary has read `quit` anyway.
     drop(stdin);
     let o = wait_exit(&mut child, Duration::from_secs(30));
     assert!(
