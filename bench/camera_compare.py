@@ -156,7 +156,9 @@ def bench(args):
     print("| pipeline | markers | median ms | p90 ms | mean ms |")
     print("|---|---|---|---|---|")
     print("| OpenCV Python ArucoDetector.detectMarkers (subpix) | %d | %.2f | %.2f | %.2f |" % (py_n, py_med, py_p90, py_mean))
-    print("| softgrasp markers only (detect_markers, subpix + edge refinement) | %d | %.2f | %.2f | %.2f |" % (
+    print("| OpenCV 4.6 C++ detectMarkers alone, no corner refinement (from Rust) | - | %.2f | %.2f | %.2f |" % (
+        rs["plain_median_ms"], rs["plain_p90_ms"], rs["plain_mean_ms"]))
+    print("| softgrasp markers only (detect_markers: contour corners + edge-line refinement) | %d | %.2f | %.2f | %.2f |" % (
         rs["markers"], rs["markers_median_ms"], rs["markers_p90_ms"], rs["markers_mean_ms"]))
     print("| softgrasp markers + cube poses | %d | %.2f | %.2f | %.2f |" % (rs["markers"], rs_med, rs_p90, rs_mean))
     print("ratio softgrasp markers / Python: %.2fx; with cube poses: %.2fx" % (rs["markers_median_ms"] / py_med, rs_med / py_med))

@@ -365,7 +365,7 @@ impl Detector {
         Ok((sum / img.len().max(1) as f64).sqrt())
     }
 
-    /// Seeded ITERATIVE solvePnP then LM refinement over all points; returns (rvec, tvec, rms).
+    /// LM refinement (solvePnPRefineLM) over all points from a seed; returns (rvec, tvec, rms).
     fn refine(
         &self,
         obj: &[[f64; 3]],
@@ -377,17 +377,8 @@ impl Detector {
         let seed_pose = Pose::from_isometry(seed);
         let mut rvec = mat3(seed_pose.rotvec)?;
         let mut tvec = mat3(seed_pose.position)?;
-        calib3d::solve_pnp(
-            &o,
-            &i,
-            &self.k,
-            &self.dist,
-            &mut rvec,
-            &mut tvec,
-            true,
-            calib3d::SOLVEPNP_ITERATIVE,
-        )
-        .cv("solvePnP ITERATIVE")?;
+        // The IPPE seed is already in the right basin, so Levenberg-Marquardt from it is all the refinement
+        // needed (a seeded ITERATIVE solvePnP first ran the same minimisation twice).
         let criteria = core::TermCriteria::new(core::TermCriteria_COUNT + core::TermCriteria_EPS, 30, 1e-10)
             .cv("term criteria")?;
         calib3d::solve_pnp_refine_lm(&o, &i, &self.k, &self.dist, &mut rvec, &mut tvec, criteria)

@@ -9,8 +9,8 @@ use crate::error::{CvContext, Result};
 use opencv::core::{self, Mat};
 use opencv::prelude::*;
 
-/// Bilinear sample of a CV_32F image; None outside.
-fn sample(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
+/// Bilinear sample of an 8-bit grey image; None outside.
+fn sample(img: &[u8], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
     if x < 0.0 || y < 0.0 || x >= (w - 1) as f64 || y >= (h - 1) as f64 {
         return None;
     }
@@ -25,23 +25,33 @@ fn sample(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
     )
 }
 
-/// A grey image as f32 for sampling.
+/// A grey image for sampling (a copy of its bytes: sampling reads them directly, no float image).
 pub struct Sampler {
-    data: Vec<f32>,
+    data: Vec<u8>,
     w: usize,
     h: usize,
 }
 
 impl Sampler {
     pub fn new(gray: &Mat) -> Result<Sampler> {
-        let mut f = Mat::default();
-        gray.convert_to(&mut f, core::CV_32F, 1.0, 0.0)
-            .cv("grey to float")?;
-        let data = f.data_typed::<f32>().cv("grey to float")?.to_vec();
+        let owned;
+        let gray = if gray.is_continuous() {
+            gray
+        } else {
+            owned = gray.try_clone().cv("grey image")?;
+            &owned
+        };
+        if gray.typ() != core::CV_8UC1 {
+            return Err(crate::error::CameraError::Invalid {
+                what: "edge refinement".into(),
+                reason: format!("needs an 8-bit grey image, got type {}", gray.typ()),
+            });
+        }
+        let data = gray.data_bytes().cv("grey image")?.to_vec();
         Ok(Sampler {
             data,
-            w: f.cols() as usize,
-            h: f.rows() as usize,
+            w: gray.cols() as usize,
+            h: gray.rows() as usize,
         })
     }
 
@@ -91,6 +101,7 @@ impl Sampler {
             // Search within half a module either side: inside is the black border (one module), outside
             // the white quiet zone.
             let reach = (0.6 * module).max(1.0);
+            // A tenth of a pixel: at a fifth the median cube position error grows from 3 to 4 mm.
             let step = 0.1;
             let samples = (len.ceil() as usize).clamp(6, 60);
             let mut pts: Vec<([f64; 2], f64)> = Vec::new();

@@ -168,3 +168,36 @@ fn rendered_camera_detects_what_the_pose_source_reports() {
         );
     }
 }
+
+/// A stream URL whose server accepts the connection and then says nothing: the open is reported within
+/// its timeout instead of hanging the engine.
+#[test]
+fn a_silent_stream_is_reported_within_the_open_timeout() {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let port = listener.local_addr().expect("addr").port();
+    // Hold every connection open without a byte of answer.
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        for s in listener.incoming().flatten() {
+            held.push(s);
+        }
+    });
+    let url = format!("http://127.0.0.1:{port}/stream.mjpg");
+    let source = Source::parse(&url).expect("url");
+    assert!(matches!(source, Source::Url(_)));
+    let t = std::time::Instant::now();
+    let e = Capture::open(
+        source,
+        Arc::new(SimClock::new()),
+        Duration::from_millis(500),
+        Duration::from_millis(1500),
+    )
+    .err()
+    .expect("a silent server cannot open")
+    .to_string();
+    assert!(t.elapsed() < Duration::from_secs(5), "took {:?}", t.elapsed());
+    assert!(
+        e.contains(&url) && e.contains("did not open within 1500 ms"),
+        "{e}"
+    );
+}
