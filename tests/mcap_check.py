@@ -27,6 +27,27 @@ except ImportError:
     sys.exit(2)
 
 
+def stream_messages(path):
+    """(schema, channel, message) of every message up to the first damaged record, read front to back
+    with the package's StreamReader: the way to read a file whose writer was killed (no summary, and a
+    last chunk whose length was never filled in). The damage itself is raised to the caller."""
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas, channels = {}, {}
+    with open(path, "rb") as f:
+        for record in StreamReader(f).records:
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    raise ValueError(f"message on unknown channel {record.channel_id}")
+                yield schemas.get(channel.schema_id), channel, record
+
+
 def main():
     args = sys.argv[1:]
     allow_truncated = "--allow-truncated" in args
@@ -57,7 +78,12 @@ def main():
         counts = {}
         seen = {}
         try:
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
+            messages = (
+                reader.iter_messages(log_time_order=False)
+                if summary is not None
+                else stream_messages(paths[0])
+            )
+            for schema, channel, message in messages:
                 topic = channel.topic
                 if topic not in seen:
                     seen[topic] = True

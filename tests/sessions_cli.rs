@@ -207,7 +207,6 @@ fn a_file_that_is_not_a_recording_gets_a_clear_error() {
 }
 
 #[test]
-#[ignore = "fails: the killed file shows no joint_readings channel in the PyPI reader yet (issue 5 note)"]
 fn a_recording_killed_mid_run_keeps_what_it_had_written_and_replays_it() {
     let dir = tempfile::tempdir().unwrap();
     // Long in simulated time: the engine ticks (and records) every 10 ms of it as fast as it can.
@@ -277,4 +276,38 @@ fn a_recording_killed_mid_run_keeps_what_it_had_written_and_replays_it() {
         "{}",
         text(&o)
     );
+}
+
+/// The two example sessions shipped in sessions/ (scripts/make-example-sessions.sh) read back in the
+/// independent reader with every stream their runs produce, stay small, and replay to their end.
+#[test]
+fn the_shipped_example_sessions_read_back_and_replay() {
+    let sessions = repo().join("sessions");
+    for (name, streams) in [
+        (
+            "babble-train",
+            &["joint_commands", "joint_readings", "cpg", "training", "detections", "operator_commands"][..],
+        ),
+        (
+            "grasp",
+            &["joint_commands", "joint_readings", "cpg", "tactile", "pump", "detections", "task_events"][..],
+        ),
+    ] {
+        let file = sessions.join(name).join("session.mcap");
+        let size = std::fs::metadata(&file).unwrap().len();
+        assert!(size < 6 << 20, "{name}: {size} bytes is not small enough for the repo");
+        let (report, out) = mcap_check(&file, false);
+        assert!(out.status.success(), "{name}: {}", text(&out));
+        for s in streams {
+            let n = report["channels"][s]["count"].as_u64().unwrap_or(0);
+            assert!(n > 0, "{name}: no {s} messages: {report}");
+        }
+        assert!(sessions.join(name).join("models/ik.json").is_file(), "{name}: no models");
+        let o = bin()
+            .args(["replay", name, "--headless", "--json", "--sessions-dir"])
+            .arg(&sessions)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{name}: {}", text(&o));
+    }
 }
