@@ -209,3 +209,36 @@ fn whole_job_babble_train_pick_grasp_quit() {
         std::thread::sleep(Duration::from_millis(50));
     }
 }
+
+/// Closing the terminal under the app (an SSH drop, a closed tmux pane) hangs the tty up: the app must
+/// latch the e-stop and exit rather than spin on the dead terminal.
+#[test]
+fn a_closed_terminal_ends_the_app() {
+    let t = Tmux::start("hangup", 100, 30, "");
+    t.wait_for("e-stop ready", T);
+    let shell = String::from_utf8_lossy(&tmux(&["list-panes", "-t", &t.session, "-F", "#{pane_pid}"]).stdout)
+        .trim()
+        .to_string();
+    let children = Command::new("pgrep")
+        .args(["-P", &shell])
+        .output()
+        .expect("pgrep");
+    let app: u32 = String::from_utf8_lossy(&children.stdout)
+        .lines()
+        .next()
+        .and_then(|l| l.trim().parse().ok())
+        .expect("the app runs under the pane's shell");
+    let _ = tmux(&["kill-session", "-t", &t.session]);
+    let start = Instant::now();
+    while std::path::Path::new(&format!("/proc/{app}")).exists() {
+        let stat = std::fs::read_to_string(format!("/proc/{app}/stat")).unwrap_or_default();
+        if stat.split_whitespace().nth(2) == Some("Z") {
+            break; // exited, waiting to be reaped by init
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "the app {app} still runs after its terminal closed"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}

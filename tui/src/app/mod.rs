@@ -184,6 +184,7 @@ fn ui_loop(
     let frame_time = Duration::from_secs_f64(1.0 / fps as f64);
     let mut last_draw = Instant::now() - frame_time;
     let mut dirty = true;
+    let mut input = false;
     let mut size = terminal.size()?;
     loop {
         if quit.load(std::sync::atomic::Ordering::SeqCst) {
@@ -206,10 +207,13 @@ fn ui_loop(
             m.engine_alive = false;
             dirty = true;
         }
-        if dirty && last_draw.elapsed() >= frame_time {
+        // The cap is for engine snapshots; what the operator typed is drawn at once (keys come at human
+        // rate, and key-to-screen latency is what makes the UI feel responsive).
+        if dirty && (input || last_draw.elapsed() >= frame_time) {
             terminal.draw(|f| view::draw(f, &m, keys))?;
             last_draw = Instant::now();
             dirty = false;
+            input = false;
         }
         let wait = frame_time
             .saturating_sub(last_draw.elapsed())
@@ -218,6 +222,7 @@ fn ui_loop(
             continue;
         }
         let mut send = |c: Command| host.send(Request::Submit(c));
+        input = true;
         match event::read()? {
             TermEvent::Key(k) if k.kind != KeyEventKind::Release && m.prompt.is_some() => {
                 if prompt_key(&k, keys, &mut m, &mut send) {
@@ -253,6 +258,32 @@ fn ui_loop(
                 }
                 dirty = true;
             }
+            // On the camera screen a click on a target cube's row highlights it; a second click picks it.
+            TermEvent::Mouse(me)
+                if me.kind == MouseEventKind::Down(MouseButton::Left) && m.tab == Tab::Camera =>
+            {
+                let area = ratatui::layout::Rect::new(0, 0, size.width, size.height);
+                let table = view::camera_columns(view::main_rows(area)[2])[1];
+                // Border and header row above the first cube.
+                let first = table.y + 2;
+                if me.column >= table.x && me.column < table.x + table.width && me.row >= first {
+                    let cubes = m.cubes();
+                    if let Some(c) = cubes.get((me.row - first) as usize) {
+                        let targets: Vec<u32> = cubes
+                            .iter()
+                            .filter(|c| c.id != softgrasp_engine::devices::HAND_CUBE_ID)
+                            .map(|c| c.id)
+                            .collect();
+                        if let Some(i) = targets.iter().position(|id| *id == c.id) {
+                            if m.selected_cube == i && m.highlighted_target() == Some(c.id) {
+                                send(Command::Select { id: c.id });
+                            }
+                            m.selected_cube = i;
+                        }
+                    }
+                }
+                dirty = true;
+            }
             TermEvent::Resize(w, h) => {
                 size = ratatui::layout::Size { width: w, height: h };
                 terminal.autoresize()?;
@@ -260,7 +291,6 @@ fn ui_loop(
             }
             _ => {}
         }
-        let _ = size;
     }
 }
 

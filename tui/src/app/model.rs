@@ -89,6 +89,8 @@ pub struct UiModel {
     pub task_plan: Option<(usize, String, serde_json::Value)>,
     /// How the latest task ended (`holding ...`, `failed: ...`).
     pub task_outcome: Option<String>,
+    /// The running job's first progress seen (name, wall time, done), for the time-left estimate.
+    pub job_start: Option<(String, std::time::Instant, u64)>,
     /// Where the 12 electrodes sit, for the tactile map and the centre of stimulation (eq. 9).
     pub layout: softgrasp_engine::tactile::SensorLayout,
 }
@@ -113,6 +115,7 @@ impl Default for UiModel {
             task_plan: None,
             task_outcome: None,
             layout: softgrasp_engine::tactile::SensorLayout::default_layout(),
+            job_start: None,
         }
     }
 }
@@ -137,6 +140,18 @@ impl UiModel {
             while self.joints.front().is_some_and(|(t0, _)| t - t0 > TRACE_SECONDS) {
                 self.joints.pop_front();
             }
+        }
+        match &state.job {
+            Some(j)
+                if self
+                    .job_start
+                    .as_ref()
+                    .is_none_or(|(n, _, d)| *n != j.name || j.done < *d) =>
+            {
+                self.job_start = Some((j.name.clone(), std::time::Instant::now(), j.done));
+            }
+            None => self.job_start = None,
+            _ => {}
         }
         if self.status == "starting the engine" {
             self.status = "ready".into();
@@ -233,5 +248,18 @@ impl UiModel {
         targets
             .get(self.selected_cube.min(targets.len().saturating_sub(1)))
             .copied()
+    }
+}
+
+impl UiModel {
+    /// Wall seconds left in the running job at the rate seen since it started (None until it moved).
+    pub fn job_seconds_left(&self) -> Option<f64> {
+        let j = self.state.as_ref()?.job.as_ref()?;
+        let (name, t0, d0) = self.job_start.as_ref()?;
+        if *name != j.name || j.done <= *d0 || j.total <= j.done {
+            return None;
+        }
+        let rate = (j.done - d0) as f64 / t0.elapsed().as_secs_f64().max(1e-3);
+        Some((j.total - j.done) as f64 / rate)
     }
 }

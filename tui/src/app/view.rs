@@ -43,18 +43,7 @@ pub fn draw(f: &mut Frame, m: &UiModel, keys: &KeyMap) {
         );
         return;
     }
-    let log_lines = if area.height >= 40 { 8 } else { 3 };
-    let rows = Layout::default()
-        .direction(Direction::Vertical)
-        .constraints([
-            Constraint::Length(2),
-            Constraint::Length(1),
-            Constraint::Min(6),
-            Constraint::Length(log_lines + 2),
-            Constraint::Length(1),
-            Constraint::Length(1),
-        ])
-        .split(area);
+    let rows = main_rows(area);
     header(f, rows[0], m, keys);
     tabs(f, rows[1], m);
     match m.tab {
@@ -74,6 +63,31 @@ pub fn draw(f: &mut Frame, m: &UiModel, keys: &KeyMap) {
 }
 
 /// The e-stop key to show: the plainest one bound (`space` rather than `ctrl-space`).
+/// Header, tabs, screen body, log, status, footer: shared with the mouse handler so clicks land where
+/// things are drawn.
+pub fn main_rows(area: Rect) -> std::rc::Rc<[Rect]> {
+    let log_lines = if area.height >= 40 { 8 } else { 3 };
+    Layout::default()
+        .direction(Direction::Vertical)
+        .constraints([
+            Constraint::Length(2),
+            Constraint::Length(1),
+            Constraint::Min(6),
+            Constraint::Length(log_lines + 2),
+            Constraint::Length(1),
+            Constraint::Length(1),
+        ])
+        .split(area)
+}
+
+/// The camera screen's view (left) and cube table (right).
+pub fn camera_columns(body: Rect) -> std::rc::Rc<[Rect]> {
+    Layout::default()
+        .direction(Direction::Horizontal)
+        .constraints([Constraint::Percentage(50), Constraint::Percentage(50)])
+        .split(body)
+}
+
 fn estop_key(keys: &KeyMap) -> String {
     keys.keys
         .iter()
@@ -246,11 +260,15 @@ fn babble(f: &mut Frame, area: Rect, m: &UiModel) {
         Some(j) if j.total > 0 => (
             (j.done as f64 / j.total as f64).clamp(0.0, 1.0),
             format!(
-                "{} {}/{}{}",
+                "{} {}/{}{}{}",
                 j.name,
                 j.done,
                 j.total,
-                if j.paused { " paused" } else { "" }
+                if j.paused { " paused" } else { "" },
+                m.job_seconds_left()
+                    .filter(|_| !j.paused)
+                    .map(|s| format!(" · ~{s:.0} s left"))
+                    .unwrap_or_default()
             ),
         ),
         Some(j) => (0.0, format!("{} running", j.name)),
@@ -269,11 +287,21 @@ fn babble(f: &mut Frame, area: Rect, m: &UiModel) {
         .and_then(|s| serde_json::to_value(&s.learned).ok())
         .map(|v| summary_lines(&v))
         .unwrap_or_default();
-    let text = if learned.is_empty() {
-        vec![Line::from("nothing learned yet")]
+    let mut text = Vec::new();
+    // The running job's own counters (samples kept, refused moves, cubes not seen ...).
+    if let Some(j) = job.filter(|j| !j.detail.is_null()) {
+        text.push(Line::styled(
+            j.name.clone(),
+            Style::default().add_modifier(Modifier::BOLD),
+        ));
+        text.extend(summary_lines(&j.detail));
+        text.push(Line::from(""));
+    }
+    if learned.is_empty() {
+        text.push(Line::from("nothing learned yet"));
     } else {
-        learned
-    };
+        text.extend(learned);
+    }
     f.render_widget(
         Paragraph::new(text)
             .block(block("data and models"))
@@ -578,10 +606,7 @@ fn modulation_curves(f: &mut Frame, area: Rect, nets: &[softgrasp_engine::learne
 }
 
 fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
-    let cols = Layout::default()
-        .direction(Direction::Horizontal)
-        .constraints([Constraint::Percentage(50), Constraint::Percentage(50)])
-        .split(area);
+    let cols = camera_columns(area);
     let cubes = m.cubes();
     let target = m.highlighted_target();
     let selected = m.state.as_ref().and_then(|s| s.selected_target);

@@ -1,0 +1,92 @@
+//! Frame time of the operator app: every screen drawn at 160x48 (and 80x24) into a ratatui TestBackend
+//! from a model fed by a real simulated engine with every pane live: loss curves of both network
+//! families, the IK histograms and modulation curves, 20 s of joint traces, a poked gripper, the cubes,
+//! a full log. Goal (issue 6): under 2 ms a frame at 160x48.
+//!
+//! `CARGO_TARGET_DIR=... cargo bench -p softgrasp --bench render`
+
+// The app's model and view are modules of the binary; the bench compiles the same files.
+#[allow(dead_code, unused_imports)]
+#[path = "../src/app/keymap.rs"]
+mod keymap;
+#[allow(dead_code, unused_imports)]
+#[path = "../src/app/model.rs"]
+mod model;
+#[allow(dead_code, unused_imports)]
+#[path = "../src/app/view.rs"]
+mod view;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use keymap::KeyMap;
+use model::{Tab, UiModel};
+use ratatui::backend::TestBackend;
+use ratatui::Terminal;
+use softgrasp_engine::engine::Monitor;
+use softgrasp_engine::Command;
+
+fn live_model() -> UiModel {
+    let (mut engine, _world) = softgrasp_engine::eval::sim_engine(&Default::default(), 3);
+    engine.set_monitor(Some(Monitor::new(0.1, 0.05)));
+    let mut m = UiModel::default();
+    let script = [
+        "babble modulation samples=30",
+        "train modulation epochs=300",
+        "babble ik samples=300",
+        "train ik epochs=200",
+        "move 0.3,-0.4,0.9,0.85,0 speed=0.3",
+        "poke 0.05,0.03,0.01",
+        "wait 0.5",
+    ];
+    for line in script {
+        let cmd: Command = line.parse().expect("bench script line");
+        engine.submit(cmd).expect("bench command accepted");
+        // Feed the model as the app does: every event, and the state at the app's snapshot rate.
+        let mut ticks = 0u64;
+        while engine.is_busy() && ticks < 2_000_000 {
+            engine.tick().expect("tick");
+            ticks += 1;
+            if ticks % 3 == 0 {
+                for e in engine.drain_events() {
+                    m.apply_event(&e);
+                }
+                m.apply_state(engine.state());
+            }
+        }
+        for _ in 0..10 {
+            engine.tick().expect("tick");
+        }
+        for e in engine.drain_events() {
+            m.apply_event(&e);
+        }
+        m.apply_state(engine.state());
+    }
+    m
+}
+
+fn render(c: &mut Criterion) {
+    let keys = KeyMap::default();
+    let mut m = live_model();
+    assert!(m.loss.len() >= 5, "bench model has loss curves");
+    assert!(m.state.as_ref().is_some_and(|s| s.learned.ik.is_some()));
+    for (w, h) in [(160u16, 48u16), (80, 24)] {
+        let mut term = Terminal::new(TestBackend::new(w, h)).expect("test backend");
+        for tab in Tab::ALL {
+            m.tab = tab;
+            c.bench_function(&format!("frame {w}x{h} {}", tab.title()), |b| {
+                b.iter(|| {
+                    term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
+                })
+            });
+        }
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .sample_size(30)
+        .warm_up_time(std::time::Duration::from_millis(300))
+        .measurement_time(std::time::Duration::from_secs(1));
+    targets = render
+}
+criterion_main!(benches);
