@@ -1,6 +1,7 @@
 //! Benchmark against the real libqi peer on loopback; prints a table.
 //!
-//! 1. setAngles + getAngles round trip (two sequential calls through the session), and the arm's own
+//! 1. setAngles + getAngles round trip (two sequential calls through the session), the same over TLS
+//!    (through the peer's Python TLS front end, an extra hop a robot does not have), and the arm's own
 //!    control step (`command` = setAngles, then `read` = getAngles + getStiffnesses in flight together).
 //! 2. A 100 Hz command stream (command + read each period) held for SOFTGRASP_BENCH_STREAM_SECONDS
 //!    (default 60 s), counting periods that start more than 5 ms late.
@@ -17,7 +18,7 @@ use softgrasp_nao::client::{parse_url, ConnectOptions, Session};
 use softgrasp_nao::message::Address;
 use softgrasp_nao::signature::Sig;
 use softgrasp_nao::value::Value;
-use softgrasp_nao::{NaoArm, NaoConfig};
+use softgrasp_nao::{NaoArm, NaoConfig, TlsTrust};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -106,6 +107,55 @@ fn main() {
     }
     drop(session);
 
+    // 1c. The same over TLS (pinned certificate), through the peer's TLS front end.
+    let tls_peer = common::start_tls(0, &[]);
+    let options = ConnectOptions {
+        tls_trust: TlsTrust::Pinned(common::tls_files("robot").0),
+        ..ConnectOptions::default()
+    };
+    let tls = Session::connect(&parse_url(&tls_peer.url).unwrap(), &options).unwrap();
+    let tls_info = tls.service("ALMotion").unwrap();
+    let tls_mo = tls.meta_object(tls_info.id, "ALMotion").unwrap();
+    let tls_addr = |action| Address {
+        service: tls_info.id,
+        object: 1,
+        action,
+    };
+    let tls_set = tls_addr(tls_mo.method("ALMotion", "setAngles", "(mmf)", "v").unwrap());
+    let tls_get = tls_addr(tls_mo.method("ALMotion", "getAngles", "(mb)", "[f]").unwrap());
+    let mut tls_rt = Vec::with_capacity(iterations);
+    for i in 0..iterations + 100 {
+        let a = 0.1 * ((i % 10) as f32);
+        let t0 = Instant::now();
+        tls.call(
+            tls_set,
+            &mmf,
+            &Value::Tuple(vec![
+                names.clone(),
+                Value::dyn_floats([a, -0.2, 0.0, 0.5, 0.0]),
+                Value::Float(0.5),
+            ]),
+            &void,
+            timeout,
+            "setAngles",
+        )
+        .unwrap();
+        tls.call(
+            tls_get,
+            &mb,
+            &Value::Tuple(vec![names.clone(), Value::Bool(true)]),
+            &floats,
+            timeout,
+            "getAngles",
+        )
+        .unwrap();
+        if i >= 100 {
+            tls_rt.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    drop(tls);
+    drop(tls_peer);
+
     // 1b. The arm's control step.
     let mut arm = NaoArm::connect(NaoConfig::new(&peer.url), Arc::new(WallClock::new())).unwrap();
     arm.set_stiffness(1.0).unwrap();
@@ -123,6 +173,7 @@ fn main() {
     println!("\n| measurement (µs)                             |      n |   median |      p90 |      p99 |      max |");
     println!("|----------------------------------------------|--------|----------|----------|----------|----------|");
     row("setAngles + getAngles (session, sequential)", rt);
+    row("the same over TLS (Python TLS front end)", tls_rt);
     row("NaoArm command + read (3 calls, read paired)", step);
 
     // 2. The 100 Hz stream.
