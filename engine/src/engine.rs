@@ -164,6 +164,10 @@ pub struct EngineState {
     pub tactile: Option<TactileFrame>,
     /// Latest camera detections (time, cubes), when monitoring or a job looked.
     pub cubes: Option<(f64, Vec<CubeDetection>)>,
+    /// Latest camera image (time, frame) the monitor saw, for front ends that show it (the pixels are
+    /// shared, not copied; not serialised).
+    #[serde(skip)]
+    pub frame: Option<(f64, crate::devices::Frame)>,
 }
 
 pub struct Engine {
@@ -190,6 +194,7 @@ pub struct Engine {
     monitor: Option<Monitor>,
     last_tactile: Option<TactileFrame>,
     last_cubes: Option<(f64, Vec<CubeDetection>)>,
+    last_frame: Option<(f64, crate::devices::Frame)>,
 }
 
 /// How often a front end wants the sensors polled while nothing else reads them.
@@ -246,6 +251,7 @@ impl Engine {
             monitor: None,
             last_tactile: None,
             last_cubes: None,
+            last_frame: None,
         }
     }
 
@@ -272,10 +278,15 @@ impl Engine {
         if now >= m.next_camera {
             m.next_camera = now + m.camera_period;
             match self.devices.camera.observe() {
-                Ok(o) => self.emit(Event::Detections {
-                    time: o.time,
-                    cubes: o.cubes,
-                }),
+                Ok(o) => {
+                    if let Some(frame) = o.frame {
+                        self.last_frame = Some((o.time, frame));
+                    }
+                    self.emit(Event::Detections {
+                        time: o.time,
+                        cubes: o.cubes,
+                    })
+                }
                 Err(e) => self.emit(Event::DeviceFault {
                     time: now,
                     device: "camera".into(),
@@ -827,6 +838,7 @@ impl Engine {
             last: self.last_summary.clone(),
             tactile: self.last_tactile.clone(),
             cubes: self.last_cubes.clone(),
+            frame: self.last_frame.clone(),
         }
     }
 

@@ -181,6 +181,10 @@ fn ui_loop(
     quit: &std::sync::atomic::AtomicBool,
 ) -> Result<()> {
     let mut m = UiModel::default();
+    if std::env::var_os("SSH_CONNECTION").is_some() {
+        // A camera image is most of a screen of true-colour cells: one a second is enough over SSH.
+        m.frame_period = Duration::from_secs(1);
+    }
     let frame_time = Duration::from_secs_f64(1.0 / fps as f64);
     let mut last_draw = Instant::now() - frame_time;
     let mut dirty = true;

@@ -63,6 +63,8 @@ pub struct LogLine {
 /// Seconds of joint history kept for the traces.
 const TRACE_SECONDS: f64 = 20.0;
 const LOG_LINES: usize = 200;
+/// Camera images are taken in at most 5 a second.
+pub const FRAME_PERIOD: std::time::Duration = std::time::Duration::from_millis(200);
 
 pub struct UiModel {
     pub state: Option<EngineState>,
@@ -89,6 +91,11 @@ pub struct UiModel {
     pub task_plan: Option<(usize, String, serde_json::Value)>,
     /// How the latest task ended (`holding ...`, `failed: ...`).
     pub task_outcome: Option<String>,
+    /// The camera image shown, taken from the engine's snapshots at most [`FRAME_PERIOD`] apart so a
+    /// terminal over SSH is not flooded: (when taken in, camera time, frame).
+    pub frame: Option<(std::time::Instant, f64, softgrasp_engine::devices::Frame)>,
+    /// Least time between two camera images taken in ([`FRAME_PERIOD`]; the app makes it longer over SSH).
+    pub frame_period: std::time::Duration,
     /// The running job's first progress seen (name, wall time, done), for the time-left estimate.
     pub job_start: Option<(String, std::time::Instant, u64)>,
     /// Where the 12 electrodes sit, for the tactile map and the centre of stimulation (eq. 9).
@@ -116,6 +123,8 @@ impl Default for UiModel {
             task_outcome: None,
             layout: softgrasp_engine::tactile::SensorLayout::default_layout(),
             job_start: None,
+            frame: None,
+            frame_period: FRAME_PERIOD,
         }
     }
 }
@@ -139,6 +148,15 @@ impl UiModel {
             }
             while self.joints.front().is_some_and(|(t0, _)| t - t0 > TRACE_SECONDS) {
                 self.joints.pop_front();
+            }
+        }
+        if let Some((t, frame)) = &state.frame {
+            let due = self
+                .frame
+                .as_ref()
+                .is_none_or(|(at, seen, _)| *t > *seen && at.elapsed() >= self.frame_period);
+            if due {
+                self.frame = Some((std::time::Instant::now(), *t, frame.clone()));
             }
         }
         match &state.job {

@@ -221,3 +221,56 @@ fn tactile_map_marks_the_centre_of_stimulation() {
     let s = text(&render_to_buffer(&m2, &keys, 160, 48).unwrap());
     assert!(s.contains("gripper: no contact"), "{s}");
 }
+
+#[test]
+fn camera_frames_are_drawn_in_halfblocks_at_most_five_a_second() {
+    use softgrasp_engine::devices::Frame;
+    let keys = KeyMap::default();
+    let mut m = live_model(&[]);
+    m.tab = Tab::Camera;
+    let image = |r: u8, g: u8| Frame {
+        width: 64,
+        height: 48,
+        // Top half one colour, bottom half blue, so both halves of a cell are checked.
+        rgb: std::sync::Arc::new(
+            (0..64 * 48)
+                .flat_map(|i| if i < 64 * 24 { [r, g, 0] } else { [0, 0, 255] })
+                .collect(),
+        ),
+    };
+    let mut state = m.state.clone().unwrap();
+    state.frame = Some((1.0, image(255, 0)));
+    m.apply_state(state.clone());
+    let buf = render_to_buffer(&m, &keys, 80, 24).unwrap();
+    let s = text(&buf);
+    assert!(s.contains("camera frame 64x48"), "{s}");
+    let cells: Vec<_> = buf.content().iter().filter(|c| c.symbol() == "▀").collect();
+    assert!(
+        cells
+            .iter()
+            .any(|c| c.fg == ratatui::style::Color::Rgb(255, 0, 0)),
+        "no red pixels"
+    );
+    assert!(
+        cells
+            .iter()
+            .any(|c| c.bg == ratatui::style::Color::Rgb(0, 0, 255)),
+        "no blue pixels"
+    );
+    // A newer frame within 200 ms is not taken in (rate limit); a broken one is never read past its end.
+    state.frame = Some((1.05, image(0, 255)));
+    m.apply_state(state.clone());
+    assert_eq!(m.frame.as_ref().unwrap().1, 1.0);
+    std::thread::sleep(super::model::FRAME_PERIOD);
+    state.frame = Some((
+        1.3,
+        Frame {
+            width: 640,
+            height: 480,
+            rgb: std::sync::Arc::new(vec![0; 10]),
+        },
+    ));
+    m.apply_state(state);
+    assert_eq!(m.frame.as_ref().unwrap().1, 1.3);
+    let _ = render_to_buffer(&m, &keys, 80, 24).unwrap();
+}

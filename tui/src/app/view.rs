@@ -646,7 +646,19 @@ fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
                 );
             }
         });
-    f.render_widget(view, cols[0]);
+    match &m.frame {
+        Some((_, t, frame)) => {
+            let title = format!(
+                "camera frame {}x{} · t {t:.1} s · ≤5 fps",
+                frame.width, frame.height
+            );
+            let b = block(&title);
+            let inner = b.inner(cols[0]);
+            f.render_widget(b, cols[0]);
+            halfblocks(f.buffer_mut(), inner, frame);
+        }
+        None => f.render_widget(view, cols[0]),
+    }
     let rows: Vec<Row> = cubes
         .iter()
         .map(|c| {
@@ -1072,4 +1084,35 @@ fn help(f: &mut Frame, area: Rect, keys: &KeyMap) {
         Table::new(rows, [Constraint::Length(10), Constraint::Min(20)]).block(block("keys (? closes)")),
         r,
     );
+}
+
+/// An RGB image in terminal cells: each cell shows two pixels stacked (`▀`, top in the foreground colour,
+/// bottom in the background), sampled nearest-neighbour to fit the area at the image's aspect ratio. Works
+/// on any true-colour terminal, SSH included; a frame of wrong size is skipped, not read past its end.
+fn halfblocks(buf: &mut ratatui::buffer::Buffer, area: Rect, frame: &softgrasp_engine::devices::Frame) {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    if w == 0 || h == 0 || frame.rgb.len() < w * h * 3 || area.width == 0 || area.height == 0 {
+        return;
+    }
+    // Cells are about twice as tall as wide; two pixel rows a cell make them square.
+    let scale = (area.width as f64 / w as f64).min(2.0 * area.height as f64 / h as f64);
+    let cols = ((w as f64 * scale) as u16).clamp(1, area.width);
+    let rows = ((h as f64 * scale / 2.0) as u16).clamp(1, area.height);
+    let x0 = area.x + (area.width - cols) / 2;
+    let pixel = |px: usize, py: usize| {
+        let i = (py.min(h - 1) * w + px.min(w - 1)) * 3;
+        Color::Rgb(frame.rgb[i], frame.rgb[i + 1], frame.rgb[i + 2])
+    };
+    for cy in 0..rows {
+        for cx in 0..cols {
+            let px = (cx as f64 / scale) as usize;
+            let top = ((2 * cy) as f64 / scale) as usize;
+            let bottom = ((2 * cy + 1) as f64 / scale) as usize;
+            if let Some(cell) = buf.cell_mut((x0 + cx, area.y + cy)) {
+                cell.set_symbol("▀")
+                    .set_fg(pixel(px, top))
+                    .set_bg(pixel(px, bottom));
+            }
+        }
+    }
 }
