@@ -159,11 +159,11 @@ fn whole_job_babble_train_pick_grasp_quit() {
     assert!(s.contains("modulation_samples: "), "{s}");
     t.command("train modulation");
     t.wait_for("train modulation done", SLOW);
-    t.command("babble ik samples=300");
+    t.command("babble ik samples=600");
     t.wait_for("babble ik done", SLOW);
     let s = t.screen();
     assert!(s.contains("ik_samples: "), "{s}");
-    t.command("train ik epochs=100");
+    t.command("train ik epochs=300");
     t.wait_for("train ik done", SLOW);
 
     // Training screen: loss curves per net, the IK error histograms and the modulation curves.
@@ -171,7 +171,7 @@ fn whole_job_babble_train_pick_grasp_quit() {
     let s = t.wait_for("IK error per joint", T);
     assert!(s.contains("(Fig. 3)") && s.contains("(Fig. 2)"), "{s}");
     assert!(s.contains("ShoulderPitch ±") && s.contains("rmse "), "{s}");
-    assert!(s.contains("ik #100"), "{s}");
+    assert!(s.contains("ik #300"), "{s}");
 
     // Camera screen: the target cube is listed with its pose; enter picks it.
     t.keys(&["3"]);
