@@ -255,6 +255,16 @@ fn camera_options_and_sources_are_checked() {
         e.contains("renders at the simulator camera's own intrinsics"),
         "{e}"
     );
+    let o = bin()
+        .args(["--camera", "sim-render", "eval", "reach"])
+        .output()
+        .expect("run");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("`eval` runs on its own simulators"),
+        "{}",
+        text(&o)
+    );
     let bad_cubes = dir.path().join("c.toml");
     std::fs::write(
         &bad_cubes,
