@@ -106,7 +106,6 @@ fn eval_reach_with_a_session_and_a_targets_file() {
 }
 
 #[test]
-#[ignore = "fails: a line target falls just outside the trained-workspace limit with the test's small data set (issue 3 note)"]
 fn eval_trajectory_line_reports_runs_a_and_b_per_axis() {
     let (dir, _) = session();
     let o = bin()

@@ -99,7 +99,6 @@ fn eval_grasp_json_has_summary_and_trials() {
 /// Step mode from stdin: the reach plan (Δθ and α) is printed while the arm waits, `step` runs it, `run`
 /// goes straight through to the grasp.
 #[test]
-#[ignore = "fails: with the test's small babbling set the reach goal lands just outside the trained-workspace limit (issue 4 note)"]
 fn grasp_step_mode_from_stdin() {
     let (dir, _) = session();
     let mut child = bin()

@@ -286,23 +286,44 @@ fn the_shipped_example_sessions_read_back_and_replay() {
     for (name, streams) in [
         (
             "babble-train",
-            &["joint_commands", "joint_readings", "cpg", "training", "detections", "operator_commands"][..],
+            &[
+                "joint_commands",
+                "joint_readings",
+                "cpg",
+                "training",
+                "detections",
+                "operator_commands",
+            ][..],
         ),
         (
             "grasp",
-            &["joint_commands", "joint_readings", "cpg", "tactile", "pump", "detections", "task_events"][..],
+            &[
+                "joint_commands",
+                "joint_readings",
+                "cpg",
+                "tactile",
+                "pump",
+                "detections",
+                "task_events",
+            ][..],
         ),
     ] {
         let file = sessions.join(name).join("session.mcap");
         let size = std::fs::metadata(&file).unwrap().len();
-        assert!(size < 6 << 20, "{name}: {size} bytes is not small enough for the repo");
+        assert!(
+            size < 6 << 20,
+            "{name}: {size} bytes is not small enough for the repo"
+        );
         let (report, out) = mcap_check(&file, false);
         assert!(out.status.success(), "{name}: {}", text(&out));
         for s in streams {
             let n = report["channels"][s]["count"].as_u64().unwrap_or(0);
             assert!(n > 0, "{name}: no {s} messages: {report}");
         }
-        assert!(sessions.join(name).join("models/ik.json").is_file(), "{name}: no models");
+        assert!(
+            sessions.join(name).join("models/ik.json").is_file(),
+            "{name}: no models"
+        );
         let o = bin()
             .args(["replay", name, "--headless", "--json", "--sessions-dir"])
             .arg(&sessions)

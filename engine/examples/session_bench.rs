@@ -52,6 +52,11 @@ fn main() {
     let wall = Instant::now();
     let cpu0 = cpu_seconds();
     let mut messages = 0u64;
+    let camera_every: usize = std::env::var("SESSION_BENCH_CAMERA_EVERY")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1)
+        .max(1);
     for k in 0..n {
         let t = k as f64 * period;
         let q: Vec<f64> = (0..5)
@@ -62,11 +67,14 @@ fn main() {
         rec.record("joint_commands", t, &json!({"time": t, "target": q}));
         let cubes = json!([{"id": 0, "pose": {"position": [0.1 + 1e-4 * noise(), 0.05, 0.7],
             "rotvec": [0.01, 0.2 + 1e-4 * noise(), 0.0]}, "reprojection_px": 0.3}]);
-        rec.record(
-            "detections",
-            t,
-            &json!({"time": t, "observation_time": t, "cubes": cubes, "has_frame": false}),
-        );
+        // SESSION_BENCH_CAMERA_EVERY=3: detections at a 33 Hz camera's rate instead of 100 Hz.
+        if k % camera_every == 0 {
+            rec.record(
+                "detections",
+                t,
+                &json!({"time": t, "observation_time": t, "cubes": cubes, "has_frame": false}),
+            );
+        }
         let filtered: Vec<f64> = (0..12).map(|_| (600.0 + 3.0 * noise()).round()).collect();
         let baseline = vec![600.0; 12];
         let normalised: Vec<f64> = filtered.iter().map(|f| (600.0 - f) / 600.0).collect();
@@ -81,10 +89,21 @@ fn main() {
             t,
             &json!({"time": t, "state": {"time": t, "pump": "idle", "inflation": 0.0}}),
         );
+        // The engine's `cpg` message: 4 joints, two neurons each, 4 significant digits.
+        let r4 = |x: f64| format!("{x:.3e}").parse::<f64>().unwrap_or(x);
+        let neuron =
+            |x: f64| json!({"v": r4(4.5 * x), "q": r4(0.3 * x), "pf": r4(0.5 + 0.1 * x), "mn": r4(0.6 * x)});
+        let joints: Vec<_> = (0..4)
+            .map(|j| {
+                let x = (2.0 * t + j as f64).sin();
+                json!({"theta_init": r4(q[j]), "alpha": r4(0.3), "k_gain": 2.5, "extensor": neuron(x),
+                    "flexor": neuron(-x), "delta_theta": r4(0.2 * x), "target": r4(q[j] + 0.2 * x)})
+            })
+            .collect();
         rec.record(
             "cpg",
             t,
-            &json!({"event": "cpg_state", "time": t, "v_e": q, "v_f": q, "alpha": q}),
+            &json!({"time": t, "cpg": {"time": r4(t % 1.0), "phase": "plateau", "joints": joints}}),
         );
         messages += 6;
         if k % 1000 == 0 {

@@ -587,6 +587,7 @@ pub fn trajectory_run_on(
     // The evaluator states the path in the torso frame (the paper's axes) and hands the learner each
     // way-point in the camera frame, the only frame it knows.
     let mut orientation = handle.hand_cube_in_camera().rotvec;
+    let mut last_seen: Option<Pose> = None;
     let mut points = Vec::new();
     // Way-points off the trained workspace are reached with a warning and marked in the report
     // (restored afterwards, whatever happens).
@@ -599,7 +600,14 @@ pub fn trajectory_run_on(
                 start_torso[1] + off[1],
                 start_torso[2] + off[2],
             ];
-            let target = Pose::new(handle.torso_to_camera(desired), orientation);
+            let position = handle.torso_to_camera(desired);
+            // Run B: the orientation the arm can hold at the next way-point, from the camera's last view
+            // of the hand and the babbling data (reach::consistent_goal); A keeps the start orientation.
+            let target = match (update_orientation, last_seen) {
+                (true, Some(seen)) => crate::reach::consistent_goal(engine.learned(), &seen, position)
+                    .unwrap_or(Pose::new(position, orientation)),
+                _ => Pose::new(position, orientation),
+            };
             let summary = run_command(
                 engine,
                 Command::Reach {
@@ -611,6 +619,7 @@ pub fn trajectory_run_on(
             if update_orientation {
                 if let Some((observed, _)) = reach_observed(&summary) {
                     orientation = observed.rotvec;
+                    last_seen = Some(observed);
                 }
             }
             let mut point = trajectory_point(k + 1, desired, hand_cube_in_torso(handle));

@@ -43,6 +43,26 @@ pub fn random_configuration(learned: &Learned, rng: &mut ChaCha8Rng, inset: f64)
     q
 }
 
+/// A random configuration (as [`random_configuration`]) where the camera sees the hand cube: the task
+/// turns every tactile step into a pose through the camera's view of the hand, as in the paper's setup,
+/// so a trial the camera cannot follow tests the camera's placement, not the grasp. Gives up after 100
+/// draws and keeps the last.
+pub fn visible_configuration(
+    learned: &Learned,
+    handle: &SimHandle,
+    rng: &mut ChaCha8Rng,
+    inset: f64,
+) -> JointAngles {
+    let mut q = random_configuration(learned, rng, inset);
+    for _ in 0..100 {
+        if handle.hand_cube_visible_at(&q) {
+            break;
+        }
+        q = random_configuration(learned, rng, inset);
+    }
+    q
+}
+
 /// Where a cube must sit (camera frame) to lie centred in the gripper, faces along the fingers, with the
 /// arm at `q`: ground truth, from the simulator's kinematics.
 pub fn cube_pose_at(handle: &SimHandle, q: &JointAngles) -> Pose {
@@ -181,7 +201,7 @@ pub fn grasp_trial(learned: &mut Learned, eval: &GraspEval, index: usize) -> Gra
     sim.scene.cubes.clear();
     let (mut engine, handle) = sim_engine(&sim, seed);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let q = random_configuration(learned, &mut rng, eval.inset);
+    let q = visible_configuration(learned, &handle, &mut rng, eval.inset);
     let cube = cube_pose_at(&handle, &q);
     std::mem::swap(engine.learned_mut(), learned);
     let mut trial = GraspTrial {
@@ -384,7 +404,7 @@ pub fn servo_run(
     sim.scene.cubes.clear();
     let (mut engine, handle) = sim_engine(&sim, seed);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let q = random_configuration(learned, &mut rng, 0.2);
+    let q = visible_configuration(learned, &handle, &mut rng, 0.2);
     handle.set_joints(&q);
     let mut out = ServoRun {
         direction: name.into(),

@@ -273,6 +273,26 @@ impl WorkspaceIndex {
         WorkspaceIndex { points, spacing }
     }
 
+    /// Indices of the `k` training samples nearest to `features` (normalised input space), nearest first.
+    pub fn k_nearest(&self, model: &Model, features: &[f64; 6], k: usize) -> Vec<usize> {
+        let mut q = [0.0; 6];
+        model.normalizer.normalize_into(features, &mut q);
+        let mut d: Vec<(f64, usize)> = self
+            .points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (squared_distance(p, &q), i))
+            .collect();
+        let k = k.min(d.len());
+        if k == 0 {
+            return Vec::new();
+        }
+        d.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+        d.truncate(k);
+        d.sort_by(|a, b| a.0.total_cmp(&b.0));
+        d.into_iter().map(|(_, i)| i).collect()
+    }
+
     /// The training samples' spacing (see the type's docs), normalised input units.
     pub fn spacing(&self) -> f64 {
         self.spacing

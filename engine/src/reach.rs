@@ -83,6 +83,75 @@ pub fn plan(
     Ok(p)
 }
 
+/// Babbling samples around the current pose that [`consistent_goal`] fits its local model to.
+pub const CONSISTENT_NEIGHBOURS: usize = 40;
+
+/// A goal at `position` (camera frame) with an orientation the arm can actually hold there, learned from
+/// the babbling data alone.
+///
+/// Why: four joints reach a 4-dimensional set of hand poses, so "this position with that orientation" is
+/// usually not a pose the arm can take; the inverse model, trained only on poses the arm took, answers such
+/// a goal with a compromise that can miss the position by centimetres (a 15 cm line at a fixed
+/// orientation, or a tactile step sideways). Around the hand's current pose, the
+/// [`CONSISTENT_NEIGHBOURS`] nearest babbling samples give a local linear model of how position and
+/// orientation change with the joints (least squares, no kinematics); the joint change that moves the
+/// position by the wanted amount with the least motion (ridge-regularised pseudo-inverse) then says how
+/// the orientation changes with it. None when there is no model or too few samples.
+pub fn consistent_goal(learned: &Learned, current: &Pose, position: [f64; 3]) -> Option<Pose> {
+    use nalgebra::{DMatrix, DVector, Matrix3x4, Matrix4, UnitQuaternion, Vector4};
+    let ik = learned.ik_net.as_ref()?;
+    let idx = learned
+        .workspace
+        .k_nearest(ik, &current.features(), CONSISTENT_NEIGHBOURS);
+    if idx.len() < 12 {
+        return None;
+    }
+    let samples: Vec<&IkSample> = idx.iter().filter_map(|&i| learned.ik_data.get(i)).collect();
+    let n = samples.len() as f64;
+    let r0 = current.rotation();
+    // Joints (4) and pose (position, orientation as a rotation vector relative to the current one).
+    let theta = |s: &IkSample| Vector4::from(s.joints);
+    let pose = |s: &IkSample| {
+        let w = (r0.inverse() * s.pose.rotation()).scaled_axis();
+        let p = s.pose.position_vec();
+        DVector::from_vec(vec![p.x, p.y, p.z, w.x, w.y, w.z])
+    };
+    let theta_mean = samples.iter().map(|s| theta(s)).sum::<Vector4<f64>>() / n;
+    let pose_mean = samples
+        .iter()
+        .map(|s| pose(s))
+        .fold(DVector::zeros(6), |a, b| a + b)
+        / n;
+    // A = Y Θᵀ (Θ Θᵀ + εI)⁻¹: pose change per joint change.
+    let mut tt = Matrix4::<f64>::zeros();
+    let mut yt = DMatrix::<f64>::zeros(6, 4);
+    for s in &samples {
+        let dt = theta(s) - theta_mean;
+        let dy = pose(s) - &pose_mean;
+        tt += dt * dt.transpose();
+        for r in 0..6 {
+            for c in 0..4 {
+                yt[(r, c)] += dy[r] * dt[c];
+            }
+        }
+    }
+    let eps = 1e-9 * tt.trace().max(1e-12);
+    let inv = (tt + Matrix4::identity() * eps).try_inverse()?;
+    let a = yt * DMatrix::from_column_slice(4, 4, inv.as_slice());
+    let a_p = Matrix3x4::from_fn(|r, c| a[(r, c)]);
+    let a_w = Matrix3x4::from_fn(|r, c| a[(r + 3, c)]);
+    // Least joint motion that moves the position as wanted: Δθ = A_pᵀ (A_p A_pᵀ + λI)⁻¹ Δp.
+    let dp = Vector3::from(position) - current.position_vec();
+    let g = a_p * a_p.transpose();
+    let lambda = 1e-6 * g.trace().max(1e-12);
+    let dtheta = a_p.transpose() * (g + nalgebra::Matrix3::identity() * lambda).try_inverse()? * dp;
+    let dw = a_w * dtheta;
+    let r = r0 * UnitQuaternion::from_scaled_axis(dw);
+    let rv = r.scaled_axis();
+    let goal = Pose::new(position, [rv.x, rv.y, rv.z]);
+    goal.is_finite().then_some(goal)
+}
+
 /// The trained-workspace check of a plan: `Ok(None)` inside; outside, an error (policy `Refuse`) or
 /// the warning text (policy `Warn`). `what` names the goal in the message ("reach: target").
 pub fn workspace_check(learned: &Learned, p: &ReachPlan, what: &str) -> Result<Option<String>, EngineError> {

@@ -419,6 +419,9 @@ impl GraspTask {
         for (i, j) in LEARNED_JOINTS.iter().enumerate() {
             virtual_start[*j] = here.theta_desired[i];
         }
+        // The orientation the arm can hold at the stepped position (see reach::consistent_goal): the
+        // tactile step keeps the camera's orientation, which sideways is rarely a pose the arm can take.
+        let goal = crate::reach::consistent_goal(ctx.learned, hand, goal.position).unwrap_or(goal);
         let p = plan(ctx.learned, &goal, &virtual_start, self.servo_steps + 1)?;
         let plan = Self::joint_plan(&p, &start);
         self.publish(

@@ -82,7 +82,10 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     let safety = SafetyConfig::default();
     let nao_arm: Option<Box<dyn softgrasp_engine::Arm>> = match args.robot.as_str() {
         "sim" => None,
-        url if softgrasp_nao::client::URL_SCHEMES.iter().any(|s| url.starts_with(s)) => {
+        url if softgrasp_nao::client::URL_SCHEMES
+            .iter()
+            .any(|s| url.starts_with(s)) =>
+        {
             let mut config = softgrasp_nao::NaoConfig::new(url).with_env_credentials();
             config.connect.tls_trust = match (&args.nao_cert, args.nao_insecure) {
                 (Some(path), _) => softgrasp_nao::TlsTrust::Pinned(path.clone()),
