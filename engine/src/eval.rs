@@ -107,6 +107,9 @@ pub struct TrajectoryPoint {
     /// judged over all its points, and run A's fixed orientation is not one a 4-joint arm can keep).
     #[serde(default)]
     pub outside_workspace: bool,
+    /// Why the safety decorators refused the move to this point, if they did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refused: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -143,6 +146,7 @@ pub fn trajectory_point(step: usize, desired: [f64; 3], reached: [f64; 3]) -> Tr
         error_yxz_cm: yxz_abs_cm(&desired, &reached),
         nearest_sample: f64::NAN,
         outside_workspace: false,
+        refused: None,
     }
 }
 
@@ -608,14 +612,22 @@ pub fn trajectory_run_on(
                     .unwrap_or(Pose::new(position, orientation)),
                 _ => Pose::new(position, orientation),
             };
-            let summary = run_command(
+            // A move the safety decorators refuse (self-collision on the way) is a failed point,
+            // measured where the arm stopped, as in `eval reach`; anything else ends the run.
+            let (summary, refused) = match run_command(
                 engine,
                 Command::Reach {
                     target: ReachTarget::Pose(target),
                     refine,
                 },
                 sink,
-            )?;
+            ) {
+                Ok(s) => (s, None),
+                Err(EngineError::JobFailed { reason, .. }) if reason.contains("refused") => {
+                    (serde_json::Value::Null, Some(reason))
+                }
+                Err(e) => return Err(e),
+            };
             if update_orientation {
                 if let Some((observed, _)) = reach_observed(&summary) {
                     orientation = observed.rotvec;
@@ -623,6 +635,7 @@ pub fn trajectory_run_on(
                 }
             }
             let mut point = trajectory_point(k + 1, desired, hand_cube_in_torso(handle));
+            point.refused = refused;
             point.nearest_sample = summary["nearest_sample"].as_f64().unwrap_or(f64::NAN);
             point.outside_workspace = summary["warnings"].as_array().is_some_and(|w| {
                 w.iter()
