@@ -1124,6 +1124,16 @@ fn check_data<S: AsRef<[f64]>>(what: &str, rows: &[S], dim: usize) -> Result<(),
     Ok(())
 }
 
+/// A fresh net of `shape` with the initial weights `config` seeds (`init_seed`, else `seed`).
+fn fresh_net(shape: &ModelShape, config: &TrainConfig) -> Result<Mlp, MlpError> {
+    Mlp::try_new(
+        &shape.layer_sizes,
+        shape.hidden,
+        shape.output,
+        config.init_seed.unwrap_or(config.seed),
+    )
+}
+
 impl Trainer {
     /// A trainer for a fresh net of `shape` on `inputs` -> `targets` (one row per sample). Splits the
     /// samples 80/20 (seeded), fits the normaliser and the output scaler on the training split.
@@ -1134,12 +1144,7 @@ impl Trainer {
         config: TrainConfig,
     ) -> Result<Trainer, MlpError> {
         shape.validate()?;
-        let mlp = Mlp::try_new(
-            &shape.layer_sizes,
-            shape.hidden,
-            shape.output,
-            config.init_seed.unwrap_or(config.seed),
-        )?;
+        let mlp = fresh_net(shape, &config)?;
         Self::build(mlp, None, None, inputs, targets, config)
     }
 
@@ -1152,12 +1157,7 @@ impl Trainer {
         config: TrainConfig,
     ) -> Result<Trainer, MlpError> {
         shape.validate()?;
-        let mlp = Mlp::try_new(
-            &shape.layer_sizes,
-            shape.hidden,
-            shape.output,
-            config.init_seed.unwrap_or(config.seed),
-        )?;
+        let mlp = fresh_net(shape, &config)?;
         if train.0.len() != train.1.len() || test.0.len() != test.1.len() {
             return Err(MlpError::Data(format!(
                 "train: {} inputs / {} targets, test: {} inputs / {} targets",
