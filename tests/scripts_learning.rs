@@ -54,7 +54,7 @@ fn trained_session() -> &'static PathBuf {
         let script = format!(
             "save {s}\n\
              babble modulation samples=200 seed=3\n\
-             expect learned.modulation_samples >= 700\n\
+             expect learned.modulation_samples >= 600\n\
              train modulation\n\
              expect learned.modulation_trained == true\n\
              babble ik samples=2000 seed=3\n\

@@ -762,6 +762,17 @@ impl Engine {
             }
             Err(e) => {
                 let reason = e.to_string();
+                // A moving job that lost its arm (its command or read found the link gone before the
+                // engine's own read did) latches the e-stop, as the engine's read would have: losing a
+                // device stops motion first and reports second.
+                if job.moves_arm() {
+                    if let EngineError::Device(d) = &e {
+                        if d.is_link_loss() {
+                            self.estop.trigger(&format!("arm lost: {d}"));
+                            self.observe_estop();
+                        }
+                    }
+                }
                 self.emit(Event::JobFailed {
                     time: self.clock.now(),
                     job: job.name(),
