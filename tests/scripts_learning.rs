@@ -9,25 +9,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_softgrasp"));
-    c.env("SOFTGRASP_LOG_DIR", std::env::temp_dir());
-    c
-}
+mod common;
+use common::{bin, text};
 
 fn run_script(script: &str, dir: &Path) -> Output {
     let path = dir.join("script.txt");
     std::fs::write(&path, script).unwrap();
     bin().arg("run").arg(&path).output().unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "status {:?}\n--- stdout\n{}\n--- stderr\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 /// A reachable target: the hand cube's true pose in the camera frame with the arm at `q` (ground truth
