@@ -11,7 +11,7 @@ use softgrasp_engine::joints::JointAngles;
 use softgrasp_engine::sim::SimConfig;
 use softgrasp_engine::Pose;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
 
 mod common;

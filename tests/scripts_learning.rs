@@ -6,7 +6,7 @@ use softgrasp_engine::eval::{hand_cube_at, sim_engine};
 use softgrasp_engine::joints::JointAngles;
 use softgrasp_engine::sim::SimConfig;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
 
 mod common;
