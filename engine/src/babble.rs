@@ -256,7 +256,7 @@ impl Job for ModulationBabble {
     }
     fn snapshot(&self) -> serde_json::Value {
         serde_json::json!({"kept": self.kept, "dropped": self.dropped,
-            "cpg": self.motion.as_ref().map(|m| m.0.cpg_state())})
+            "cpg": self.cpg_state()})
     }
     fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
         self.motion.as_ref().map(|m| m.0.cpg_state())

@@ -424,6 +424,20 @@ pub fn random_joints(learned: &Learned, rng: &mut ChaCha8Rng, inset: f64) -> Joi
     q
 }
 
+/// The first of up to 101 configurations from `draw` at which the camera sees the hand cube (the last
+/// drawn when none is seen): evaluations pose the arm only where the camera can follow it, as in the
+/// paper's setup.
+pub fn draw_visible(handle: &SimHandle, mut draw: impl FnMut() -> JointAngles) -> JointAngles {
+    let mut q = draw();
+    for _ in 0..100 {
+        if handle.hand_cube_visible_at(&q) {
+            break;
+        }
+        q = draw();
+    }
+    q
+}
+
 /// The middle of the babbling ranges.
 pub fn workspace_centre(learned: &Learned) -> JointAngles {
     let mut q = JointAngles::ZERO;
@@ -492,13 +506,7 @@ pub fn eval_reach(
             None => {
                 // A target the camera can see: the paper's targets are cubes in the camera's view, and
                 // a hand cube the camera cannot see at the goal leaves nothing to refine on.
-                let mut q = random_joints(engine.learned(), &mut rng, 0.05);
-                for _ in 0..100 {
-                    if handle.hand_cube_visible_at(&q) {
-                        break;
-                    }
-                    q = random_joints(engine.learned(), &mut rng, 0.05);
-                }
+                let q = draw_visible(handle, || random_joints(engine.learned(), &mut rng, 0.05));
                 hand_cube_at(handle, &q)
             }
         };

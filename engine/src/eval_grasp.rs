@@ -53,14 +53,7 @@ pub fn visible_configuration(
     rng: &mut ChaCha8Rng,
     inset: f64,
 ) -> JointAngles {
-    let mut q = random_configuration(learned, rng, inset);
-    for _ in 0..100 {
-        if handle.hand_cube_visible_at(&q) {
-            break;
-        }
-        q = random_configuration(learned, rng, inset);
-    }
-    q
+    crate::eval::draw_visible(handle, || random_configuration(learned, rng, inset))
 }
 
 /// Where a cube must sit (camera frame) to lie centred in the gripper, faces along the fingers, with the

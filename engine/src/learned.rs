@@ -387,6 +387,22 @@ impl Learned {
         Some([a.as_ref()?, b.as_ref()?, c.as_ref()?, d.as_ref()?])
     }
 
+    /// Both kinds of net are trained (or loaded); otherwise a not-ready error for `who` ("reach",
+    /// "grasp") saying what to do first.
+    pub fn require_models(&self, who: &str) -> Result<(), EngineError> {
+        if self.ik_net.is_none() {
+            return Err(EngineError::NotReady(format!(
+                "{who}: no inverse model; `babble ik` and `train ik` (or `load DIR`) first"
+            )));
+        }
+        if self.modulation_models().is_none() {
+            return Err(EngineError::NotReady(format!(
+                "{who}: no modulation nets; `babble modulation` and `train modulation` (or `load DIR`) first"
+            )));
+        }
+        Ok(())
+    }
+
     /// α for a wanted Δθ on learned joint `i`: the modulation net when trained, else the CPG's own
     /// plateau curve inverted (the "direct CPG" that babbling starts from). Clamped to the α range.
     pub fn alpha_for(&self, i: usize, delta: f64) -> f64 {

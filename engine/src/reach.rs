@@ -224,17 +224,7 @@ pub struct ReachJob {
 
 impl ReachJob {
     pub fn new(learned: &Learned, target: ReachTarget, refine: bool) -> Result<ReachJob, EngineError> {
-        if learned.ik_net.is_none() {
-            return Err(EngineError::NotReady(
-                "reach: no inverse model; `babble ik` and `train ik` (or `load DIR`) first".into(),
-            ));
-        }
-        if learned.modulation_models().is_none() {
-            return Err(EngineError::NotReady(
-                "reach: no modulation nets; `babble modulation` and `train modulation` (or `load DIR`) first"
-                    .into(),
-            ));
-        }
+        learned.require_models("reach")?;
         if let ReachTarget::Pose(p) = &target {
             if !p.is_finite() {
                 return Err(EngineError::Invalid("reach: target pose is not finite".into()));
@@ -327,7 +317,7 @@ impl Job for ReachJob {
         serde_json::json!({
             "target": self.target, "iteration": self.iteration, "plan": self.plans.last(),
             "error_cm": self.last_error.map(|e| e * 100.0),
-            "cpg": match &self.phase { Phase::Moving(m) => Some(m.cpg_state()), _ => None },
+            "cpg": self.cpg_state(),
         })
     }
     fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {

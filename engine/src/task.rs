@@ -254,17 +254,7 @@ impl GraspTask {
         layout: SensorLayout,
         config: TaskConfig,
     ) -> Result<GraspTask, EngineError> {
-        if learned.ik_net.is_none() {
-            return Err(EngineError::NotReady(
-                "grasp: no inverse model; `babble ik` and `train ik` (or `load DIR`) first".into(),
-            ));
-        }
-        if learned.modulation_models().is_none() {
-            return Err(EngineError::NotReady(
-                "grasp: no modulation nets; `babble modulation` and `train modulation` (or `load DIR`) first"
-                    .into(),
-            ));
-        }
+        learned.require_models("grasp")?;
         if layout.sensors.len() != crate::devices::TACTILE_CHANNELS {
             return Err(EngineError::Invalid(
                 "grasp: the gripper layout has no sensors".into(),
@@ -743,10 +733,7 @@ impl Job for GraspTask {
             Stage::Inflating { .. } => "inflating",
             Stage::Done => "done",
         };
-        let cpg = match &self.stage {
-            Stage::Moving { motion, .. } => serde_json::to_value(motion.cpg_state()).ok(),
-            _ => None,
-        };
+        let cpg = self.cpg_state();
         serde_json::json!({
             "phase": self.phase.name(),
             "stage": stage,

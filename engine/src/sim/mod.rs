@@ -137,13 +137,7 @@ impl SimHandle {
     }
     /// Would the camera see this cube now (ignoring noise)?
     pub fn cube_visible(&self, id: u32) -> bool {
-        let w = lock(&self.0);
-        let unmarked = if id == HAND_CUBE_ID {
-            w.hand_cube_mount_face()
-        } else {
-            None
-        };
-        w.cube_in_camera(id).is_some_and(|p| w.visible(&p, unmarked))
+        lock(&self.0).cube_visible(id)
     }
     /// Would the camera see the hand cube with the arm at `q` (ignoring noise)? The world is not
     /// changed: the joints are swapped in and back under one lock, so no tick sees them.
@@ -151,10 +145,7 @@ impl SimHandle {
         let mut w = lock(&self.0);
         let (saved_q, saved_command) = (w.true_joints(), w.commanded());
         w.set_joints(q);
-        let unmarked = w.hand_cube_mount_face();
-        let seen = w
-            .cube_in_camera(HAND_CUBE_ID)
-            .is_some_and(|p| w.visible(&p, unmarked));
+        let seen = w.cube_visible(HAND_CUBE_ID);
         w.restore_joints(saved_q, saved_command);
         seen
     }

@@ -413,6 +413,18 @@ impl World {
             .any(|n| (in_camera.rotation * n).dot(&to_camera) >= cos_max)
     }
 
+    /// Would the camera see cube `id` (0 = the hand cube, whose face against the hand is unmarked) where
+    /// it is now, ignoring noise?
+    pub fn cube_visible(&self, id: u32) -> bool {
+        let unmarked = if id == crate::devices::HAND_CUBE_ID {
+            self.hand_cube_mount_face()
+        } else {
+            None
+        };
+        self.cube_in_camera(id)
+            .is_some_and(|p| self.visible(&p, unmarked))
+    }
+
     /// Does the forearm or the hand stand between the camera and this camera-frame point? The line of
     /// sight is sampled every few millimetres up to the cube's near side and checked against the two
     /// capsules elbow -> wrist and wrist -> hand frame.
