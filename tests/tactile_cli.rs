@@ -5,6 +5,8 @@
 
 #[path = "../drivers/tactile/tests/common/mod.rs"]
 mod common;
+#[path = "common/tmux.rs"]
+mod tmux;
 
 use common::{reading, wait_for, Behaviour, Emulator};
 use softgrasp_tactile::protocol::{Message, PumpAction};
@@ -13,6 +15,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
+use tmux::Tmux;
 
 const BIN: &str = env!("CARGO_BIN_EXE_softgrasp");
 
@@ -446,9 +449,10 @@ fn headless_script_drives_the_boards_pump() {
     ]);
     let (status, stderr, out) = run.finish(Duration::from_secs(20));
     let took = started.elapsed();
+    assert!(status.success(), "{status}: {stderr}\n{out:?}");
     assert!(
         took >= Duration::from_secs(1),
-        "script with `wait 1` took {took:?}: not wall time"
+        "script with `wait 1` took {took:?}: not wall time\n{stderr}\n{out:?}"
     );
     let events: Vec<serde_json::Value> = out.iter().map(|l| json(l)).collect();
     let released = events
@@ -479,44 +483,6 @@ fn headless_script_drives_the_boards_pump() {
 
 // ---- the TUI's Tactile screen, in tmux ----
 
-fn tmux(args: &[&str]) -> std::process::Output {
-    Command::new("tmux")
-        .args(args)
-        .output()
-        .expect("tmux is installed (apt-get install tmux)")
-}
-
-struct Tmux {
-    session: String,
-}
-
-impl Drop for Tmux {
-    fn drop(&mut self) {
-        let _ = tmux(&["kill-session", "-t", &self.session]);
-    }
-}
-
-impl Tmux {
-    fn screen(&self) -> String {
-        String::from_utf8_lossy(&tmux(&["capture-pane", "-p", "-t", &self.session]).stdout).into_owned()
-    }
-
-    fn wait_for(&self, text: &str, timeout: Duration) -> String {
-        let end = Instant::now() + timeout;
-        loop {
-            let s = self.screen();
-            if s.contains(text) {
-                return s;
-            }
-            assert!(
-                Instant::now() < end,
-                "screen never showed {text:?}; it shows:\n{s}"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-}
-
 /// The Tactile screen's frame number (`tactile seq N` or `tactile #N` in its title) and its 12 channel
 /// rows in screen order, each ending `F/ B Δ D` (filtered / baseline counts, depth); the labels and bars
 /// before them are the screen's business, not this test's.
@@ -546,36 +512,26 @@ fn tui_with_tactile_shows_the_boards_readings_and_link_counters() {
         corrupt_every: Some(7),
         ..Behaviour::default()
     });
-    let logs = tempfile::tempdir().unwrap();
-    let session = format!("sg-tactile-{}", std::process::id());
-    let cmd = format!(
-        "SOFTGRASP_LOG_DIR={} {BIN} --tactile {} --sessions-dir {}; sleep 30",
-        logs.path().display(),
+    let sessions = tempfile::tempdir().unwrap();
+    let args = format!(
+        "--tactile {} --sessions-dir {}",
         emu.host_path,
-        logs.path().display()
+        sessions.path().display()
     );
-    let out = tmux(&["new-session", "-d", "-s", &session, "-x", "200", "-y", "50", &cmd]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let t = Tmux { session };
+    let t = Tmux::start("tactile", 200, 50, &args);
     // The header names the board the link handshook with.
-    let s = t.wait_for("firmware 9.8.7", Duration::from_secs(20));
-    assert!(s.contains(&format!("tactile board on {}", emu.host_path)), "{s}");
+    let on = format!("tactile board on {}", emu.host_path);
+    t.wait_for_all(&["firmware 9.8.7", &on], Duration::from_secs(20));
     // Screen 4 is Tactile (Babbling, Training, Camera, Tactile, ...).
-    assert!(tmux(&["send-keys", "-t", &t.session, "4"]).status.success());
-    let end = Instant::now() + Duration::from_secs(10);
-    while parse_tactile_screen(&t.screen()).is_none() {
-        assert!(
-            Instant::now() < end,
-            "no tactile readings on screen 4:\n{}",
-            t.screen()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    t.keys(&["4"]);
+    t.wait_until(Duration::from_secs(10), "tactile readings on screen 4", |s| {
+        parse_tactile_screen(s).is_some()
+    });
     // Several captures, each one consistent: the rows are exactly the emulator's reading for the seq shown,
     // and the seq moves on (live, not a stale frame).
     let mut seqs = Vec::new();
     for _ in 0..5 {
-        let s = t.screen();
+        let s = t.settled();
         if let Some((seq, rows)) = parse_tactile_screen(&s) {
             let want = reading(seq);
             for (ch, (f, b)) in rows.iter().enumerate() {
@@ -596,7 +552,7 @@ fn tui_with_tactile_shows_the_boards_readings_and_link_counters() {
     );
     assert!(seqs.windows(2).all(|w| w[1] > w[0]), "seq moves on: {seqs:?}");
     // `tactile board on PATH (firmware 9.8.7, protocol 1, 100 Hz; D dropped, C corrupt)` in the header.
-    let s = t.screen();
+    let s = t.settled();
     let counters = s
         .split("100 Hz; ")
         .nth(1)
@@ -616,21 +572,21 @@ fn tui_with_tactile_shows_the_boards_readings_and_link_counters() {
         "{counters}"
     );
     assert!(nums[1] > 0 && nums[0] >= nums[1] - 1, "{counters}");
-    let _ = tmux(&["send-keys", "-t", &t.session, "q"]);
+    t.keys(&["q"]);
 }
 
 #[test]
 fn monitor_on_a_terminal_redraws_and_replaces_a_stale_screen_on_link_loss() {
     let emu = Emulator::pair(Behaviour::default());
-    let session = format!("sg-tmon-{}", std::process::id());
-    let cmd = format!("{BIN} tactile monitor --port {}; sleep 30", emu.host_path);
-    let out = tmux(&["new-session", "-d", "-s", &session, "-x", "120", "-y", "30", &cmd]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let t = Tmux { session };
-    let s = t.wait_for("ch11", Duration::from_secs(10));
-    assert!(
-        s.contains("Connected") && s.contains("dropped 0   corrupt 0"),
-        "{s}"
+    let t = Tmux::start(
+        "tmon",
+        120,
+        30,
+        &format!("tactile monitor --port {}", emu.host_path),
+    );
+    let s = t.wait_for_all(
+        &["ch11", "Connected", "dropped 0   corrupt 0"],
+        Duration::from_secs(10),
     );
     // `chNN filtered / baseline  bar  depth`: exact values of the reading shown.
     let seq: u64 = s
@@ -648,12 +604,10 @@ fn monitor_on_a_terminal_redraws_and_replaces_a_stale_screen_on_link_loss() {
     assert_eq!(nums[3], want.baseline[0].to_string(), "{row} at seq {seq}");
 
     emu.set(|b| b.silent = true);
-    let s = t.wait_for("waiting for the board to come back", Duration::from_secs(2));
-    assert!(
-        s.contains("link Lost") && !s.contains("ch00"),
-        "the stale readings are gone:\n{s}"
-    );
+    // The stale readings are gone.
+    t.wait_until(Duration::from_secs(2), "the link loss", |s| {
+        s.contains("waiting for the board to come back") && s.contains("link Lost") && !s.contains("ch00")
+    });
     emu.set(|b| b.silent = false);
-    let s = t.wait_for("reconnects 1", Duration::from_secs(5));
-    assert!(s.contains("Connected") && s.contains("ch00"), "{s}");
+    t.wait_for_all(&["reconnects 1", "Connected", "ch00"], Duration::from_secs(5));
 }

@@ -176,6 +176,9 @@ struct Inner {
     latest: Option<(u64, TactileFrame)>,
     queue: VecDeque<TactileFrame>,
     status: Option<(u64, f64, BoardStatus)>,
+    /// True from a pump command's acknowledgement until the next heartbeat: the status held then is from
+    /// before the board obeyed, and reading it would report e.g. `idle` just after a `release` was acked.
+    status_predates_pump_ack: bool,
     last_board_error: Option<ErrorReport>,
     outbox: VecDeque<(u16, Message)>,
     outcomes: VecDeque<((u8, u16), CommandOutcome)>,
@@ -285,6 +288,7 @@ impl TactileBoard {
                 latest: None,
                 queue: VecDeque::new(),
                 status: None,
+                status_predates_pump_ack: false,
                 last_board_error: None,
                 outbox: VecDeque::new(),
                 outcomes: VecDeque::new(),
@@ -536,7 +540,8 @@ impl Gripper for SerialGripper {
         self.send(command)
     }
 
-    /// The pump state of the board's latest heartbeat in this session (20 Hz).
+    /// The pump state of the board's latest heartbeat in this session (20 Hz), waiting for the first
+    /// heartbeat after an acknowledged pump command so that a state read after a command shows it.
     fn state(&mut self) -> Result<GripperState, DeviceError> {
         let shared = self.guard.shared.clone();
         let config = &self.guard.config;
@@ -547,7 +552,7 @@ impl Gripper for SerialGripper {
                 return Err(not_connected(self.device(), &inner, config));
             }
             if let Some((session, time, s)) = inner.status {
-                if session == inner.session {
+                if session == inner.session && !inner.status_predates_pump_ack {
                     return Ok(GripperState {
                         time,
                         pump: match s.pump {
@@ -785,7 +790,10 @@ impl Worker {
                     inner.queue.push_back(frame.clone());
                     inner.latest = Some((inner.session, frame));
                 }
-                Message::BoardHeartbeat(s) => inner.status = Some((inner.session, t, s)),
+                Message::BoardHeartbeat(s) => {
+                    inner.status = Some((inner.session, t, s));
+                    inner.status_predates_pump_ack = false;
+                }
                 Message::Ack(Ack {
                     acked_seq,
                     acked_kind,
@@ -793,6 +801,9 @@ impl Worker {
                 }) => {
                     if status != AckStatus::Ok {
                         tracing::warn!(acked_kind, acked_seq, ?status, "board refused a command");
+                    }
+                    if acked_kind == kind::PUMP {
+                        inner.status_predates_pump_ack = true;
                     }
                     inner.record_outcome((acked_kind, acked_seq), CommandOutcome::Acked(status));
                 }

@@ -225,7 +225,11 @@ fn board_ending_the_session_is_a_link_loss_and_the_host_handshakes_again() {
 
 #[test]
 fn pump_commands_are_acked_refused_or_time_out() {
-    let emu = Emulator::pair(Behaviour::default());
+    // The new state's heartbeat comes 30 ms after the ack, as it may on a loaded machine.
+    let emu = Emulator::pair(Behaviour {
+        status_lag: Duration::from_millis(30),
+        ..Behaviour::default()
+    });
     let config = BoardConfig {
         ack_timeout: Duration::from_millis(150),
         ..test_config()
@@ -236,12 +240,13 @@ fn pump_commands_are_acked_refused_or_time_out() {
         emu.record(|r| r.pump),
         Some(softgrasp_tactile::protocol::PumpStatus::Inflating)
     );
-    let s = wait_for(Duration::from_millis(500), || {
-        gripper.state().ok().filter(|s| s.pump == PumpState::Inflating)
-    })
-    .expect("state follows the command");
+    // The state read straight after the acknowledgement already shows the command (the host waits for
+    // the board's next heartbeat rather than report the one from before it obeyed).
+    let s = gripper.state().unwrap();
+    assert_eq!(s.pump, PumpState::Inflating);
     assert!((s.inflation - 200.0 / 255.0).abs() < 1e-9);
     gripper.command(GripperCommand::Hold).unwrap();
+    assert_eq!(gripper.state().unwrap().pump, PumpState::Holding);
 
     emu.set(|b| b.pump_ack = AckStatus::OutOfRange);
     let e = gripper.command(GripperCommand::Deflate).unwrap_err();

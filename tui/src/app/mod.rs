@@ -173,6 +173,20 @@ pub fn prompt_key(k: &KeyEvent, keys: &KeyMap, m: &mut UiModel, send: &mut dyn F
     false
 }
 
+/// One frame inside a synchronized update (DEC mode 2026): a terminal that knows the mode shows the frame
+/// whole, never half old and half new (over SSH a big frame spans several packets); one that does not
+/// ignores the two sequences.
+fn draw_synchronized(
+    terminal: &mut ratatui::DefaultTerminal,
+    render: impl FnOnce(&mut ratatui::Frame),
+) -> Result<()> {
+    use crossterm::terminal::{BeginSynchronizedUpdate, EndSynchronizedUpdate};
+    crossterm::queue!(terminal.backend_mut(), BeginSynchronizedUpdate)?;
+    terminal.draw(render)?;
+    crossterm::execute!(terminal.backend_mut(), EndSynchronizedUpdate)?;
+    Ok(())
+}
+
 fn ui_loop(
     terminal: &mut ratatui::DefaultTerminal,
     host: &EngineHost,
@@ -214,7 +228,7 @@ fn ui_loop(
         // The cap is for engine snapshots; what the operator typed is drawn at once (keys come at human
         // rate, and key-to-screen latency is what makes the UI feel responsive).
         if dirty && (input || last_draw.elapsed() >= frame_time) {
-            terminal.draw(|f| view::draw(f, &m, keys))?;
+            draw_synchronized(terminal, |f| view::draw(f, &m, keys))?;
             last_draw = Instant::now();
             dirty = false;
             input = false;

@@ -49,6 +49,9 @@ pub struct Behaviour {
     /// Once: end the session as the firmware does when its host watchdog expires (error report 3, stop
     /// streaming, keep heartbeating) until the next Hello. Cleared when done.
     pub end_session: bool,
+    /// Pause this long between a pump command's ack and the heartbeat with the new state (a host read
+    /// or a busy UART can separate them); zero by default.
+    pub status_lag: Duration,
 }
 
 impl Default for Behaviour {
@@ -62,6 +65,7 @@ impl Default for Behaviour {
             ignore_pump: false,
             protocol: 1,
             end_session: false,
+            status_lag: Duration::ZERO,
         }
     }
 }
@@ -253,6 +257,8 @@ fn run(mut line: Line, control: Arc<Mutex<Control>>) {
             Err(_) => lost = true,
         }
         let mut out: Vec<Vec<u8>> = Vec::new();
+        // The index in `out` of a pump ack that `status_lag` follows.
+        let mut lag_after = None;
         let behaviour = control.lock().unwrap().behaviour.clone();
         while let Some(r) = board.decoder.next_frame() {
             let Ok(f) = r else { continue };
@@ -292,6 +298,7 @@ fn run(mut line: Line, control: Arc<Mutex<Control>>) {
                     }
                     let status = behaviour.pump_ack;
                     out.push(board.frame(&ack(f.seq, 0x04, status)));
+                    lag_after = Some(out.len() - 1);
                     if status == AckStatus::Ok {
                         board.pump = match c.action {
                             PumpAction::Inflate => PumpStatus::Inflating,
@@ -350,7 +357,10 @@ fn run(mut line: Line, control: Arc<Mutex<Control>>) {
                 out.push(bytes);
             }
         }
-        for bytes in out {
+        for (index, bytes) in out.into_iter().enumerate() {
+            if index > 0 && lag_after == Some(index - 1) && !behaviour.status_lag.is_zero() {
+                std::thread::sleep(behaviour.status_lag);
+            }
             board.frames_written += 1;
             if let Some(k) = behaviour.garbage_every {
                 if board.frames_written % k == 0 {
