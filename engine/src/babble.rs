@@ -443,7 +443,10 @@ impl Job for IkBabble {
         };
         self.motion = None;
         self.moves += 1;
-        let obs = ctx.devices.camera.observe()?;
+        // The image must be from this control period, the arm settled: an older one shows the hand where
+        // it was before (a frozen camera), which would pair these joints with the wrong pose.
+        let settled_by = ctx.now() - ctx.devices.arm.control_period();
+        let obs = ctx.observe_fresh(Some(settled_by))?;
         let Some(cube) = obs.cube(HAND_CUBE_ID).filter(|c| c.pose.is_finite()) else {
             self.undetected += 1;
             return Ok(JobStatus::Running);

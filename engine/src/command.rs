@@ -21,6 +21,35 @@ pub enum BabbleKind {
     Ik,
 }
 
+/// A fault the simulator injects into its own devices, so that the engine's reaction to a failing device
+/// can be tested (and shown) on the simulator: `fault camera freeze`, `fault arm lose` ...
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SimFault {
+    /// The camera keeps answering with the last image it took (a hung capture driver, a frozen stream).
+    CameraFreeze,
+    /// The camera takes new images again.
+    CameraThaw,
+    /// The arm's link is gone: every read and command fails as a disconnected device.
+    ArmLose,
+    /// The arm answers again (where it stood when the link went).
+    ArmRestore,
+}
+
+impl SimFault {
+    const ALL: [(SimFault, &'static str); 4] = [
+        (SimFault::CameraFreeze, "camera freeze"),
+        (SimFault::CameraThaw, "camera thaw"),
+        (SimFault::ArmLose, "arm lose"),
+        (SimFault::ArmRestore, "arm restore"),
+    ];
+
+    pub fn text(self) -> &'static str {
+        // Every variant is in ALL (the round-trip test parses each line back).
+        Self::ALL.iter().find(|(f, _)| *f == self).map_or("", |(_, t)| t)
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum NetKind {
@@ -116,6 +145,9 @@ pub enum Command {
     Poke { position: [f64; 3] },
     /// Simulator: take the fingertip away.
     Unpoke,
+    /// Simulator: inject a device fault (or end one), now or `after` seconds of clock time from now (so a
+    /// script can have it strike in the middle of the next motion).
+    Fault { fault: SimFault, after: Option<f64> },
     /// Start recording the session to `sessions/<name>/`.
     Record { name: String },
     /// Finish the recording.
@@ -441,6 +473,28 @@ impl FromStr for Command {
                     id: number(v, "cube id", w.pos(0, "a cube id")?)?,
                 })
             }
+            "fault" => {
+                w.no_more(2, &["after"])?;
+                let words = w.positional.join(" ");
+                let after: Option<f64> = w.opt("after", "seconds")?;
+                if let Some(t) = after {
+                    if !(t.is_finite() && t >= 0.0) {
+                        return err(format!(
+                            "fault: after={t} must be a finite number of seconds >= 0"
+                        ));
+                    }
+                }
+                match SimFault::ALL.iter().find(|(_, t)| *t == words) {
+                    Some((fault, _)) => Ok(Command::Fault { fault: *fault, after }),
+                    None => {
+                        let known: Vec<&str> = SimFault::ALL.iter().map(|(_, t)| *t).collect();
+                        err(format!(
+                            "fault {words:?}: unknown fault (known: {})",
+                            known.join(", ")
+                        ))
+                    }
+                }
+            }
             "poke" => {
                 w.no_more(1, &[])?;
                 Ok(Command::Poke {
@@ -614,6 +668,13 @@ impl fmt::Display for Command {
             Command::Remove { id } => write!(f, "remove {id}"),
             Command::Poke { position } => write!(f, "poke {}", fmt_triple(position)),
             Command::Unpoke => write!(f, "unpoke"),
+            Command::Fault { fault, after } => {
+                write!(f, "fault {}", fault.text())?;
+                if let Some(t) = after {
+                    write!(f, " after={t}")?;
+                }
+                Ok(())
+            }
             Command::Record { name } => write!(f, "record {name}"),
             Command::StopRecording => write!(f, "record stop"),
             Command::Save { dir } => write!(f, "save {dir}"),
@@ -648,6 +709,10 @@ mod tests {
             "grasp",
             "place 1 0.1,0.05,0.7 rotvec=0,0.2,0",
             "poke 0,0.01,0",
+            "fault camera freeze",
+            "fault camera thaw",
+            "fault arm lose after=0.25",
+            "fault arm restore",
             "record demo-1",
             "record stop",
             "wait 1.5",
@@ -677,6 +742,10 @@ mod tests {
             ("train ik epoch=3", "unknown option \"epoch\""),
             ("record ../etc", "session name"),
             ("reset now", "unexpected argument"),
+            (
+                "fault camera melt",
+                "fault \"camera melt\": unknown fault (known: camera freeze",
+            ),
         ];
         for (line, want) in cases {
             let e = line.parse::<Command>().unwrap_err().to_string();

@@ -66,9 +66,47 @@ pub struct JobCtx<'a> {
     pub scene: Option<&'a mut (dyn SceneControl + 'static)>,
 }
 
+/// The oldest camera image, seconds, whose cube poses a job may act on. The arm moves up to a few cm in
+/// that time at babbling speeds, and a camera delivers 15 or more frames in it: an older image means the
+/// camera (or its driver) is frozen, and a pose from it would pair the hand with the wrong joints.
+pub const MAX_POSE_AGE: f64 = 0.5;
+
 impl JobCtx<'_> {
     pub fn now(&self) -> f64 {
         self.clock.now()
+    }
+
+    /// The camera's observation, refused as bad data when its image is older than [`MAX_POSE_AGE`] or was
+    /// taken before `not_before` (e.g. before the arm settled): a frozen camera must stop the job, not feed
+    /// it a stale pose.
+    pub fn observe_fresh(
+        &mut self,
+        not_before: Option<f64>,
+    ) -> Result<crate::devices::CameraObservation, EngineError> {
+        let obs = self.devices.camera.observe()?;
+        let now = self.clock.now();
+        let age = now - obs.time;
+        let stale = if age > MAX_POSE_AGE {
+            Some(format!(
+                "newest image is {age:.2} s old (taken at {:.3} s, now {now:.3} s; limit {MAX_POSE_AGE} s): \
+                 the camera looks frozen, its poses are not used",
+                obs.time
+            ))
+        } else {
+            not_before.filter(|t| obs.time < *t).map(|t| {
+                format!(
+                    "newest image was taken at {:.3} s, before the arm settled at {t:.3} s: its poses are not used",
+                    obs.time
+                )
+            })
+        };
+        match stale {
+            Some(reason) => Err(EngineError::Device(crate::devices::DeviceError::BadData {
+                device: self.devices.camera.describe(),
+                reason,
+            })),
+            None => Ok(obs),
+        }
     }
     pub fn emit(&mut self, e: Event) {
         self.events.push(e);
@@ -116,6 +154,8 @@ pub trait SceneControl: Send {
     fn remove_cube(&mut self, id: u32) -> Result<(), String>;
     fn poke(&mut self, position_in_hand: [f64; 3]) -> Result<(), String>;
     fn unpoke(&mut self) -> Result<(), String>;
+    /// Inject a device fault, or end one (`fault camera freeze` ...), at clock time `at`.
+    fn fault(&mut self, fault: crate::command::SimFault, at: f64) -> Result<(), String>;
 }
 
 /// Where a front end sends what should be recorded. Implemented by the session recorder.
@@ -607,6 +647,10 @@ impl Engine {
             Command::Remove { id } => self.scene_op(&line, |s| s.remove_cube(id)),
             Command::Poke { position } => self.scene_op(&line, |s| s.poke(position)),
             Command::Unpoke => self.scene_op(&line, |s| s.unpoke()),
+            Command::Fault { fault, after } => {
+                let at = now + after.unwrap_or(0.0);
+                self.scene_op(&line, |s| s.fault(fault, at))
+            }
             Command::Wait { seconds } => {
                 if self.wait_until.is_some() {
                     return Err(EngineError::Busy {
@@ -796,9 +840,12 @@ impl Engine {
         while self.is_busy() {
             if !self.can_progress() {
                 let why = if self.estop.is_latched() {
-                    "the e-stop is latched"
+                    format!(
+                        "the e-stop is latched ({})",
+                        self.estop.reason().unwrap_or_else(|| "no reason given".into())
+                    )
                 } else {
-                    "the job is paused"
+                    "the job is paused".to_string()
                 };
                 return Err(EngineError::NotReady(format!(
                     "job `{}` cannot go on: {why}",

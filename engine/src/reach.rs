@@ -327,7 +327,7 @@ impl Job for ReachJob {
                 let target = match &self.target_spec {
                     ReachTarget::Pose(p) => *p,
                     ReachTarget::Cube(id) => {
-                        let obs = ctx.devices.camera.observe()?;
+                        let obs = ctx.observe_fresh(None)?;
                         match obs.cube(*id) {
                             Some(c) if c.pose.is_finite() => c.pose,
                             _ => {
@@ -358,9 +358,11 @@ impl Job for ReachJob {
                 tries,
                 measured,
             } => {
-                // Hold the arm where it settled while the camera looks.
+                // Hold the arm where it settled while the camera looks; an image from before this control
+                // period would show the hand on its way.
                 *tries += 1;
-                let obs = ctx.devices.camera.observe()?;
+                let settled_by = ctx.now() - ctx.devices.arm.control_period();
+                let obs = ctx.observe_fresh(Some(settled_by))?;
                 if let Some(c) = obs.cube(HAND_CUBE_ID).filter(|c| c.pose.is_finite()) {
                     frames.push(c.pose);
                 }

@@ -465,13 +465,13 @@ impl GraspTask {
     }
 
     fn observe(ctx: &mut JobCtx<'_>, id: u32) -> Result<Option<Pose>, EngineError> {
-        let obs = ctx.devices.camera.observe()?;
+        let obs = ctx.observe_fresh(None)?;
         Ok(obs.cube(id).map(|c| c.pose).filter(|p| p.is_finite()))
     }
 
     /// Which cube to grasp: the one named, else the first target cube the camera sees.
     fn target_view(&mut self, ctx: &mut JobCtx<'_>) -> Result<Option<Pose>, EngineError> {
-        let obs = ctx.devices.camera.observe()?;
+        let obs = ctx.observe_fresh(None)?;
         if self.target_id.is_none() {
             self.target_id = obs
                 .cubes

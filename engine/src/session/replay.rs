@@ -474,6 +474,9 @@ impl SceneControl for ReplayScene {
     fn unpoke(&mut self) -> Result<(), String> {
         Ok(())
     }
+    fn fault(&mut self, _fault: crate::command::SimFault, _at: f64) -> Result<(), String> {
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

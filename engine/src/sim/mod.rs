@@ -29,9 +29,10 @@ pub use config::{
 pub use world::World;
 
 use crate::clock::Clock;
+use crate::command::SimFault;
 use crate::devices::{
-    Arm, ArmState, CameraObservation, CubeDetection, DeviceError, Gripper, GripperCommand, GripperState,
-    Tactile, TactileFrame, TargetCamera, HAND_CUBE_ID, TACTILE_CHANNELS,
+    Arm, ArmState, CameraObservation, DeviceError, Gripper, GripperCommand, GripperState, LinkState, Tactile,
+    TactileFrame, TargetCamera, HAND_CUBE_ID, TACTILE_CHANNELS,
 };
 use crate::engine::SceneControl;
 use crate::joints::JointAngles;
@@ -64,6 +65,7 @@ pub struct SimHandle(Arc<Mutex<World>>);
 fn lock(world: &Mutex<World>) -> MutexGuard<'_, World> {
     let mut w = world.lock().unwrap_or_else(|p| p.into_inner());
     w.sync();
+    w.apply_due_faults();
     w
 }
 
@@ -195,9 +197,20 @@ fn device_name(what: &str) -> String {
 
 struct SimArm(Arc<Mutex<World>>);
 
+/// The error every arm call gets while `fault arm lose` is in force.
+fn arm_lost() -> DeviceError {
+    DeviceError::Disconnected {
+        device: device_name("arm"),
+        reason: "link lost (injected: `fault arm lose`)".into(),
+    }
+}
+
 impl Arm for SimArm {
     fn read(&mut self) -> Result<ArmState, DeviceError> {
         let mut w = lock(&self.0);
+        if w.faults.arm_lost {
+            return Err(arm_lost());
+        }
         Ok(ArmState {
             time: w.now(),
             measured: w.measured_joints(),
@@ -212,7 +225,11 @@ impl Arm for SimArm {
                 reason: format!("target {:?} is not finite", target.0),
             });
         }
-        lock(&self.0).command(*target);
+        let mut w = lock(&self.0);
+        if w.faults.arm_lost {
+            return Err(arm_lost());
+        }
+        w.command(*target);
         Ok(())
     }
     fn set_stiffness(&mut self, stiffness: f64) -> Result<(), DeviceError> {
@@ -222,7 +239,11 @@ impl Arm for SimArm {
                 reason: format!("stiffness {stiffness} is outside 0..1"),
             });
         }
-        lock(&self.0).set_stiffness(stiffness);
+        let mut w = lock(&self.0);
+        if w.faults.arm_lost {
+            return Err(arm_lost());
+        }
+        w.set_stiffness(stiffness);
         Ok(())
     }
     fn control_period(&self) -> f64 {
@@ -236,6 +257,13 @@ impl Arm for SimArm {
     fn describe(&self) -> String {
         "simulator".into()
     }
+    fn link(&self) -> LinkState {
+        if lock(&self.0).faults.arm_lost {
+            LinkState::Lost
+        } else {
+            LinkState::Connected
+        }
+    }
 }
 
 struct SimCamera(Arc<Mutex<World>>);
@@ -243,28 +271,10 @@ struct SimCamera(Arc<Mutex<World>>);
 impl TargetCamera for SimCamera {
     fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
         let mut w = lock(&self.0);
-        let mut cubes = Vec::new();
-        let ids = std::iter::once(HAND_CUBE_ID).chain(w.cube_ids());
-        let hand_face = w.hand_cube_mount_face();
-        for id in ids {
-            let Some(true_pose) = w.cube_in_camera(id) else {
-                continue;
-            };
-            let unmarked = if id == HAND_CUBE_ID { hand_face } else { None };
-            if w.visible(&true_pose, unmarked) {
-                let pose = w.noisy(&true_pose);
-                cubes.push(CubeDetection {
-                    id,
-                    pose,
-                    reprojection_px: 0.0,
-                });
-            }
+        if let Some(frozen) = &w.faults.frozen_observation {
+            return Ok(frozen.clone());
         }
-        Ok(CameraObservation {
-            time: w.now(),
-            cubes,
-            frame: None,
-        })
+        Ok(w.camera_observation())
     }
     fn describe(&self) -> String {
         let w = self.0.lock().unwrap_or_else(|p| p.into_inner());
@@ -330,6 +340,12 @@ impl SceneControl for SimScene {
     }
     fn unpoke(&mut self) -> Result<(), String> {
         lock(&self.0).unpoke();
+        Ok(())
+    }
+    fn fault(&mut self, fault: SimFault, at: f64) -> Result<(), String> {
+        let mut w = lock(&self.0);
+        w.faults.scheduled.push((at, fault));
+        w.apply_due_faults();
         Ok(())
     }
 }

@@ -80,6 +80,19 @@ pub struct World {
     encoder_rng: ChaCha8Rng,
     camera_rng: ChaCha8Rng,
     tactile_rng: ChaCha8Rng,
+    /// Device faults injected with `fault ...` (all off at start).
+    pub(super) faults: Faults,
+}
+
+/// The simulator's injected device faults.
+#[derive(Debug, Default)]
+pub(super) struct Faults {
+    /// The image a frozen camera keeps answering with (what it saw when it froze), `None` while it works.
+    pub frozen_observation: Option<crate::devices::CameraObservation>,
+    /// The arm's link is gone.
+    pub arm_lost: bool,
+    /// Faults to inject once the world's time reaches theirs.
+    pub scheduled: Vec<(f64, crate::command::SimFault)>,
 }
 
 impl World {
@@ -118,6 +131,7 @@ impl World {
             encoder_rng: rng(seed, stream::ENCODER),
             camera_rng: rng(seed, stream::CAMERA),
             tactile_rng: rng(seed, stream::TACTILE_NOISE),
+            faults: Faults::default(),
             clock,
             config,
         };
@@ -132,6 +146,59 @@ impl World {
     /// Clock time, seconds.
     pub fn now(&self) -> f64 {
         self.clock.now()
+    }
+
+    /// Inject the scheduled faults now due, in the order they were asked for.
+    pub fn apply_due_faults(&mut self) {
+        use crate::command::SimFault;
+        if self.faults.scheduled.is_empty() {
+            return;
+        }
+        let now = self.now();
+        let (due, later): (Vec<_>, Vec<_>) = self.faults.scheduled.drain(..).partition(|(t, _)| *t <= now);
+        self.faults.scheduled = later;
+        for (_, fault) in due {
+            match fault {
+                // The driver hangs on the image it has now; a second freeze keeps the first image.
+                SimFault::CameraFreeze => {
+                    if self.faults.frozen_observation.is_none() {
+                        self.faults.frozen_observation = Some(self.camera_observation());
+                    }
+                }
+                SimFault::CameraThaw => self.faults.frozen_observation = None,
+                SimFault::ArmLose => self.faults.arm_lost = true,
+                // The servos held their last command while the link was down: the arm is where it was.
+                SimFault::ArmRestore => self.faults.arm_lost = false,
+            }
+        }
+    }
+
+    /// What the simulated camera sees now: the hand cube and the target cubes in view, with detection
+    /// noise, stamped with the clock time.
+    pub fn camera_observation(&mut self) -> crate::devices::CameraObservation {
+        use crate::devices::{CubeDetection, HAND_CUBE_ID};
+        let mut cubes = Vec::new();
+        let ids = std::iter::once(HAND_CUBE_ID).chain(self.cube_ids());
+        let hand_face = self.hand_cube_mount_face();
+        for id in ids {
+            let Some(true_pose) = self.cube_in_camera(id) else {
+                continue;
+            };
+            let unmarked = if id == HAND_CUBE_ID { hand_face } else { None };
+            if self.visible(&true_pose, unmarked) {
+                let pose = self.noisy(&true_pose);
+                cubes.push(CubeDetection {
+                    id,
+                    pose,
+                    reprojection_px: 0.0,
+                });
+            }
+        }
+        crate::devices::CameraObservation {
+            time: self.now(),
+            cubes,
+            frame: None,
+        }
     }
 
     /// Integrate up to the clock's now, in whole steps.
