@@ -30,7 +30,7 @@ pub struct ReplayArgs {
     /// No TUI: print the replayed stream on stdout.
     #[arg(long)]
     pub headless: bool,
-    /// Playback speed (1 = as recorded; 0 = as fast as possible).
+    /// Playback speed (1 = as recorded; 0 = as fast as possible with --headless, 1 in the TUI).
     #[arg(long, default_value_t = 0.0)]
     pub speed: f64,
     /// Start at this clock time, seconds.
@@ -148,14 +148,9 @@ fn print_summary(out: &mut impl Write, s: &SessionSummary) -> Result<()> {
     Ok(())
 }
 
-/// `replay --headless`: play the recording (or rerun it) and print what passes.
-pub fn replay(root: &Path, args: &ReplayArgs) -> Result<ExitCode> {
-    if !args.headless {
-        anyhow::bail!(
-            "replay {}: the TUI replay view is not in this build yet; use --headless",
-            args.session
-        );
-    }
+/// `replay`: the TUI on the replayed session, or with `--headless` play the recording (or rerun it) and
+/// print what passes.
+pub fn replay(root: &Path, args: &ReplayArgs, app: &crate::app::AppArgs) -> Result<ExitCode> {
     let p = session_path(root, &args.session);
     let mode = if args.rerun {
         ReplayMode::Rerun
@@ -166,10 +161,18 @@ pub fn replay(root: &Path, args: &ReplayArgs) -> Result<ExitCode> {
     for w in src.warnings() {
         eprintln!("softgrasp: warning: {w}");
     }
-    let mut engine = src.build_engine(false).context("building the replay engine")?;
     if !(args.speed.is_finite() && args.speed >= 0.0) {
         anyhow::bail!("--speed {}: expected a number >= 0", args.speed);
     }
+    if !args.headless {
+        if args.json {
+            anyhow::bail!("replay --json prints the stream: it needs --headless");
+        }
+        // The TUI starts at 1x unless --speed says otherwise (0, as fast as possible, is for --headless).
+        crate::app::run_replay(src, app, args.speed, args.from)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let mut engine = src.build_engine(false).context("building the replay engine")?;
     if args.speed > 0.0 {
         src.set_speed(args.speed)?;
     }

@@ -125,7 +125,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Cmd::Tactile { command }) => cli_tactile::run(&command),
         Some(Cmd::Arm { command }) => cli_arm::run(&cli.devices, &command),
         Some(Cmd::Sessions { command }) => cli_sessions::run(&cli.devices.sessions_dir, &command),
-        Some(Cmd::Replay(args)) => cli_sessions::replay(&cli.devices.sessions_dir, &args),
+        Some(Cmd::Replay(args)) => cli_sessions::replay(&cli.devices.sessions_dir, &args, &cli.app),
         Some(Cmd::Vision { command }) => cli_vision::run(&command),
         Some(Cmd::Camera { command }) => cli_camera::run(&command),
     }

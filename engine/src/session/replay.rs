@@ -770,6 +770,30 @@ impl ReplaySource {
         self.advance_to(engine, next.min(self.end.max(now)))
     }
 
+    /// The recorded arm's control period, seconds (what [`ReplaySource::step_period`] steps).
+    pub fn period(&self) -> f64 {
+        self.period
+    }
+
+    /// Play on by exactly one control period (paused or not), for stepping a paused replay frame by
+    /// frame.
+    pub fn step_period(&mut self, engine: &mut Engine) -> Vec<ReplayItem> {
+        let now = self.clock.now();
+        self.advance_to(engine, (now + self.period).min(self.end.max(now)))
+    }
+
+    /// Play on to clock time `t` as fast as possible (clamped to the recording; nothing when `t` is not
+    /// ahead), returning every recorded item on the way: unlike [`ReplaySource::seek`], a front end that
+    /// accumulates history (loss curves, task phases) sees all of it.
+    pub fn play_to(&mut self, engine: &mut Engine, t: f64) -> Vec<ReplayItem> {
+        let now = self.clock.now();
+        let t = t.min(self.end);
+        if t <= now {
+            return Vec::new();
+        }
+        self.advance_to(engine, t)
+    }
+
     /// Play as fast as possible to the end.
     pub fn run_to_end(&mut self, engine: &mut Engine) -> Vec<ReplayItem> {
         let end = self.end;

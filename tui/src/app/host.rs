@@ -2,6 +2,7 @@
 //! waits on a device or a training epoch. The host also runs the deadman: when the front end stops
 //! sending heartbeats while the arm moves, it latches the e-stop.
 
+use super::replay::{ReplayControl, ReplayDriver, ReplayStatus};
 use softgrasp_engine::engine::Monitor;
 use softgrasp_engine::{Command, Engine, EngineState, Event};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
@@ -17,6 +18,13 @@ pub enum Request {
     Submit(Command),
     Heartbeat,
     Quit,
+    /// Play/pause, speed, step, seek (a replay only).
+    Replay(ReplayControl),
+}
+
+/// Camera and tactile polled for display: what the screens show live, and what a watched replay reads.
+pub fn display_monitor() -> Monitor {
+    Monitor::new(0.1, 0.05)
 }
 
 pub struct Snapshot {
@@ -24,6 +32,11 @@ pub struct Snapshot {
     pub events: Vec<Event>,
     /// Errors from commands this front end submitted (already also in `events` as warnings).
     pub errors: Vec<String>,
+    /// Set when the engine plays a recording.
+    pub replay: Option<ReplayStatus>,
+    /// The replay moved back (or jumped): what the UI accumulated from events (loss curves, phases,
+    /// joint traces) no longer matches and must be dropped before `events` are applied.
+    pub reset: bool,
 }
 
 pub struct EngineHost {
@@ -36,14 +49,28 @@ pub struct EngineHost {
 
 impl EngineHost {
     pub fn spawn(mut engine: Engine) -> EngineHost {
+        engine.set_monitor(Some(display_monitor()));
+        EngineHost::start(engine, None)
+    }
+
+    /// The engine of a replay, driven by its source instead of plain ticks. Watching, the monitor reads
+    /// the replayed camera and tactile board for the screens (a watched replay answers any number of
+    /// reads); a rerun has none, since every extra read would take a recorded answer meant for a job.
+    pub fn spawn_replay(mut engine: Engine, replay: ReplayDriver) -> EngineHost {
+        if replay.source().mode() == softgrasp_engine::session::replay::ReplayMode::Watch {
+            engine.set_monitor(Some(display_monitor()));
+        }
+        EngineHost::start(engine, Some(replay))
+    }
+
+    fn start(engine: Engine, replay: Option<ReplayDriver>) -> EngineHost {
         let (tx, req_rx) = mpsc::channel::<Request>();
         let (snap_tx, rx) = mpsc::channel::<Snapshot>();
         let (done_tx, done) = mpsc::channel::<()>();
-        engine.set_monitor(Some(Monitor::new(0.1, 0.05)));
         let thread = std::thread::Builder::new()
             .name("engine".into())
             .spawn(move || {
-                host_loop(engine, req_rx, snap_tx);
+                host_loop(engine, req_rx, snap_tx, replay);
                 drop(done_tx);
             })
             .ok();
@@ -78,7 +105,12 @@ impl EngineHost {
     }
 }
 
-fn host_loop(mut engine: Engine, rx: Receiver<Request>, tx: Sender<Snapshot>) {
+fn host_loop(
+    mut engine: Engine,
+    rx: Receiver<Request>,
+    tx: Sender<Snapshot>,
+    mut replay: Option<ReplayDriver>,
+) {
     let mut last_heartbeat = Instant::now();
     let mut last_publish = Instant::now() - SNAPSHOT_PERIOD;
     let mut errors = Vec::new();
@@ -86,8 +118,9 @@ fn host_loop(mut engine: Engine, rx: Receiver<Request>, tx: Sender<Snapshot>) {
     loop {
         // Drain every request before ticking, so an e-stop is never queued behind work. When idle, wait
         // up to 10 ms for the UI instead of spinning, but never longer: the engine must keep ticking and
-        // publishing however fast heartbeats arrive.
-        let deadline = Instant::now() + Duration::from_millis(if engine.can_progress() { 0 } else { 10 });
+        // publishing however fast heartbeats arrive. A replay is paced by the wall clock: it always waits.
+        let busy = engine.can_progress() && replay.is_none();
+        let deadline = Instant::now() + Duration::from_millis(if busy { 0 } else { 10 });
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             let req = match rx.recv_timeout(left) {
@@ -104,6 +137,10 @@ fn host_loop(mut engine: Engine, rx: Receiver<Request>, tx: Sender<Snapshot>) {
                         finish(&mut engine);
                         return;
                     }
+                    if let Some(Err(e)) = replay.as_ref().map(|r| r.accepts(&cmd)) {
+                        errors.push(e);
+                        continue;
+                    }
                     if let Err(e) = engine.submit(cmd) {
                         errors.push(e.to_string());
                     }
@@ -116,6 +153,16 @@ fn host_loop(mut engine: Engine, rx: Receiver<Request>, tx: Sender<Snapshot>) {
                     finish(&mut engine);
                     return;
                 }
+                Request::Replay(c) => match replay.as_mut() {
+                    Some(r) => {
+                        if let Err(e) = r.control(&mut engine, c) {
+                            errors.push(e);
+                        }
+                    }
+                    None => {
+                        errors.push("not a replay: start `softgrasp replay SESSION` to review one".into())
+                    }
+                },
             }
         }
         let state_moving = engine.state_moving();
@@ -123,15 +170,33 @@ fn host_loop(mut engine: Engine, rx: Receiver<Request>, tx: Sender<Snapshot>) {
             deadman_fired = true;
             engine.trigger_estop("deadman: the front end stopped answering");
         }
-        if let Err(e) = engine.tick() {
-            errors.push(e.to_string());
+        match replay.as_mut() {
+            Some(r) => r.advance(&mut engine),
+            None => {
+                if let Err(e) = engine.tick() {
+                    errors.push(e.to_string());
+                }
+            }
         }
         if last_publish.elapsed() >= SNAPSHOT_PERIOD {
             last_publish = Instant::now();
+            let mut state = engine.state();
+            let mut events = Vec::new();
+            let mut reset = false;
+            let mut status = None;
+            if let Some(r) = replay.as_mut() {
+                let (replayed, r_reset, s) = r.publish(&mut state.job);
+                events = replayed;
+                reset = r_reset;
+                status = Some(s);
+            }
+            events.extend(engine.drain_events());
             let snap = Snapshot {
-                state: engine.state(),
-                events: engine.drain_events(),
+                state,
+                events,
                 errors: std::mem::take(&mut errors),
+                replay: status,
+                reset,
             };
             if tx.send(snap).is_err() {
                 finish(&mut engine);

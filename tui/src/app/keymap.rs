@@ -8,12 +8,13 @@
 //! "?" = "ui:help"
 //! ```
 
+use super::replay::ReplayControl;
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use softgrasp_engine::Command;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum UiAction {
     Quit,
     Help,
@@ -26,6 +27,9 @@ pub enum UiAction {
     PickTarget,
     /// Open the `:` command line, which takes any command text line (`babble ik samples=200`).
     CommandLine,
+    /// Drive a replay (`ui:replay-pause`, `ui:replay-faster`, `ui:replay-slower`, `ui:replay-step`,
+    /// `ui:seek +1`, `ui:seek -10`, `ui:seek start` ...).
+    Replay(ReplayControl),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -46,6 +50,15 @@ impl Binding {
                 "select-next" => UiAction::SelectNext,
                 "pick-target" => UiAction::PickTarget,
                 "command" => UiAction::CommandLine,
+                "replay-pause" => UiAction::Replay(ReplayControl::TogglePause),
+                "replay-faster" => UiAction::Replay(ReplayControl::Faster),
+                "replay-slower" => UiAction::Replay(ReplayControl::Slower),
+                "replay-step" => UiAction::Replay(ReplayControl::Step),
+                t if t.starts_with("seek ") => match ReplayControl::parse_line(t) {
+                    Some(Ok(c)) => UiAction::Replay(c),
+                    Some(Err(e)) => return Err(format!("{text:?}: {e}")),
+                    None => return Err(format!("{text:?}: unknown UI action")),
+                },
                 t if t.starts_with("tab-") => match t[4..].parse::<usize>() {
                     Ok(n) if (1..=super::model::Tab::ALL.len()).contains(&n) => UiAction::Tab(n - 1),
                     _ => return Err(format!("{text:?}: no such tab")),
@@ -73,6 +86,17 @@ impl Binding {
                 UiAction::SelectNext => "next cube".into(),
                 UiAction::PickTarget => "pick highlighted cube as target".into(),
                 UiAction::CommandLine => "command line (any command)".into(),
+                UiAction::Replay(c) => match c {
+                    ReplayControl::TogglePause => "replay play/pause".into(),
+                    ReplayControl::Faster => "replay faster".into(),
+                    ReplayControl::Slower => "replay slower".into(),
+                    ReplayControl::SetSpeed(x) => format!("replay at {x}x"),
+                    ReplayControl::Step => "replay one control period".into(),
+                    ReplayControl::SeekBy(d) => format!("replay seek {d:+} s"),
+                    ReplayControl::SeekTo(t) => format!("replay seek to {t} s"),
+                    ReplayControl::SeekStart => "replay to the start".into(),
+                    ReplayControl::SeekEnd => "replay to the end".into(),
+                },
             },
         }
     }
@@ -92,6 +116,8 @@ pub fn key_name(k: &KeyEvent) -> Option<String> {
         KeyCode::Down => "down".into(),
         KeyCode::Left => "left".into(),
         KeyCode::Right => "right".into(),
+        KeyCode::Home => "home".into(),
+        KeyCode::End => "end".into(),
         KeyCode::F(n) => format!("f{n}"),
         _ => return None,
     };
@@ -141,6 +167,17 @@ const DEFAULTS: &[(&str, &str)] = &[
     ("l", "release"),
     ("s", "stiffness 1"),
     ("z", "rest"),
+    // Replay (`softgrasp replay SESSION`); on a live session they say there is nothing to replay.
+    ("P", "ui:replay-pause"),
+    (".", "ui:replay-step"),
+    ("]", "ui:replay-faster"),
+    ("[", "ui:replay-slower"),
+    ("right", "ui:seek +1"),
+    ("left", "ui:seek -1"),
+    (">", "ui:seek +10"),
+    ("<", "ui:seek -10"),
+    ("home", "ui:seek start"),
+    ("end", "ui:seek end"),
 ];
 
 impl Default for KeyMap {

@@ -5,6 +5,7 @@
 pub mod host;
 pub mod keymap;
 pub mod model;
+pub mod replay;
 pub mod view;
 
 use crate::setup::{build_engine, DeviceArgs, Pace};
@@ -43,16 +44,55 @@ pub fn run(devices: &DeviceArgs, app: &AppArgs) -> Result<()> {
         Pace::Scaled(app.sim_speed)
     };
     let engine = build_engine(devices, pace).context("starting the engine")?;
+    let quit = crate::setup::watch_signals(engine.estop_handle())?;
+    run_host(EngineHost::spawn(engine), app, &keys, &quit)
+}
+
+/// `softgrasp replay SESSION` in the TUI: the engine thread plays `source` (see [`replay`]); every
+/// screen shows the replayed data and the Replay screen drives it. `speed` > 0 and `from` as in
+/// `replay --speed/--from`.
+pub fn run_replay(
+    source: softgrasp_engine::session::replay::ReplaySource,
+    app: &AppArgs,
+    speed: f64,
+    from: Option<f64>,
+) -> Result<()> {
+    use softgrasp_engine::session::replay::ReplayMode;
+    let keys = match &app.keys {
+        Some(p) => KeyMap::load(p).map_err(anyhow::Error::msg)?,
+        None => KeyMap::default(),
+    };
+    let mut source = source;
+    // Watching shows the session's saved models (the Training figures); a rerun trains its own.
+    let load_models = source.mode() == ReplayMode::Watch;
+    let mut engine = source
+        .build_engine(load_models)
+        .context("building the replay engine")?;
+    if speed > 0.0 {
+        source.set_speed(speed)?;
+    }
+    if let Some(t) = from {
+        source.seek(&mut engine, t)?;
+    }
+    let quit = crate::setup::watch_signals(engine.estop_handle())?;
+    let host = EngineHost::spawn_replay(engine, replay::ReplayDriver::new(source));
+    run_host(host, app, &keys, &quit)
+}
+
+fn run_host(
+    mut host: EngineHost,
+    app: &AppArgs,
+    keys: &KeyMap,
+    quit: &std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Result<()> {
     let over_ssh = std::env::var_os("SSH_CONNECTION").is_some();
     let fps = app.fps.unwrap_or(if over_ssh { 15 } else { 30 }).clamp(1, 60);
-    let quit = crate::setup::watch_signals(engine.estop_handle())?;
-    let mut host = EngineHost::spawn(engine);
     if let Some((stop, done)) = host.take_stopper() {
         spawn_hangup_watchdog(quit.clone(), stop, done);
     }
     let mut terminal = ratatui::init();
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
-    let result = ui_loop(&mut terminal, &host, &keys, fps, &quit);
+    let result = ui_loop(&mut terminal, &host, keys, fps, quit);
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::DisableMouseCapture);
     ratatui::restore();
     host.shutdown();
@@ -103,9 +143,24 @@ pub fn apply_binding(b: &Binding, m: &mut UiModel, send: &mut dyn FnMut(Command)
                 m.prompt = Some(String::new());
                 m.history_pos = None;
             }
+            UiAction::Replay(c) => replay_request(m, *c),
         },
     }
     false
+}
+
+/// Queue a replay control for the engine thread, or say there is no replay.
+fn replay_request(m: &mut UiModel, c: replay::ReplayControl) {
+    if m.replay.is_some() {
+        m.replay_requests.push(c);
+    } else {
+        let t = m.state.as_ref().map(|s| s.time).unwrap_or(0.0);
+        m.push_log(
+            t,
+            LogLevel::Warn,
+            "live session: nothing to replay (`softgrasp replay SESSION` opens a recording)".into(),
+        );
+    }
 }
 
 /// A key while the `:` command line is open. Printable keys edit the line (space types a space); enter
@@ -143,6 +198,25 @@ pub fn prompt_key(k: &KeyEvent, keys: &KeyMap, m: &mut UiModel, send: &mut dyn F
             let text = line.trim().to_string();
             if text.is_empty() {
                 m.prompt = None;
+                return false;
+            }
+            // Replay lines (`seek 3.5`, `speed 2`) drive the replay, not the engine.
+            if let Some(parsed) = replay::ReplayControl::parse_line(&text) {
+                match parsed {
+                    Ok(c) => {
+                        m.prompt = None;
+                        m.history_pos = None;
+                        if m.history.last() != Some(&text) {
+                            m.history.push(text.clone());
+                        }
+                        m.status = format!("replay: {text}");
+                        replay_request(m, c);
+                    }
+                    Err(e) => {
+                        let t = m.state.as_ref().map(|s| s.time).unwrap_or(0.0);
+                        m.push_log(t, LogLevel::Warn, format!(":{text}: {e}"));
+                    }
+                }
                 return false;
             }
             match text.parse::<Command>() {
@@ -210,8 +284,15 @@ fn ui_loop(
             return Ok(());
         }
         host.send(Request::Heartbeat);
+        for c in m.replay_requests.drain(..) {
+            host.send(Request::Replay(c));
+        }
         // Drain every snapshot before drawing: the latest state wins, every event is kept.
         while let Ok(snap) = host.rx.try_recv() {
+            if snap.reset {
+                m.reset_history(snap.replay.as_ref().map(|r| r.time).unwrap_or(snap.state.time));
+            }
+            m.replay = snap.replay;
             for e in &snap.events {
                 m.apply_event(e);
             }

@@ -100,6 +100,10 @@ pub struct UiModel {
     pub job_start: Option<(String, std::time::Instant, u64)>,
     /// Where the 12 electrodes sit, for the tactile map and the centre of stimulation (eq. 9).
     pub layout: softgrasp_engine::tactile::SensorLayout,
+    /// The replay's position, speed and marks (None on a live session).
+    pub replay: Option<super::replay::ReplayStatus>,
+    /// Replay controls the keys asked for, for the UI loop to send to the engine thread.
+    pub replay_requests: Vec<super::replay::ReplayControl>,
 }
 
 impl Default for UiModel {
@@ -125,6 +129,8 @@ impl Default for UiModel {
             job_start: None,
             frame: None,
             frame_period: FRAME_PERIOD,
+            replay: None,
+            replay_requests: Vec::new(),
         }
     }
 }
@@ -138,6 +144,19 @@ impl UiModel {
         while self.log.len() > LOG_LINES {
             self.log.pop_front();
         }
+    }
+
+    /// A replay moved back or jumped: drop what was accumulated from the events before (loss curves,
+    /// joint traces, task phases and results); the log keeps its lines, with a note.
+    pub fn reset_history(&mut self, time: f64) {
+        self.loss.clear();
+        self.joints.clear();
+        self.task_phases.clear();
+        self.reach_errors_cm.clear();
+        self.task_plan = None;
+        self.task_outcome = None;
+        self.job_start = None;
+        self.push_log(time, LogLevel::Info, format!("replay moved to {time:.2} s"));
     }
 
     pub fn apply_state(&mut self, state: EngineState) {

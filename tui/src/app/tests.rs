@@ -274,3 +274,164 @@ fn camera_frames_are_drawn_in_halfblocks_at_most_five_a_second() {
     assert_eq!(m.frame.as_ref().unwrap().1, 1.3);
     let _ = render_to_buffer(&m, &keys, 80, 24).unwrap();
 }
+
+/// The grasp example session replayed (watching) to `t` and paused there, as the engine thread does it,
+/// with every snapshot applied to a model as the UI loop applies them.
+fn replay_model(t: f64) -> (UiModel, super::replay::ReplayDriver, softgrasp_engine::Engine) {
+    use super::replay::{ReplayControl, ReplayDriver};
+    use softgrasp_engine::session::replay::{ReplayMode, ReplaySource};
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../sessions/grasp/session.mcap");
+    let src = ReplaySource::open(std::path::Path::new(path), ReplayMode::Watch).unwrap();
+    let mut engine = src.build_engine(true).unwrap();
+    engine.set_monitor(Some(super::host::display_monitor()));
+    let mut driver = ReplayDriver::new(src);
+    driver.control(&mut engine, ReplayControl::TogglePause).unwrap();
+    driver.control(&mut engine, ReplayControl::SeekTo(t)).unwrap();
+    let mut m = UiModel::default();
+    // The timeline's marks come from a background scan: wait for them (no upper bound on its time).
+    loop {
+        publish_into(&mut m, &mut driver, &mut engine);
+        if m.replay.as_ref().is_some_and(|r| r.markers.is_some()) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    (m, driver, engine)
+}
+
+/// One snapshot of a replay applied to the model (what host.rs and ui_loop do).
+fn publish_into(
+    m: &mut UiModel,
+    driver: &mut super::replay::ReplayDriver,
+    engine: &mut softgrasp_engine::Engine,
+) {
+    let mut state = engine.state();
+    let (mut events, reset, status) = driver.publish(&mut state.job);
+    events.extend(engine.drain_events());
+    if reset {
+        m.reset_history(status.time);
+    }
+    m.replay = Some(status);
+    for e in &events {
+        m.apply_event(e);
+    }
+    m.apply_state(state);
+}
+
+#[test]
+fn replay_screen_of_the_grasp_session_at_80x24_and_160x48() {
+    let keys = KeyMap::default();
+    let (mut m, _driver, _engine) = replay_model(3.0);
+    m.tab = Tab::Replay;
+    for (w, h) in [(80, 24), (160, 48)] {
+        let s = text(&render_to_buffer(&m, &keys, w, h).unwrap());
+        for want in [
+            "REPLAY grasp",
+            "⏸ paused",
+            "3.00 s / 8.29 s",
+            "▸| ",
+            "phase servo",
+        ] {
+            assert!(s.contains(want), "{w}x{h} lacks {want:?}:\n{s}");
+        }
+        // The big screen has room for every recorded event, the small one for those around now.
+        assert_eq!(s.contains("grasp finished"), h >= 48, "{w}x{h}:\n{s}");
+        insta::assert_snapshot!(format!("replay_session_{w}x{h}"), s);
+    }
+    // The other screens show the replayed data: the recorded phases, arm, cubes and tactile frames.
+    m.tab = Tab::Task;
+    let s = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    assert!(s.contains("phases reach → servo"), "{s}");
+    let st = m.state.as_ref().unwrap();
+    assert!(st.arm.is_some() && st.tactile.is_some() && st.cubes.is_some());
+    assert_eq!(st.job.as_ref().map(|j| j.name.as_str()), Some("grasp"));
+}
+
+#[test]
+fn replay_controls_step_seek_and_change_speed() {
+    use super::replay::ReplayControl;
+    let (mut m, mut driver, mut engine) = replay_model(3.0);
+    let period = m.replay.as_ref().unwrap().period;
+    driver.control(&mut engine, ReplayControl::Step).unwrap();
+    publish_into(&mut m, &mut driver, &mut engine);
+    let r = m.replay.clone().unwrap();
+    assert!((r.time - (3.0 + period)).abs() < 1e-9, "{}", r.time);
+    assert!(r.paused);
+    driver.control(&mut engine, ReplayControl::Faster).unwrap();
+    driver.control(&mut engine, ReplayControl::Faster).unwrap();
+    publish_into(&mut m, &mut driver, &mut engine);
+    assert_eq!(m.replay.as_ref().unwrap().speed, 4.0);
+    // Back past the servo phase's start: the history is dropped and played again up to there.
+    driver.control(&mut engine, ReplayControl::SeekBy(-2.0)).unwrap();
+    publish_into(&mut m, &mut driver, &mut engine);
+    assert!((m.replay.as_ref().unwrap().time - (1.0 + period)).abs() < 1e-9);
+    assert_eq!(m.task_phases, vec!["reach".to_string()]);
+    assert!(m.log.iter().any(|l| l.text.starts_with("replay moved to")));
+    driver.control(&mut engine, ReplayControl::SeekEnd).unwrap();
+    publish_into(&mut m, &mut driver, &mut engine);
+    let r = m.replay.clone().unwrap();
+    assert!(r.at_end && (r.time - r.end).abs() < 1e-9);
+    assert_eq!(m.task_phases.last().map(String::as_str), Some("holding"));
+    assert!(driver
+        .control(&mut engine, ReplayControl::SeekTo(99.0))
+        .unwrap_err()
+        .contains("outside"));
+    // Engine commands other than the e-stop are refused while replaying.
+    assert!(driver
+        .accepts(&Command::Grasp {
+            target: None,
+            step: false
+        })
+        .is_err());
+    assert!(driver.accepts(&Command::Reset).is_ok());
+}
+
+#[test]
+fn replay_keys_queue_controls_and_say_so_on_a_live_session() {
+    use super::replay::ReplayControl;
+    let keys = KeyMap::default();
+    let mut live = live_model(&[]);
+    let b = keys.lookup(&key('P')).unwrap();
+    assert!(!apply_binding(b, &mut live, &mut |_| {}));
+    assert!(live.replay_requests.is_empty());
+    assert!(live.status.contains("nothing to replay"), "{}", live.status);
+    let (mut m, _driver, _engine) = replay_model(1.0);
+    let mut sent = Vec::new();
+    for k in [
+        key('P'),
+        key('.'),
+        press(KeyCode::Right, KeyModifiers::NONE),
+        key('<'),
+    ] {
+        assert!(!apply_binding(keys.lookup(&k).unwrap(), &mut m, &mut |c| sent.push(c)));
+    }
+    assert!(!apply_binding(
+        keys.lookup(&key(':')).unwrap(),
+        &mut m,
+        &mut |c| sent.push(c)
+    ));
+    assert!(!type_line("seek 2.5", &keys, &mut m, &mut sent));
+    assert!(sent.is_empty(), "{sent:?}");
+    assert_eq!(
+        m.replay_requests,
+        vec![
+            ReplayControl::TogglePause,
+            ReplayControl::Step,
+            ReplayControl::SeekBy(1.0),
+            ReplayControl::SeekBy(-10.0),
+            ReplayControl::SeekTo(2.5),
+        ]
+    );
+    // A bad replay line keeps the prompt open with the reason.
+    assert!(!apply_binding(
+        keys.lookup(&key(':')).unwrap(),
+        &mut m,
+        &mut |c| sent.push(c)
+    ));
+    assert!(!type_line("seek later", &keys, &mut m, &mut sent));
+    assert!(
+        m.prompt.is_some() && m.status.contains("seek later"),
+        "{}",
+        m.status
+    );
+}

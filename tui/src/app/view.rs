@@ -3,6 +3,7 @@
 
 use super::keymap::{Binding, KeyMap, UiAction};
 use super::model::{LogLevel, Tab, UiModel};
+use super::replay::{ReplayControl, ReplayStatus};
 use ratatui::layout::{Alignment, Constraint, Direction, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::symbols;
@@ -14,6 +15,7 @@ use ratatui::widgets::{
 use ratatui::Frame;
 use softgrasp_engine::devices::{HAND_CUBE_ID, TACTILE_CHANNELS};
 use softgrasp_engine::joints::{Joint, LEARNED_JOINTS, RIGHT_ARM};
+use softgrasp_engine::session::replay::ReplayMode;
 use softgrasp_engine::Command;
 
 pub const MIN_WIDTH: u16 = 60;
@@ -130,19 +132,46 @@ fn header(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
                 .clone()
                 .map(|r| format!("● REC {r}"))
                 .unwrap_or_else(|| "not recording".into());
-            (
-                Line::from(vec![
-                    Span::styled("softgrasp ", Style::default().add_modifier(Modifier::BOLD)),
-                    Span::raw(format!(
-                        "arm {} [{link}] stiffness {stiff} · job {job}",
-                        s.devices.arm
+            if let Some(r) = &m.replay {
+                // A replay has no live devices: say whose recording this is and where it stands.
+                let what = match r.mode {
+                    ReplayMode::Watch => "watch only: nothing moves",
+                    ReplayMode::Rerun => "rerun: recorded commands drive the engine",
+                };
+                (
+                    Line::from(vec![
+                        Span::styled(
+                            format!("REPLAY {} ", r.session),
+                            Style::default()
+                                .fg(Color::Black)
+                                .bg(Color::Cyan)
+                                .add_modifier(Modifier::BOLD),
+                        ),
+                        Span::raw(format!(" stiffness {stiff} · job {job} · pump {pump}")),
+                    ]),
+                    Line::from(format!(
+                        "{} {:.2}/{:.2} s {} · {what}",
+                        play_state(r),
+                        r.time,
+                        r.end,
+                        fmt_speed(r.speed)
                     )),
-                ]),
-                Line::from(format!(
-                    "camera {} · tactile {} · pump {} {pump} · {rec}",
-                    s.devices.camera, s.devices.tactile, s.devices.gripper
-                )),
-            )
+                )
+            } else {
+                (
+                    Line::from(vec![
+                        Span::styled("softgrasp ", Style::default().add_modifier(Modifier::BOLD)),
+                        Span::raw(format!(
+                            "arm {} [{link}] stiffness {stiff} · job {job}",
+                            s.devices.arm
+                        )),
+                    ]),
+                    Line::from(format!(
+                        "camera {} · tactile {} · pump {} {pump} · {rec}",
+                        s.devices.camera, s.devices.tactile, s.devices.gripper
+                    )),
+                )
+            }
         }
     };
     f.render_widget(Paragraph::new(vec![line1, line2]), cols[0]);
@@ -984,15 +1013,134 @@ fn task(f: &mut Frame, area: Rect, m: &UiModel) {
     f.render_widget(chart, cols[1]);
 }
 
-fn replay(f: &mut Frame, area: Rect, _m: &UiModel) {
-    f.render_widget(
-        Paragraph::new(
-            "live session: no recording is being replayed. Start `softgrasp replay SESSION` to review one.",
-        )
-        .block(block("replay"))
-        .wrap(Wrap { trim: true }),
-        area,
-    );
+fn play_state(r: &ReplayStatus) -> &'static str {
+    if r.at_end && r.paused {
+        "■ end (paused)"
+    } else if r.at_end {
+        "■ end"
+    } else if r.paused {
+        "⏸ paused"
+    } else {
+        "▶ playing"
+    }
+}
+
+fn fmt_speed(x: f64) -> String {
+    format!("{}x", (x * 100.0).round() / 100.0)
+}
+
+/// Column of time `t` on a timeline of `width` cells spanning `start..end`.
+fn timeline_col(t: f64, start: f64, end: f64, width: usize) -> usize {
+    let frac = if end > start {
+        ((t - start) / (end - start)).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    (frac * width.saturating_sub(1) as f64).round() as usize
+}
+
+fn replay(f: &mut Frame, area: Rect, m: &UiModel) {
+    let Some(r) = &m.replay else {
+        f.render_widget(
+            Paragraph::new(
+                "live session: no recording is being replayed. Start `softgrasp replay SESSION` to review one.",
+            )
+            .block(block("replay"))
+            .wrap(Wrap { trim: true }),
+            area,
+        );
+        return;
+    };
+    let outer = Block::default()
+        .borders(Borders::ALL)
+        .title(format!("replay · {} ({})", r.session, r.mode_name()));
+    let inner = outer.inner(area);
+    f.render_widget(outer, area);
+    let w = inner.width as usize;
+    let bold = Style::default().add_modifier(Modifier::BOLD);
+    let pos = timeline_col(r.time, r.start, r.end, w);
+    let bar: String = (0..w)
+        .map(|i| match i.cmp(&pos) {
+            std::cmp::Ordering::Less => '━',
+            std::cmp::Ordering::Equal => '●',
+            std::cmp::Ordering::Greater => '─',
+        })
+        .collect();
+    // Marks: where several share a cell the rarer kind wins (an e-stop over a phase).
+    let mut marks = vec![' '; w];
+    let rank = |c: char| match c {
+        '!' => 4,
+        'x' => 3,
+        '[' | ']' => 2,
+        '|' => 1,
+        _ => 0,
+    };
+    if let Some(ms) = &r.markers {
+        for mk in ms.iter() {
+            let c = timeline_col(mk.time, r.start, r.end, w);
+            if let Some(cell) = marks.get_mut(c) {
+                if rank(mk.kind.glyph()) >= rank(*cell) {
+                    *cell = mk.kind.glyph();
+                }
+            }
+        }
+    }
+    let start_label = format!("{:.2} s", r.start);
+    let end_label = format!("{:.2} s", r.end);
+    let gap = w.saturating_sub(start_label.len() + end_label.len());
+    let mut lines = vec![
+        Line::from(vec![
+            Span::styled(play_state(r), bold),
+            Span::raw(format!(
+                "  {:.2} s / {:.2} s  ·  speed {}  ·  step {:.0} ms",
+                r.time,
+                r.end,
+                fmt_speed(r.speed),
+                r.period * 1000.0
+            )),
+        ]),
+        Line::from(""),
+        Line::styled(bar, Style::default().fg(Color::Cyan)),
+        Line::from(marks.into_iter().collect::<String>()),
+        Line::styled(
+            format!("{start_label}{}{end_label}", " ".repeat(gap)),
+            Style::default().fg(Color::DarkGray),
+        ),
+        Line::styled(
+            "[ job start  ] job end  x failed  | task phase  ! e-stop",
+            Style::default().fg(Color::DarkGray),
+        ),
+        Line::from(""),
+    ];
+    let room = (inner.height as usize).saturating_sub(lines.len() + 1);
+    match &r.markers {
+        None => lines.push(Line::from("recorded events: reading the session ...")),
+        Some(ms) if ms.is_empty() => {
+            lines.push(Line::from("recorded events: none (no task events recorded)"))
+        }
+        Some(ms) => {
+            lines.push(Line::styled(format!("recorded events ({})", ms.len()), bold));
+            // The last events passed and the next ones: at most half the room for what is behind.
+            let passed = ms.partition_point(|mk| mk.time <= r.time + 1e-9);
+            let behind = passed.min(room / 2).max(room.saturating_sub(ms.len() - passed));
+            let first = passed.saturating_sub(behind);
+            for (i, mk) in ms.iter().enumerate().skip(first).take(room) {
+                let style = if i + 1 == passed {
+                    bold
+                } else if i >= passed {
+                    Style::default().fg(Color::DarkGray)
+                } else {
+                    Style::default()
+                };
+                let here = if i + 1 == passed { "▸" } else { " " };
+                lines.push(Line::styled(
+                    format!("{here}{} {:8.2} s  {}", mk.kind.glyph(), mk.time, mk.label),
+                    style,
+                ));
+            }
+        }
+    }
+    f.render_widget(Paragraph::new(lines), inner);
 }
 
 fn log_pane(f: &mut Frame, area: Rect, m: &UiModel) {
@@ -1044,7 +1192,19 @@ fn footer(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
         Tab::Camera => &["ui:pick-target"],
         Tab::Tactile => &[],
         Tab::Task => &["grasp", "grasp step", "step", "run", "abort", "release"],
-        Tab::Replay => &[],
+        Tab::Replay if m.replay.is_none() => &[],
+        Tab::Replay => &[
+            "ui:replay-pause",
+            "ui:replay-step",
+            "ui:seek -1",
+            "ui:seek +1",
+            "ui:replay-slower",
+            "ui:replay-faster",
+            "ui:seek -10",
+            "ui:seek +10",
+            "ui:seek start",
+            "ui:seek end",
+        ],
     };
     let mut spans = Vec::new();
     for b in here.iter().chain(["ui:command", "ui:help", "ui:quit"].iter()) {
@@ -1053,6 +1213,7 @@ fn footer(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
             let label = match &binding {
                 Binding::Ui(UiAction::PickTarget) => "pick".to_string(),
                 Binding::Ui(UiAction::CommandLine) => "command".to_string(),
+                Binding::Ui(UiAction::Replay(c)) => replay_label(c),
                 other => other.describe(),
             };
             spans.push(Span::styled(
@@ -1063,6 +1224,21 @@ fn footer(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
         }
     }
     f.render_widget(Paragraph::new(Line::from(spans)), area);
+}
+
+/// Short footer labels of the replay keys.
+fn replay_label(c: &ReplayControl) -> String {
+    match c {
+        ReplayControl::TogglePause => "play/pause".into(),
+        ReplayControl::Step => "step".into(),
+        ReplayControl::Faster => "faster".into(),
+        ReplayControl::Slower => "slower".into(),
+        ReplayControl::SeekBy(d) => format!("{d:+} s"),
+        ReplayControl::SeekStart => "start".into(),
+        ReplayControl::SeekEnd => "end".into(),
+        ReplayControl::SetSpeed(x) => format!("{x}x"),
+        ReplayControl::SeekTo(t) => format!("to {t} s"),
+    }
 }
 
 fn help(f: &mut Frame, area: Rect, keys: &KeyMap) {
