@@ -5,16 +5,23 @@
 //!    recorded clock time = share of one core;
 //! 2. the size of one hour of that (written in full, not extrapolated);
 //! 3. opening that hour and seeking anywhere: `SessionReader::open` + `ReplaySource` (watch mode) seeks to
-//!    random times, each followed by the engine read that shows the arm there.
+//!    random times, each followed by the engine read that shows the arm there;
+//! 4. what each stream costs: the first 600 s of each stream alone in a file of its own, per hour.
 //!
 //! `cargo run --release -p softgrasp-engine --example session_bench [-- SECONDS]` (default 3600).
 
-use serde_json::json;
+use serde_json::{json, Value};
+use softgrasp_engine::cpg::{CpgPhase, CpgState, JointCpgState, NeuronState};
+use softgrasp_engine::devices::{ArmState, TactileFrame};
 use softgrasp_engine::engine::Recorder;
+use softgrasp_engine::joints::JointAngles;
 use softgrasp_engine::session::reader::SessionReader;
-use softgrasp_engine::session::record::McapRecorder;
+use softgrasp_engine::session::record::{cpg_message, McapRecorder};
 use softgrasp_engine::session::replay::{ReplayMode, ReplaySource};
+use softgrasp_engine::session::tap::{normalised, quantize_reading};
 use softgrasp_engine::session::SessionSettings;
+use std::collections::BTreeMap;
+use std::path::Path;
 use std::time::Instant;
 
 fn cpu_seconds() -> f64 {
@@ -24,6 +31,155 @@ fn cpu_seconds() -> f64 {
     let f: Vec<&str> = after.split_whitespace().collect();
     let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
     (ticks(11) + ticks(12)) / 100.0
+}
+
+/// The messages of one control period, shaped as the taps and the engine shape them (the same
+/// functions: reading quantisation, normalised tactile counts, the `cpg` message).
+struct Generator {
+    rng: u64,
+    camera_every: usize,
+    total: usize,
+}
+
+impl Generator {
+    fn noise(&mut self) -> f64 {
+        self.rng ^= self.rng << 13;
+        self.rng ^= self.rng >> 7;
+        self.rng ^= self.rng << 17;
+        (self.rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    }
+
+    fn tick(&mut self, k: usize, out: &mut Vec<(&'static str, f64, Value)>) {
+        let period = 0.01;
+        let t = k as f64 * period;
+        // A target that moves all the time (the worst case: the CPG never idles), full f64 digits.
+        let target: Vec<f64> = (0..5).map(|j| (0.3 * t + j as f64).sin() * 0.8).collect();
+        let previous: Vec<f64> = (0..5)
+            .map(|j| (0.3 * (t - period) + j as f64).sin() * 0.8)
+            .collect();
+        // Encoders: the arm lags its last command a little, plus 1 mrad of noise (the simulator's).
+        let mut measured = [0.0; 5];
+        for (j, m) in measured.iter_mut().enumerate() {
+            *m = previous[j] + 0.002 * (0.3 * t).cos() + 2e-3 * self.noise();
+        }
+        let mut commanded = [0.0; 5];
+        commanded.copy_from_slice(&previous);
+        let reading = quantize_reading(ArmState {
+            time: t,
+            measured: JointAngles(measured),
+            commanded: JointAngles(commanded),
+            stiffness: 1.0,
+        });
+        out.push(("joint_readings", t, json!({"time": t, "reading": reading})));
+        out.push(("joint_commands", t, json!({"time": t, "target": target})));
+        // SESSION_BENCH_CAMERA_EVERY=3: detections at a 33 Hz camera's rate instead of 100 Hz.
+        if k % self.camera_every == 0 {
+            let cubes = json!([{"id": 0, "pose": {"position": [0.1 + 1e-4 * self.noise(), 0.05, 0.7],
+                "rotvec": [0.01, 0.2 + 1e-4 * self.noise(), 0.0]}, "reprojection_px": 0.3}]);
+            out.push((
+                "detections",
+                t,
+                json!({"time": t, "observation_time": t, "cubes": cubes, "has_frame": false}),
+            ));
+        }
+        let frame = TactileFrame {
+            time: t,
+            seq: k as u64,
+            filtered: (0..12).map(|_| (600.0 + 3.0 * self.noise()).round()).collect(),
+            baseline: Some(vec![600.0; 12]),
+        };
+        let norm = normalised(&frame);
+        out.push((
+            "tactile",
+            t,
+            json!({"time": t, "frame": frame, "normalised": norm}),
+        ));
+        out.push((
+            "pump",
+            t,
+            json!({"time": t, "state": {"time": t, "pump": "idle", "inflation": 0.0}}),
+        ));
+        // The engine's `cpg` message for 4 joints whose neurons move every period.
+        let neuron = |x: f64| NeuronState {
+            v: 4.5 * x,
+            q: 0.3 * x,
+            pf: 0.5 + 0.1 * x,
+            mn: 0.6 * x,
+        };
+        let joints = (0..4)
+            .map(|j| {
+                let x = (2.0 * t + j as f64).sin();
+                JointCpgState {
+                    theta_init: target[j] - 0.2 * x,
+                    alpha: 0.3,
+                    k_gain: 2.5,
+                    extensor: neuron(x),
+                    flexor: neuron(-x),
+                    delta_theta: 0.2 * x,
+                    target: target[j],
+                }
+            })
+            .collect();
+        let state = CpgState {
+            time: t % 1.0,
+            phase: CpgPhase::Plateau,
+            joints,
+        };
+        out.push(("cpg", t, cpg_message(t, &state)));
+        if k % 1000 == 0 {
+            out.push((
+                "operator_commands",
+                t,
+                json!({"event": "command", "time": t, "line": "wait 10"}),
+            ));
+            out.push((
+                "task_events",
+                t,
+                json!({"event": "job_progress", "time": t, "job": "babble", "done": k, "total": self.total}),
+            ));
+        }
+    }
+}
+
+fn generator(total: usize) -> Generator {
+    let camera_every: usize = std::env::var("SESSION_BENCH_CAMERA_EVERY")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1)
+        .max(1);
+    Generator {
+        rng: 0x9e3779b97f4a7c15,
+        camera_every,
+        total,
+    }
+}
+
+/// Each stream alone in its own file (same recorder, same chunks): what each stream costs.
+fn per_stream_sizes(dir: &Path, settings: &SessionSettings, n: usize) -> BTreeMap<&'static str, u64> {
+    let mut recorders: BTreeMap<&'static str, McapRecorder> = BTreeMap::new();
+    let mut g = generator(n);
+    let mut out = Vec::new();
+    for k in 0..n {
+        out.clear();
+        g.tick(k, &mut out);
+        for (stream, t, m) in &out {
+            let rec = recorders.entry(stream).or_insert_with(|| {
+                McapRecorder::create(&dir.join(format!("only-{stream}")), settings, &[], "simulated")
+                    .expect("create")
+            });
+            rec.record(stream, *t, m);
+        }
+    }
+    recorders
+        .into_iter()
+        .map(|(stream, mut rec)| {
+            rec.finish().expect("finish");
+            (
+                stream,
+                std::fs::metadata(rec.path()).map(|m| m.len()).unwrap_or(0),
+            )
+        })
+        .collect()
 }
 
 fn main() {
@@ -42,83 +198,18 @@ fn main() {
     let mut rec = McapRecorder::create(&dir.join("hour"), &settings, &devices, "simulated").expect("create");
     let period = 0.01;
     let n = (seconds / period) as usize;
-    let mut rng = 0x9e3779b97f4a7c15u64;
-    let mut noise = || {
-        rng ^= rng << 13;
-        rng ^= rng >> 7;
-        rng ^= rng << 17;
-        (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
+    let mut g = generator(n);
+    let mut batch = Vec::new();
     let wall = Instant::now();
     let cpu0 = cpu_seconds();
     let mut messages = 0u64;
-    let camera_every: usize = std::env::var("SESSION_BENCH_CAMERA_EVERY")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(1)
-        .max(1);
     for k in 0..n {
-        let t = k as f64 * period;
-        let q: Vec<f64> = (0..5)
-            .map(|j| (0.3 * t + j as f64).sin() * 0.8 + 1e-4 * noise())
-            .collect();
-        let m = json!({"time": t, "reading": {"time": t, "measured": q, "commanded": q, "stiffness": 1.0}});
-        rec.record("joint_readings", t, &m);
-        rec.record("joint_commands", t, &json!({"time": t, "target": q}));
-        let cubes = json!([{"id": 0, "pose": {"position": [0.1 + 1e-4 * noise(), 0.05, 0.7],
-            "rotvec": [0.01, 0.2 + 1e-4 * noise(), 0.0]}, "reprojection_px": 0.3}]);
-        // SESSION_BENCH_CAMERA_EVERY=3: detections at a 33 Hz camera's rate instead of 100 Hz.
-        if k % camera_every == 0 {
-            rec.record(
-                "detections",
-                t,
-                &json!({"time": t, "observation_time": t, "cubes": cubes, "has_frame": false}),
-            );
+        batch.clear();
+        g.tick(k, &mut batch);
+        for (stream, t, m) in &batch {
+            rec.record(stream, *t, m);
         }
-        let filtered: Vec<f64> = (0..12).map(|_| (600.0 + 3.0 * noise()).round()).collect();
-        let baseline = vec![600.0; 12];
-        let normalised: Vec<f64> = filtered.iter().map(|f| (600.0 - f) / 600.0).collect();
-        rec.record(
-            "tactile",
-            t,
-            &json!({"time": t, "frame": {"time": t, "seq": k, "filtered": filtered,
-            "baseline": baseline}, "normalised": normalised}),
-        );
-        rec.record(
-            "pump",
-            t,
-            &json!({"time": t, "state": {"time": t, "pump": "idle", "inflation": 0.0}}),
-        );
-        // The engine's `cpg` message: 4 joints, two neurons each, 4 significant digits.
-        let r4 = |x: f64| format!("{x:.3e}").parse::<f64>().unwrap_or(x);
-        let neuron =
-            |x: f64| json!({"v": r4(4.5 * x), "q": r4(0.3 * x), "pf": r4(0.5 + 0.1 * x), "mn": r4(0.6 * x)});
-        let joints: Vec<_> = (0..4)
-            .map(|j| {
-                let x = (2.0 * t + j as f64).sin();
-                json!({"theta_init": r4(q[j]), "alpha": r4(0.3), "k_gain": 2.5, "extensor": neuron(x),
-                    "flexor": neuron(-x), "delta_theta": r4(0.2 * x), "target": r4(q[j] + 0.2 * x)})
-            })
-            .collect();
-        rec.record(
-            "cpg",
-            t,
-            &json!({"time": t, "cpg": {"time": r4(t % 1.0), "phase": "plateau", "joints": joints}}),
-        );
-        messages += 6;
-        if k % 1000 == 0 {
-            rec.record(
-                "operator_commands",
-                t,
-                &json!({"event": "command", "time": t, "line": "wait 10"}),
-            );
-            rec.record(
-                "task_events",
-                t,
-                &json!({"event": "job_progress", "time": t, "job": "babble", "done": k, "total": n}),
-            );
-            messages += 2;
-        }
+        messages += batch.len() as u64;
     }
     rec.finish().expect("finish");
     let cpu = cpu_seconds() - cpu0;
@@ -153,7 +244,7 @@ fn main() {
     let open_replay_ms = t0.elapsed().as_secs_f64() * 1e3;
     let mut times = Vec::new();
     for i in 0..50 {
-        let t = seconds * (noise() + 0.5);
+        let t = seconds * (g.noise() + 0.5);
         let t0 = Instant::now();
         src.seek(&mut engine, t).expect("seek");
         let ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -176,5 +267,18 @@ fn main() {
         "| open + worst seek | {:.1} ms |",
         open_replay_ms + times[times.len() - 1]
     );
-    let _ = std::fs::remove_dir_all(&dir);
+    // Per stream: the first 600 s (or all of a shorter run) of each stream alone, per hour.
+    let per_n = n.min(60_000);
+    let sizes = per_stream_sizes(&dir, &settings, per_n);
+    let per_hour = 3600.0 / (per_n as f64 * period);
+    let line: Vec<String> = sizes
+        .iter()
+        .map(|(s, b)| format!("{s} {:.1}", *b as f64 / 1048576.0 * per_hour))
+        .collect();
+    println!("| each stream alone, MiB per hour | {} |", line.join(", "));
+    if std::env::var_os("SESSION_BENCH_KEEP").is_some() {
+        println!("kept {}", path.display());
+    } else {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

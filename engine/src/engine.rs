@@ -235,6 +235,16 @@ pub struct Engine {
     last_tactile: Option<TactileFrame>,
     last_cubes: Option<(f64, Vec<CubeDetection>)>,
     last_frame: Option<(f64, crate::devices::Frame)>,
+    deadman: Option<Deadman>,
+}
+
+/// The deadman: a front end in another thread (the TUI) must send heartbeats while the arm moves; when
+/// they stop for `timeout` seconds of the engine's clock, the e-stop latches.
+#[derive(Debug, Clone, Copy)]
+struct Deadman {
+    timeout: f64,
+    last_heartbeat: f64,
+    fired: bool,
 }
 
 /// How often a front end wants the sensors polled while nothing else reads them.
@@ -292,6 +302,60 @@ impl Engine {
             last_tactile: None,
             last_cubes: None,
             last_frame: None,
+            deadman: None,
+        }
+    }
+
+    /// Arm the deadman (`Some(timeout)`, seconds of the engine's clock) or disarm it. Armed, the engine
+    /// latches the e-stop when no [`Engine::heartbeat`] came for `timeout` while a job moves the arm.
+    pub fn set_deadman(&mut self, timeout: Option<f64>) {
+        let now = self.clock.now();
+        self.deadman = timeout.map(|timeout| Deadman {
+            timeout,
+            last_heartbeat: now,
+            fired: false,
+        });
+    }
+
+    /// Arm the deadman with a timeout in wall-clock seconds, converted to the engine's clock (a sped-up
+    /// simulator counts it faster). On a clock with no wall rate (simulated time, a replay) nothing physical
+    /// moves in wall time and the deadman stays off. Returns whether it was armed.
+    pub fn set_wall_deadman(&mut self, wall_timeout: f64) -> bool {
+        match self.clock.wall_rate() {
+            Some(rate) => {
+                self.set_deadman(Some(wall_timeout * rate));
+                true
+            }
+            None => {
+                self.set_deadman(None);
+                false
+            }
+        }
+    }
+
+    /// The front end is alive.
+    pub fn heartbeat(&mut self) {
+        let now = self.clock.now();
+        if let Some(d) = self.deadman.as_mut() {
+            d.last_heartbeat = now;
+            d.fired = false;
+        }
+    }
+
+    /// Latch the e-stop when the armed deadman's heartbeat is overdue while the arm moves.
+    fn check_deadman(&mut self) {
+        let now = self.clock.now();
+        let moving = self.state_moving();
+        let Some(d) = self.deadman.as_mut() else { return };
+        let silent = now - d.last_heartbeat;
+        if moving && !d.fired && silent > d.timeout {
+            d.fired = true;
+            let reason = format!(
+                "deadman: no heartbeat from the front end for {:.0} ms (limit {:.0} ms)",
+                silent * 1e3,
+                d.timeout * 1e3
+            );
+            self.trigger_estop(&reason);
         }
     }
 
@@ -720,6 +784,7 @@ impl Engine {
     /// Advance one control period (or one training epoch).
     pub fn tick(&mut self) -> Result<(), EngineError> {
         let mark = self.events.len();
+        self.check_deadman();
         // An e-stop latched from elsewhere (a signal, the TUI thread) is noticed here.
         self.observe_estop();
         let r = self.tick_inner();
@@ -735,6 +800,9 @@ impl Engine {
             let period = self.devices.arm.control_period();
             self.next_period += period;
             self.clock.sleep_until(self.next_period);
+            // What happened during the sleep counts before this period's command goes out.
+            self.check_deadman();
+            self.observe_estop();
         }
         let now = self.clock.now();
         match self.devices.arm.read() {
@@ -777,11 +845,9 @@ impl Engine {
         if let Some(rec) = self.recorder.as_mut() {
             if let Some(state) = job.cpg_state() {
                 let now = self.clock.now();
-                // Four significant digits: the CPG state is for plots and diagnosis (replay recomputes
-                // it), and full f64 digits would make it the largest stream of a session.
-                let mut cpg = serde_json::to_value(state).unwrap_or_default();
-                round_numbers(&mut cpg, 4);
-                rec.record("cpg", now, &serde_json::json!({"time": now, "cpg": cpg}));
+                // The CPG's state at 4 significant digits (see `cpg_message`); the recorder leaves out
+                // a state that has not changed.
+                rec.record("cpg", now, &crate::session::record::cpg_message(now, &state));
             }
         }
         match result {
@@ -1060,22 +1126,110 @@ impl Job for MoveJob {
     }
 }
 
-/// Round every non-integer number in `v` to `digits` significant digits (for diagnostic streams).
-fn round_numbers(v: &mut serde_json::Value, digits: usize) {
-    match v {
-        serde_json::Value::Number(n) if n.is_f64() => {
-            if let Some(x) = n.as_f64() {
-                let rounded = format!("{:.*e}", digits.saturating_sub(1), x)
-                    .parse::<f64>()
-                    .ok()
-                    .and_then(serde_json::Number::from_f64);
-                if let Some(r) = rounded {
-                    *n = r;
-                }
-            }
+#[cfg(test)]
+mod stop_tests {
+    //! The e-stop and the deadman on the simulator clock (issue #10 goals: halt within one control
+    //! period; deadman stop within 200 ms). The wall-clock figures come from `examples/safety_bench.rs`.
+    use super::*;
+    use crate::eval::sim_engine;
+
+    const FAR: JointAngles = JointAngles([0.3, -0.9, 0.8, 1.2, 0.0]);
+
+    fn commanded(engine: &mut Engine) -> JointAngles {
+        engine.state().arm.map(|a| a.commanded).unwrap()
+    }
+
+    /// The arm's command does not change over `seconds` of ticks (and the job makes no progress).
+    fn assert_held(engine: &mut Engine, seconds: f64) {
+        let held = commanded(engine);
+        let until = engine.clock.now() + seconds;
+        while engine.clock.now() < until {
+            let _ = engine.tick();
+            engine.clock.sleep_until(engine.clock.now() + 0.01);
+            assert_eq!(commanded(engine), held, "the arm moved after the stop");
         }
-        serde_json::Value::Array(a) => a.iter_mut().for_each(|x| round_numbers(x, digits)),
-        serde_json::Value::Object(o) => o.values_mut().for_each(|x| round_numbers(x, digits)),
-        _ => {}
+    }
+
+    #[test]
+    fn an_estop_from_another_thread_halts_the_move_within_one_control_period() {
+        let (mut engine, sim) = sim_engine(&Default::default(), 1);
+        let period = 0.01;
+        engine
+            .submit(Command::Move {
+                joints: FAR,
+                speed: Some(0.15),
+            })
+            .unwrap();
+        for _ in 0..30 {
+            engine.tick().unwrap();
+        }
+        let before = commanded(&mut engine);
+        // Latched from outside the engine (as the TUI's key or a signal does), between two ticks.
+        let t0 = engine.clock.now();
+        engine.estop_handle().trigger("test");
+        let _ = engine.tick();
+        let after = commanded(&mut engine);
+        assert!(engine.clock.now() - t0 <= period + 1e-9);
+        // The hold is at the measured angles, not the last target, and not further along the path.
+        let measured = sim.joints();
+        for j in 0..5 {
+            assert!((after.0[j] - measured.0[j]).abs() < 0.01, "joint {j}: {after:?} vs {measured:?}");
+        }
+        assert_ne!(after, before, "the command changed to the hold");
+        assert_held(&mut engine, 1.0);
+        let events = engine.drain_events();
+        assert!(events.iter().any(|e| matches!(e, Event::EStop { reason, .. } if reason == "test")));
+    }
+
+    #[test]
+    fn silent_front_end_stops_the_arm_after_the_deadman_timeout() {
+        let (mut engine, _sim) = sim_engine(&Default::default(), 1);
+        engine.set_deadman(Some(0.2));
+        engine
+            .submit(Command::Move {
+                joints: FAR,
+                speed: Some(0.1),
+            })
+            .unwrap();
+        // Heartbeats every 50 ms for half a second: the move goes on.
+        let mut last_heartbeat = 0.0;
+        while engine.clock.now() < 0.5 {
+            if engine.clock.now() - last_heartbeat >= 0.05 {
+                engine.heartbeat();
+                last_heartbeat = engine.clock.now();
+            }
+            engine.tick().unwrap();
+        }
+        assert!(!engine.estop_handle().is_latched());
+        // Then silence: the e-stop latches 200 ms after the last heartbeat, within one control period.
+        while !engine.estop_handle().is_latched() {
+            let _ = engine.tick();
+            assert!(engine.clock.now() < last_heartbeat + 1.0, "the deadman never fired");
+        }
+        let silent = engine.clock.now() - last_heartbeat;
+        assert!((0.2..=0.2 + 0.01 + 1e-9).contains(&silent), "stopped {silent} s after the last heartbeat");
+        let reason = engine.estop_handle().reason().unwrap();
+        assert!(reason.starts_with("deadman: no heartbeat"), "{reason}");
+        assert_held(&mut engine, 0.5);
+    }
+
+    #[test]
+    fn deadman_leaves_an_idle_arm_and_a_disarmed_engine_alone() {
+        let (mut engine, _sim) = sim_engine(&Default::default(), 1);
+        engine.set_deadman(Some(0.2));
+        // Idle, no heartbeats for a second: nothing moves, nothing latches.
+        engine.submit(Command::Wait { seconds: 1.0 }).unwrap();
+        engine.run_until_idle(5.0).unwrap();
+        assert!(!engine.estop_handle().is_latched());
+        // Disarmed, a move with no heartbeat at all runs to its end.
+        engine.set_deadman(None);
+        engine
+            .submit(Command::Move {
+                joints: FAR,
+                speed: Some(0.5),
+            })
+            .unwrap();
+        engine.run_until_idle(30.0).unwrap();
+        assert!(!engine.estop_handle().is_latched());
     }
 }

@@ -16,6 +16,59 @@ use std::path::{Path, PathBuf};
 /// A chunk is also closed after this many messages, whatever the clock says.
 pub const CHUNK_MESSAGES: usize = 20_000;
 
+/// Version of the message shapes this recorder writes, in the metadata record (`format`). Sessions
+/// without it are format 1. Format 2 (the size work of issue #5): the `cpg` stream holds the CPG's state
+/// only (no PF output, no Δθ, no target: see [`cpg_message`]) and only when it changes; tactile
+/// `normalised` is rounded to 4 decimals; arm readings are at 0.1 mrad (see
+/// [`super::tap::ENCODER_STEP`]). Readers accept both: no reader needs the fields format 2 dropped.
+pub const FORMAT_VERSION: u32 = 2;
+
+/// Significant digits of the `cpg` stream's numbers. The stream is for plots and diagnosis (a replay
+/// recomputes the CPG), and full f64 digits would make it the largest stream of a session.
+pub const CPG_DIGITS: usize = 4;
+
+/// The `cpg` message of a running action at clock time `now`: the action's time and phase, and per
+/// learned joint its parameters (θ_init, α, K) and the state of both RG neurons (`v`, `q`) with their
+/// motor-neuron output `mn`, at [`CPG_DIGITS`] significant digits. Dropped, because they repeat what
+/// is there: the PF output (PF(α, v), a function of the fields kept), Δθ = K (mn_E - mn_F), and the
+/// joint target θ_init + Δθ (exactly on `joint_commands`).
+pub fn cpg_message(now: f64, state: &crate::cpg::CpgState) -> Value {
+    let mut cpg = serde_json::to_value(state).unwrap_or_default();
+    if let Some(joints) = cpg.get_mut("joints").and_then(|j| j.as_array_mut()) {
+        for j in joints.iter_mut().filter_map(|j| j.as_object_mut()) {
+            j.remove("delta_theta");
+            j.remove("target");
+            for side in ["extensor", "flexor"] {
+                if let Some(n) = j.get_mut(side).and_then(|n| n.as_object_mut()) {
+                    n.remove("pf");
+                }
+            }
+        }
+    }
+    round_significant(&mut cpg, CPG_DIGITS);
+    serde_json::json!({"time": now, "cpg": cpg})
+}
+
+/// Round every non-integer number in `v` to `digits` significant digits.
+pub fn round_significant(v: &mut Value, digits: usize) {
+    match v {
+        Value::Number(n) if n.is_f64() => {
+            if let Some(x) = n.as_f64() {
+                let rounded = format!("{:.*e}", digits.saturating_sub(1), x)
+                    .parse::<f64>()
+                    .ok()
+                    .and_then(serde_json::Number::from_f64);
+                if let Some(r) = rounded {
+                    *n = r;
+                }
+            }
+        }
+        Value::Array(a) => a.iter_mut().for_each(|x| round_significant(x, digits)),
+        Value::Object(o) => o.values_mut().for_each(|x| round_significant(x, digits)),
+        _ => {}
+    }
+}
+
 /// Events that also go to a foxglove.Log channel, with their Foxglove log level.
 fn log_level(event: &str) -> Option<u8> {
     match event {
@@ -40,6 +93,11 @@ pub struct McapRecorder {
     error: Option<String>,
     counts: BTreeMap<String, u64>,
     buf: Vec<u8>,
+    /// The last `cpg` message's `cpg` part without its time: an unchanged state is not written again
+    /// (between moves the CPG idles at rest), the latest message at or before a time tells the state.
+    last_cpg: Option<Value>,
+    /// `cpg` messages not written because the state had not changed.
+    cpg_unchanged: u64,
 }
 
 impl McapRecorder {
@@ -89,6 +147,7 @@ impl McapRecorder {
         );
         meta.insert("clock".to_string(), clock.to_string());
         meta.insert("chunk_seconds".to_string(), CHUNK_SECONDS.to_string());
+        meta.insert("format".to_string(), FORMAT_VERSION.to_string());
         if let Some(seed) = settings.seed {
             meta.insert("seed".to_string(), seed.to_string());
         }
@@ -118,6 +177,8 @@ impl McapRecorder {
             error: None,
             counts: BTreeMap::new(),
             buf: Vec::with_capacity(512),
+            last_cpg: None,
+            cpg_unchanged: 0,
         })
     }
 
@@ -128,6 +189,25 @@ impl McapRecorder {
     /// Messages written so far, per stream.
     pub fn counts(&self) -> &BTreeMap<String, u64> {
         &self.counts
+    }
+
+    /// `cpg` messages left out so far because the CPG state had not changed.
+    pub fn cpg_unchanged(&self) -> u64 {
+        self.cpg_unchanged
+    }
+
+    /// True when `message` on the `cpg` stream holds the same state as the last one written (its
+    /// action time aside); otherwise it becomes the last one.
+    fn cpg_repeats(&mut self, message: &Value) -> bool {
+        let mut state = message.get("cpg").cloned().unwrap_or(Value::Null);
+        if let Some(o) = state.as_object_mut() {
+            o.remove("time");
+        }
+        if self.last_cpg.as_ref() == Some(&state) {
+            return true;
+        }
+        self.last_cpg = Some(state);
+        false
     }
 
     fn channel(&mut self, stream: &str) -> Result<u16, mcap::McapError> {
@@ -183,6 +263,10 @@ impl McapRecorder {
 impl Recorder for McapRecorder {
     fn record(&mut self, stream: &str, time: f64, message: &Value) {
         if self.error.is_some() || self.writer.is_none() {
+            return;
+        }
+        if stream == "cpg" && self.cpg_repeats(message) {
+            self.cpg_unchanged += 1;
             return;
         }
         let mut r = self.write(stream, time, message);

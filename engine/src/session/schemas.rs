@@ -35,7 +35,8 @@ pub fn schema_for(stream: &str) -> (String, Value) {
                 "time": time(),
                 "reading": {"type": "object", "properties": {
                     "time": time(),
-                    "measured": angles("encoder angles, rad, chain order RShoulderPitch..RWristYaw"),
+                    "measured": angles("encoder angles, rad, chain order RShoulderPitch..RWristYaw; \
+                        format 2 on: steps of 0.1 mrad"),
                     "commanded": angles("last accepted command, rad"),
                     "stiffness": {"type": "number"}}},
                 "error": {"type": "string"}},
@@ -72,7 +73,8 @@ pub fn schema_for(stream: &str) -> (String, Value) {
                     "time": time(), "seq": {"type": "integer"},
                     "filtered": {"type": "array", "items": {"type": "number"}},
                     "baseline": {"type": ["array", "null"], "items": {"type": "number"}}}},
-                "normalised": {"type": ["array", "null"], "items": {"type": "number"}},
+                "normalised": {"type": ["array", "null"], "items": {"type": "number"},
+                    "description": "1 - filtered/baseline; format 2 on: 4 decimals"},
                 "error": {"type": "string"}},
             "required": ["time"]}),
         "pump" => json!({
@@ -101,25 +103,31 @@ pub fn schema_for(stream: &str) -> (String, Value) {
             "properties": {"event": {"type": "string"}, "time": time(), "net": {"type": "string"},
                 "epoch": {"type": "integer"}, "train_rmse": {"type": "number"}, "test_rmse": {"type": "number"}}}),
         "cpg" => {
-            let neuron = json!({"type": "object", "description": "one RG neuron and its PF and MN layers",
+            let neuron = json!({"type": "object", "description": "one RG neuron and its MN layer's output",
                 "properties": {"v": {"type": "number"}, "q": {"type": "number"},
-                    "pf": {"type": "number"}, "mn": {"type": "number"}}});
+                    "mn": {"type": "number"},
+                    "pf": {"type": "number", "description": "format 1 sessions only: PF(alpha, v)"}}});
             json!({
             "title": "softgrasp.CpgState",
-            "description": "The running CPG action, one per control period: phase and every learned joint's neurons",
+            "description": "The running CPG action's state, written when it changes (at most once per control period; \
+                between moves the CPG idles and nothing is written): phase and every learned joint's neurons, \
+                4 significant digits. Format 1 sessions also hold pf, delta_theta and target, and a message \
+                every control period",
             "type": "object",
             "properties": {
                 "time": time(),
                 "cpg": {"type": "object", "properties": {
-                    "time": {"type": "number", "description": "seconds since the action started"},
+                    "time": {"type": "number", "description": "seconds since the action started, when written"},
                     "phase": {"type": "string", "enum": ["pulse", "plateau", "release", "done"]},
                     "joints": {"type": "array", "description": "chain order RShoulderPitch..RElbowRoll",
                         "items": {"type": "object", "properties": {
                         "theta_init": {"type": "number", "description": "rad"},
                         "alpha": {"type": "number"}, "k_gain": {"type": "number"},
                         "extensor": neuron, "flexor": neuron,
-                        "delta_theta": {"type": "number", "description": "K (MN_E - MN_F), rad"},
-                        "target": {"type": "number", "description": "joint target published, rad"}}}}}}},
+                        "delta_theta": {"type": "number",
+                            "description": "format 1 only: K (MN_E - MN_F), rad"},
+                        "target": {"type": "number",
+                            "description": "format 1 only: theta_init + delta_theta, rad (exactly on joint_commands)"}}}}}}},
             "required": ["time", "cpg"]})
         }
         "camera" => return (FOXGLOVE_RAW_IMAGE.to_string(), foxglove_raw_image()),

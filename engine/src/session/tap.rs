@@ -182,10 +182,42 @@ struct TappedArm {
     tap: Tap,
 }
 
+/// Encoder angles are recorded, and handed on, in steps of this many radians (0.1 mrad). NAO's joint
+/// encoders resolve 12 bits per turn (1.5 mrad) and the simulator's encoder noise is 1 mrad, so the
+/// step is at least ten times finer than anything the reading can tell; full f64 digits of that noise
+/// were the largest part of a session (issue #5). While recording, the tapped arm hands the engine the
+/// reading exactly as recorded, so a replay, serving the recorded reading, reproduces the run's
+/// commands exactly.
+pub const ENCODER_STEP: f64 = 1e-4;
+
+/// `x` on the [`ENCODER_STEP`] grid, as the f64 nearest to a decimal with 4 places: n / 10^4 is
+/// correctly rounded, so it prints as that short decimal and parses back to the same bits.
+pub fn quantize_angle(x: f64) -> f64 {
+    // 10^4 steps per radian, an exact f64 (1 / ENCODER_STEP is not guaranteed to be).
+    const STEPS_PER_RAD: f64 = 10_000.0;
+    if x.is_finite() {
+        (x * STEPS_PER_RAD).round() / STEPS_PER_RAD
+    } else {
+        x
+    }
+}
+
+/// A reading with its encoder angles on the [`ENCODER_STEP`] grid (the last command and the stiffness
+/// are what the engine sent: kept exactly).
+pub fn quantize_reading(mut s: ArmState) -> ArmState {
+    for v in s.measured.0.iter_mut() {
+        *v = quantize_angle(*v);
+    }
+    s
+}
+
 impl Arm for TappedArm {
     fn read(&mut self) -> Result<ArmState, DeviceError> {
-        let r = self.inner.read();
+        let mut r = self.inner.read();
         if self.tap.is_active() {
+            if let Ok(s) = &mut r {
+                *s = quantize_reading(*s);
+            }
             let now = self.tap.now();
             match &r {
                 Ok(s) => self
@@ -292,6 +324,8 @@ struct TappedTactile {
 
 /// Counts normalised to the board's baseline: 0 untouched, growing as a touch lowers the count. None
 /// when the board reports no baseline (the tactile processing then keeps its own; see its events).
+/// Rounded to 4 decimals: the recording keeps the exact counts in `frame` (which a replay serves), and
+/// one count is more than 1e-3 of a baseline below 1,000 counts, so 1e-4 shows every count.
 pub fn normalised(frame: &TactileFrame) -> Option<Vec<f64>> {
     let b = frame.baseline.as_ref()?;
     Some(
@@ -299,7 +333,13 @@ pub fn normalised(frame: &TactileFrame) -> Option<Vec<f64>> {
             .filtered
             .iter()
             .zip(b)
-            .map(|(f, b)| if *b > 0.0 { (b - f) / b } else { 0.0 })
+            .map(|(f, b)| {
+                if *b > 0.0 {
+                    ((b - f) / b * 1e4).round() / 1e4
+                } else {
+                    0.0
+                }
+            })
             .collect(),
     )
 }
