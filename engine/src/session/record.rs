@@ -23,6 +23,15 @@ pub const CHUNK_MESSAGES: usize = 20_000;
 /// [`super::tap::ENCODER_STEP`]). Readers accept both: no reader needs the fields format 2 dropped.
 pub const FORMAT_VERSION: u32 = 2;
 
+/// The format of a recording from its `softgrasp` metadata record (1 when it does not say).
+pub fn format_of(metadata: &BTreeMap<String, BTreeMap<String, String>>) -> u32 {
+    metadata
+        .get(METADATA_NAME)
+        .and_then(|m| m.get("format"))
+        .and_then(|f| f.parse().ok())
+        .unwrap_or(1)
+}
+
 /// Significant digits of the `cpg` stream's numbers. The stream is for plots and diagnosis (a replay
 /// recomputes the CPG), and full f64 digits would make it the largest stream of a session.
 pub const CPG_DIGITS: usize = 4;

@@ -716,6 +716,8 @@ impl ReplaySource {
     pub fn build_engine(&self, load_models: bool) -> Result<Engine, EngineError> {
         let clock: Arc<dyn Clock> = self.clock.clone();
         let tap = Tap::new(clock.clone());
+        // Sessions before format 2 hold full-precision encoder angles: a rerun hands them on unchanged.
+        tap.set_full_precision_readings(super::record::format_of(self.reader.metadata()) < 2);
         let d = self.devices();
         let estop = EStop::new();
         let devices = Devices {
@@ -792,6 +794,14 @@ impl ReplaySource {
             return Vec::new();
         }
         self.advance_to(engine, t)
+    }
+
+    /// Recorded items at or before the current time not handed out yet: after a watching
+    /// [`ReplaySource::seek`] to `t`, those recorded exactly at `t` (a front end that is paused there
+    /// shows them at once instead of at the next advance).
+    pub fn take_due(&mut self) -> Vec<ReplayItem> {
+        let now = self.clock.now();
+        lock(&self.core).items_until(now)
     }
 
     /// Play as fast as possible to the end.

@@ -41,6 +41,9 @@ pub struct TapEntry {
 #[derive(Default)]
 struct TapShared {
     active: AtomicBool,
+    /// Hand on and record encoder angles as the arm gave them (a rerun of a format 1 session, whose
+    /// recorded angles are full f64 digits), instead of on the [`ENCODER_STEP`] grid.
+    full_precision: AtomicBool,
     entries: Mutex<Vec<TapEntry>>,
 }
 
@@ -69,6 +72,12 @@ impl Tap {
 
     pub fn is_active(&self) -> bool {
         self.shared.active.load(Ordering::Relaxed)
+    }
+
+    /// Keep encoder angles at full precision (see [`ENCODER_STEP`]): for rerunning sessions recorded
+    /// before format 2, so their reruns stay exact.
+    pub fn set_full_precision_readings(&self, on: bool) {
+        self.shared.full_precision.store(on, Ordering::Relaxed);
     }
 
     /// Everything tapped since the last drain, in call order.
@@ -216,7 +225,9 @@ impl Arm for TappedArm {
         let mut r = self.inner.read();
         if self.tap.is_active() {
             if let Ok(s) = &mut r {
-                *s = quantize_reading(*s);
+                if !self.tap.shared.full_precision.load(Ordering::Relaxed) {
+                    *s = quantize_reading(*s);
+                }
             }
             let now = self.tap.now();
             match &r {

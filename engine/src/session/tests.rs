@@ -306,3 +306,170 @@ fn recording_refuses_to_overwrite_and_to_record_twice() {
     let err = e.submit("record stop".parse().unwrap()).unwrap_err().to_string();
     assert!(err.contains("nothing is being recorded"), "{err}");
 }
+
+#[test]
+fn format_2_records_encoder_angles_on_the_0_1_mrad_grid_and_says_its_format() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = record_moves(dir.path());
+    let r = SessionReader::open(&path).unwrap();
+    assert_eq!(r.metadata()[super::METADATA_NAME]["format"], "2");
+    let readings = r.channel_id("joint_readings").unwrap();
+    let mut checked = 0;
+    r.for_each_message(|_, m| {
+        if m.channel != readings {
+            return Ok(());
+        }
+        let v = m.json().unwrap();
+        let Some(measured) = v["reading"]["measured"].as_array() else {
+            return Ok(());
+        };
+        for x in measured {
+            let x = x.as_f64().unwrap();
+            assert_eq!(
+                super::tap::quantize_angle(x).to_bits(),
+                x.to_bits(),
+                "{x} is off the grid"
+            );
+            // The printed number is the short decimal: at most 4 places.
+            let text = serde_json::to_string(&x).unwrap();
+            let places = text.split('.').nth(1).map_or(0, str::len);
+            assert!(places <= 4 && !text.contains('e'), "{text}");
+        }
+        checked += 1;
+        Ok(())
+    })
+    .unwrap();
+    assert!(checked > 100, "{checked} readings");
+}
+
+#[test]
+fn quantized_angles_round_trip_through_json_bit_for_bit() {
+    let mut x = -2.1f64;
+    while x < 2.1 {
+        let q = super::tap::quantize_angle(x);
+        assert!((q - x).abs() <= 0.5e-4 + 1e-15, "{x} -> {q}");
+        let back: f64 = serde_json::from_str(&serde_json::to_string(&q).unwrap()).unwrap();
+        assert_eq!(back.to_bits(), q.to_bits(), "{q}");
+        x += 0.000_123_456_7;
+    }
+}
+
+fn cpg_state(v: f64) -> crate::cpg::CpgState {
+    use crate::cpg::{CpgPhase, CpgState, JointCpgState, NeuronState};
+    let n = NeuronState {
+        v,
+        q: 0.45,
+        pf: 0.51,
+        mn: 0.2234567,
+    };
+    CpgState {
+        time: 0.0,
+        phase: CpgPhase::Plateau,
+        joints: vec![JointCpgState {
+            theta_init: 0.123456789,
+            alpha: 0.3,
+            k_gain: 5.691,
+            extensor: n,
+            flexor: n,
+            delta_theta: 0.01,
+            target: 0.133456789,
+        }],
+    }
+}
+
+#[test]
+fn the_cpg_stream_holds_the_state_only_and_only_when_it_changes() {
+    use crate::engine::Recorder;
+    let dir = tempfile::tempdir().unwrap();
+    let mut rec =
+        super::record::McapRecorder::create(&dir.path().join("cpg"), &SessionSettings::default(), &[], "x")
+            .unwrap();
+    let mut states = Vec::new();
+    for (k, v) in [4.5, 4.5, 4.5, 4.6, 4.6, 4.5].into_iter().enumerate() {
+        let mut s = cpg_state(v);
+        // The action's own time moves on; an unchanged state is still not written again.
+        s.time = k as f64 * 0.01;
+        states.push(s);
+    }
+    for (k, s) in states.iter().enumerate() {
+        rec.record(
+            "cpg",
+            k as f64 * 0.01,
+            &super::record::cpg_message(k as f64 * 0.01, s),
+        );
+    }
+    assert_eq!(rec.counts()["cpg"], 3);
+    assert_eq!(rec.cpg_unchanged(), 3);
+    let path = rec.path().to_path_buf();
+    rec.finish().unwrap();
+    let r = SessionReader::open(&path).unwrap();
+    let mut times = Vec::new();
+    r.for_each_message(|_, m| {
+        let v = m.json().unwrap();
+        times.push(v["time"].as_f64().unwrap());
+        let j = &v["cpg"]["joints"][0];
+        assert_eq!(j["theta_init"], 0.1235, "4 significant digits: {v}");
+        assert_eq!(j["extensor"]["mn"], 0.2235, "{v}");
+        for gone in ["delta_theta", "target"] {
+            assert!(
+                j.get(gone).is_none(),
+                "{gone} is on joint_commands / derived: {v}"
+            );
+        }
+        assert!(j["extensor"].get("pf").is_none(), "{v}");
+        assert!(
+            j["flexor"]["v"].is_number() && j["flexor"]["q"].is_number(),
+            "{v}"
+        );
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(times, vec![0.0, 0.03, 0.05]);
+}
+
+#[test]
+fn format_1_messages_still_replay() {
+    // Sessions written before format 2: full f64 encoder angles and the old cpg message with pf,
+    // delta_theta and target. The replay serves the readings as they are.
+    use crate::engine::Recorder;
+    let dir = tempfile::tempdir().unwrap();
+    // The metadata says format 1, as every session before format 2 (which had no `format` key).
+    let settings = SessionSettings {
+        extra: vec![("format".into(), "1".into())],
+        ..SessionSettings::default()
+    };
+    let mut rec = super::record::McapRecorder::create(&dir.path().join("old"), &settings, &[], "x").unwrap();
+    let measured = [
+        0.052666973438641955,
+        -0.9054883123965208,
+        0.7201938541705112,
+        0.8895898256868139,
+        0.0,
+    ];
+    for k in 0..50 {
+        let t = k as f64 * 0.01;
+        let reading = serde_json::json!({"time": t, "measured": measured, "commanded": measured,
+            "stiffness": 1.0});
+        rec.record(
+            "joint_readings",
+            t,
+            &serde_json::json!({"time": t, "reading": reading}),
+        );
+        let old_cpg = serde_json::to_value(cpg_state(4.5)).unwrap();
+        rec.record("cpg", t, &serde_json::json!({"time": t, "cpg": old_cpg}));
+    }
+    let path = rec.path().to_path_buf();
+    rec.finish().unwrap();
+    for mode in [ReplayMode::Watch, ReplayMode::Rerun] {
+        let mut src = ReplaySource::open(&path, mode).unwrap();
+        let mut engine = src.build_engine(false).unwrap();
+        src.seek(&mut engine, 0.25).unwrap();
+        // A rerun ticks only while busy: one read shows what its taps hand the engine.
+        let arm = match mode {
+            ReplayMode::Watch => engine.state().arm.expect("arm state"),
+            ReplayMode::Rerun => engine.devices_mut().arm.read().unwrap(),
+        };
+        assert_eq!(arm.measured.0, measured, "{mode:?}");
+        assert!(src.warnings().is_empty(), "{:?}", src.warnings());
+    }
+}
