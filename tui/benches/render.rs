@@ -7,11 +7,17 @@
 
 // The app's model and view are modules of the binary; the bench compiles the same files.
 #[allow(dead_code, unused_imports)]
+#[path = "../src/app/host.rs"]
+mod host;
+#[allow(dead_code, unused_imports)]
 #[path = "../src/app/keymap.rs"]
 mod keymap;
 #[allow(dead_code, unused_imports)]
 #[path = "../src/app/model.rs"]
 mod model;
+#[allow(dead_code, unused_imports)]
+#[path = "../src/app/replay.rs"]
+mod replay;
 #[allow(dead_code, unused_imports)]
 #[path = "../src/app/view.rs"]
 mod view;
@@ -78,6 +84,50 @@ fn render(c: &mut Criterion) {
                 })
             });
         }
+    }
+    // The Replay screen of the shipped grasp session, paused at 3 s with its timeline marks, the other
+    // screens fed by the replay.
+    let mut m = replay_model();
+    for (w, h) in [(160u16, 48u16), (80, 24)] {
+        let mut term = Terminal::new(TestBackend::new(w, h)).expect("test backend");
+        for tab in [Tab::Replay, Tab::Task] {
+            m.tab = tab;
+            c.bench_function(&format!("frame {w}x{h} {} (replaying)", tab.title()), |b| {
+                b.iter(|| {
+                    term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
+                })
+            });
+        }
+    }
+}
+
+fn replay_model() -> UiModel {
+    use softgrasp_engine::session::replay::{ReplayMode, ReplaySource};
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../sessions/grasp/session.mcap");
+    let src = ReplaySource::open(std::path::Path::new(path), ReplayMode::Watch).expect("grasp session");
+    let mut engine = src.build_engine(true).expect("replay engine");
+    engine.set_monitor(Some(host::display_monitor()));
+    let mut driver = replay::ReplayDriver::new(src);
+    driver
+        .control(&mut engine, replay::ReplayControl::TogglePause)
+        .expect("pause");
+    driver
+        .control(&mut engine, replay::ReplayControl::SeekTo(3.0))
+        .expect("seek");
+    let mut m = UiModel::default();
+    loop {
+        let mut state = engine.state();
+        let (events, _, status) = driver.publish(&mut state.job);
+        let marked = status.markers.is_some();
+        m.replay = Some(status);
+        for e in &events {
+            m.apply_event(e);
+        }
+        m.apply_state(state);
+        if marked {
+            return m;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
     }
 }
 

@@ -9,8 +9,11 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// A heartbeat older than this stops motion (issue: deadman within 200 ms).
-pub const DEADMAN_TIMEOUT: Duration = Duration::from_millis(200);
+/// A heartbeat older than this stops motion. The issue asks for a stop within 200 ms of the front end's
+/// last heartbeat; the engine sees a heartbeat up to one control period after it was sent and stops at
+/// the deadline (`cargo run --release -p softgrasp-engine --example safety_bench`), so the limit is a
+/// period and some scheduling slack inside 200 ms.
+pub const DEADMAN_TIMEOUT: Duration = Duration::from_millis(180);
 /// How often snapshots are published at most.
 const SNAPSHOT_PERIOD: Duration = Duration::from_millis(30);
 
@@ -111,10 +114,10 @@ fn host_loop(
     tx: Sender<Snapshot>,
     mut replay: Option<ReplayDriver>,
 ) {
-    let mut last_heartbeat = Instant::now();
     let mut last_publish = Instant::now() - SNAPSHOT_PERIOD;
     let mut errors = Vec::new();
-    let mut deadman_fired = false;
+    // The engine runs the deadman on its own clock, checked before every control period's command.
+    engine.set_wall_deadman(DEADMAN_TIMEOUT.as_secs_f64());
     loop {
         // Drain every request before ticking, so an e-stop is never queued behind work. When idle, wait
         // up to 10 ms for the UI instead of spinning, but never longer: the engine must keep ticking and
@@ -145,10 +148,7 @@ fn host_loop(
                         errors.push(e.to_string());
                     }
                 }
-                Request::Heartbeat => {
-                    last_heartbeat = Instant::now();
-                    deadman_fired = false;
-                }
+                Request::Heartbeat => engine.heartbeat(),
                 Request::Quit => {
                     finish(&mut engine);
                     return;
@@ -164,11 +164,6 @@ fn host_loop(
                     }
                 },
             }
-        }
-        let state_moving = engine.state_moving();
-        if state_moving && last_heartbeat.elapsed() > DEADMAN_TIMEOUT && !deadman_fired {
-            deadman_fired = true;
-            engine.trigger_estop("deadman: the front end stopped answering");
         }
         match replay.as_mut() {
             Some(r) => r.advance(&mut engine),

@@ -357,7 +357,9 @@ impl ReplayDriver {
                 // The monitor's next reads are due at times after `now`: start it afresh.
                 engine.set_monitor(Some(super::host::display_monitor()));
                 self.src.seek(engine, start).map_err(err)?;
-                self.src.play_to(engine, t)
+                let mut items = self.src.take_due();
+                items.extend(self.src.play_to(engine, t));
+                items
             }
             ReplayMode::Watch => {
                 self.reset_history();
@@ -366,7 +368,8 @@ impl ReplayDriver {
                     time: t,
                     message: format!("replay jumped to {t:.2} s: the screens show history from here on"),
                 });
-                self.src.seek(engine, t).map_err(err)?
+                self.src.seek(engine, t).map_err(err)?;
+                self.src.take_due()
             }
         };
         self.take_items(items);

@@ -257,11 +257,13 @@ fn camera_frames_are_drawn_in_halfblocks_at_most_five_a_second() {
             .any(|c| c.bg == ratatui::style::Color::Rgb(0, 0, 255)),
         "no blue pixels"
     );
-    // A newer frame within 200 ms is not taken in (rate limit); a broken one is never read past its end.
+    // A newer frame within the period is not taken in (rate limit); a broken one is never read past its
+    // end. The period is set for the test so wall time between two calls cannot decide it.
+    m.frame_period = std::time::Duration::from_secs(3600);
     state.frame = Some((1.05, image(0, 255)));
     m.apply_state(state.clone());
     assert_eq!(m.frame.as_ref().unwrap().1, 1.0);
-    std::thread::sleep(super::model::FRAME_PERIOD);
+    m.frame_period = std::time::Duration::ZERO;
     state.frame = Some((
         1.3,
         Frame {

@@ -1051,9 +1051,10 @@ fn replay(f: &mut Frame, area: Rect, m: &UiModel) {
         );
         return;
     };
-    let outer = Block::default()
-        .borders(Borders::ALL)
-        .title(format!("replay · {} ({})", r.session, r.mode_name()));
+    let outer =
+        Block::default()
+            .borders(Borders::ALL)
+            .title(format!("replay · {} ({})", r.session, r.mode_name()));
     let inner = outer.inner(area);
     f.render_widget(outer, area);
     let w = inner.width as usize;
