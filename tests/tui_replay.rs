@@ -110,3 +110,45 @@ fn replay_grasp_session_timeline_pause_seek_step_speed_task_quit() {
     let alt = t.tmux(&["display-message", "-p", "-t", &t.session, "#{alternate_on}"]);
     assert_eq!(String::from_utf8_lossy(&alt.stdout).trim(), "0");
 }
+
+/// A panic on the UI thread restores the terminal (alternate screen left, raw mode and mouse reporting
+/// off) before the message prints, so the message is on the normal screen. The debug-build-only switch
+/// `SOFTGRASP_TEST_PANIC` (tui/src/app/mod.rs `test_panic`) makes the panic.
+#[test]
+fn a_panic_on_the_ui_thread_restores_the_terminal_before_it_prints() {
+    let t = Tmux::start_with_env(
+        "panic-ui",
+        100,
+        30,
+        "SOFTGRASP_TEST_PANIC=ui",
+        &format!("replay {}", grasp_session()),
+    );
+    let s = t.wait_for("test panic on the UI thread", T);
+    assert!(!s.contains("REPLAY grasp"), "the app's screen is still up:\n{s}");
+    let alt = t.tmux(&["display-message", "-p", "-t", &t.session, "#{alternate_on}"]);
+    assert_eq!(String::from_utf8_lossy(&alt.stdout).trim(), "0");
+}
+
+/// A panic on the engine thread leaves the screen whole: the UI says the engine stopped (the message is
+/// not written over the frame), and prints it once it has quit and restored the terminal.
+#[test]
+fn a_panic_on_the_engine_thread_keeps_the_screen_and_prints_after_quit() {
+    let t = Tmux::start_with_env(
+        "panic-engine",
+        100,
+        30,
+        "SOFTGRASP_TEST_PANIC=engine",
+        &format!("replay {}", grasp_session()),
+    );
+    let s = t.wait_for("ENGINE STOPPED", T);
+    assert!(
+        !s.contains("panicked"),
+        "the panic message was written over the UI:\n{s}"
+    );
+    let alt = t.tmux(&["display-message", "-p", "-t", &t.session, "#{alternate_on}"]);
+    assert_eq!(String::from_utf8_lossy(&alt.stdout).trim(), "1");
+    t.keys(&["q"]);
+    let s = t.wait_for("thread engine panicked", T);
+    assert!(s.contains("test panic on the engine thread"), "{s}");
+    assert!(!s.contains("ENGINE STOPPED"), "{s}");
+}

@@ -27,10 +27,15 @@ impl Tmux {
     /// `softgrasp ARGS` in a new `width` x `height` session named after `name` and this process. The app
     /// logs to a temp folder; `sleep 30` keeps the pane (and what the app left on it) after it exits.
     pub fn start(name: &str, width: u16, height: u16, args: &str) -> Tmux {
+        Tmux::start_with_env(name, width, height, "", args)
+    }
+
+    /// [`Tmux::start`] with `env` (`NAME=value ...`, shell words) in the app's environment only.
+    pub fn start_with_env(name: &str, width: u16, height: u16, env: &str, args: &str) -> Tmux {
         let logs = tempfile::tempdir().unwrap();
         let session = format!("sg-{name}-{}", std::process::id());
         let cmd = format!(
-            "SOFTGRASP_LOG_DIR={} {} {args}; sleep 30",
+            "SOFTGRASP_LOG_DIR={} {env} {} {args}; sleep 30",
             logs.path().display(),
             env!("CARGO_BIN_EXE_softgrasp")
         );

@@ -9,6 +9,14 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+/// A deliberate panic for the end-to-end test that proves the terminal is restored before a panic
+/// prints: `SOFTGRASP_TEST_PANIC=ui` panics the UI thread after its first frame, `=engine` the engine
+/// thread (below). Read only in debug builds (what `cargo test` builds); a release build has no
+/// such switch.
+pub fn test_panic(thread: &str) -> bool {
+    cfg!(debug_assertions) && std::env::var("SOFTGRASP_TEST_PANIC").is_ok_and(|v| v == thread)
+}
+
 /// A heartbeat older than this stops motion. The issue asks for a stop within 200 ms of the front end's
 /// last heartbeat; the engine sees a heartbeat up to one control period after it was sent and stops at
 /// the deadline (`cargo run --release -p softgrasp-engine --example safety_bench`), so the limit is a
@@ -164,6 +172,10 @@ fn host_loop(
                     }
                 },
             }
+        }
+        // After the first snapshot, so the UI is up when the thread dies (see `test_panic`).
+        if last_publish.elapsed() < SNAPSHOT_PERIOD && test_panic("engine") {
+            panic!("test panic on the engine thread (SOFTGRASP_TEST_PANIC=engine)");
         }
         match replay.as_mut() {
             Some(r) => r.advance(&mut engine),

@@ -91,12 +91,50 @@ fn run_host(
         spawn_hangup_watchdog(quit.clone(), stop, done);
     }
     let mut terminal = ratatui::init();
+    install_panic_hook();
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
     let result = ui_loop(&mut terminal, &host, keys, fps, quit);
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::DisableMouseCapture);
     ratatui::restore();
     host.shutdown();
+    if let Some(p) = other_thread_panic() {
+        eprintln!("softgrasp: {p}");
+    }
     result
+}
+
+/// A panic message of a thread other than the UI's, printed once the terminal is restored.
+static OTHER_PANIC: std::sync::Mutex<Option<String>> = std::sync::Mutex::new(None);
+
+fn other_thread_panic() -> Option<String> {
+    match OTHER_PANIC.lock() {
+        Ok(mut p) => p.take(),
+        Err(p) => p.into_inner().take(),
+    }
+}
+
+/// ratatui::init's hook restores the terminal before the default hook prints, but on every thread and
+/// without turning mouse reporting off. Here a panic on the UI thread turns mouse reporting off too and
+/// then runs that hook (terminal restored, then the message printed on the normal screen); a panic on
+/// another thread (the engine's) leaves the screen alone: the message goes to the log file, the UI
+/// shows "ENGINE STOPPED" and the message is printed after quitting.
+fn install_panic_hook() {
+    let ratatui_hook = std::panic::take_hook();
+    let ui_thread = std::thread::current().id();
+    std::panic::set_hook(Box::new(move |info| {
+        if std::thread::current().id() == ui_thread {
+            let _ = crossterm::execute!(std::io::stdout(), crossterm::event::DisableMouseCapture);
+            ratatui_hook(info);
+            return;
+        }
+        let name = std::thread::current().name().unwrap_or("unnamed").to_string();
+        let msg = format!("thread {name} panicked: {info}");
+        tracing::error!("{msg}");
+        match OTHER_PANIC.lock() {
+            Ok(mut p) => *p = Some(msg),
+            Err(p) => *p.into_inner() = Some(msg),
+        }
+    }));
 }
 
 /// After SIGHUP/SIGTERM/SIGINT the UI loop normally sees the quit flag and leaves within a frame. When
@@ -310,6 +348,9 @@ fn ui_loop(
         // rate, and key-to-screen latency is what makes the UI feel responsive).
         if dirty && (input || last_draw.elapsed() >= frame_time) {
             draw_synchronized(terminal, |f| view::draw(f, &m, keys))?;
+            if m.state.is_some() && host::test_panic("ui") {
+                panic!("test panic on the UI thread (SOFTGRASP_TEST_PANIC=ui)");
+            }
             last_draw = Instant::now();
             dirty = false;
             input = false;
