@@ -799,7 +799,27 @@ impl Engine {
         if pace {
             let period = self.devices.arm.control_period();
             self.next_period += period;
-            self.clock.sleep_until(self.next_period);
+            match self.clock.wall_rate() {
+                // In wall time a new e-stop cuts the sleep short: its hold goes out at once, not at the
+                // period's end (the job does not step in a period the e-stop latched in). One already
+                // seen does not, or a `wait` under a latched e-stop would spin.
+                // So does the deadman's deadline: the stop goes out when the heartbeat is overdue.
+                Some(rate) if rate > 0.0 && !self.estop_seen => {
+                    let overdue = self
+                        .deadman
+                        .filter(|d| !d.fired)
+                        .map_or(f64::INFINITY, |d| d.last_heartbeat + d.timeout);
+                    let wake = self.next_period.min(overdue + 1e-6);
+                    let wall = ((wake - self.clock.now()) / rate).max(0.0);
+                    self.estop
+                        .sleep_unless_latched(std::time::Duration::from_secs_f64(wall));
+                    self.check_deadman();
+                    if !self.estop.is_latched() {
+                        self.clock.sleep_until(self.next_period);
+                    }
+                }
+                _ => self.clock.sleep_until(self.next_period),
+            }
             // What happened during the sleep counts before this period's command goes out.
             self.check_deadman();
             self.observe_estop();
@@ -1173,12 +1193,17 @@ mod stop_tests {
         // The hold is at the measured angles, not the last target, and not further along the path.
         let measured = sim.joints();
         for j in 0..5 {
-            assert!((after.0[j] - measured.0[j]).abs() < 0.01, "joint {j}: {after:?} vs {measured:?}");
+            assert!(
+                (after.0[j] - measured.0[j]).abs() < 0.01,
+                "joint {j}: {after:?} vs {measured:?}"
+            );
         }
         assert_ne!(after, before, "the command changed to the hold");
         assert_held(&mut engine, 1.0);
         let events = engine.drain_events();
-        assert!(events.iter().any(|e| matches!(e, Event::EStop { reason, .. } if reason == "test")));
+        assert!(events
+            .iter()
+            .any(|e| matches!(e, Event::EStop { reason, .. } if reason == "test")));
     }
 
     #[test]
@@ -1204,10 +1229,16 @@ mod stop_tests {
         // Then silence: the e-stop latches 200 ms after the last heartbeat, within one control period.
         while !engine.estop_handle().is_latched() {
             let _ = engine.tick();
-            assert!(engine.clock.now() < last_heartbeat + 1.0, "the deadman never fired");
+            assert!(
+                engine.clock.now() < last_heartbeat + 1.0,
+                "the deadman never fired"
+            );
         }
         let silent = engine.clock.now() - last_heartbeat;
-        assert!((0.2..=0.2 + 0.01 + 1e-9).contains(&silent), "stopped {silent} s after the last heartbeat");
+        assert!(
+            (0.2..=0.2 + 0.01 + 1e-9).contains(&silent),
+            "stopped {silent} s after the last heartbeat"
+        );
         let reason = engine.estop_handle().reason().unwrap();
         assert!(reason.starts_with("deadman: no heartbeat"), "{reason}");
         assert_held(&mut engine, 0.5);
