@@ -156,7 +156,9 @@ fn spawn_hangup_watchdog(
         tracing::warn!("the UI did not leave after a signal; stopping the engine from the watchdog");
         let _ = stop.send(Request::Quit);
         let _ = done.recv_timeout(Duration::from_secs(5));
-        ratatui::restore();
+        // try_restore, not restore: the terminal is gone, and restore's eprintln of the failure would
+        // panic on the dead stderr (EIO) and end this thread before it exits the process.
+        let _ = ratatui::try_restore();
         std::process::exit(1);
     });
 }
