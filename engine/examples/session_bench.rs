@@ -106,11 +106,14 @@ impl Generator {
             pf: 0.5 + 0.1 * x,
             mn: 0.6 * x,
         };
+        // θ_init, α and K are set when an action starts (one action per 2 s here); the neurons move
+        // every period (the worst case: a real plateau settles).
+        let action_start = (t / 2.0).floor() * 2.0;
         let joints = (0..4)
             .map(|j| {
                 let x = (2.0 * t + j as f64).sin();
                 JointCpgState {
-                    theta_init: target[j] - 0.2 * x,
+                    theta_init: (0.3 * action_start + j as f64).sin() * 0.8,
                     alpha: 0.3,
                     k_gain: 2.5,
                     extensor: neuron(x),
@@ -121,7 +124,7 @@ impl Generator {
             })
             .collect();
         let state = CpgState {
-            time: t % 1.0,
+            time: t - action_start,
             phase: CpgPhase::Plateau,
             joints,
         };
