@@ -95,7 +95,12 @@ fn soak(board: &'static str, tactile: &mut SerialTactile, seconds: f64, clock: &
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; nothing else to parse.
+    // `cargo bench` passes `--bench`; `cargo test --all-targets` (CI) runs this binary without it, and a
+    // two-minute zero-tolerance soak is a benchmark, not a test: run only under bench.
+    if !std::env::args().any(|a| a == "--bench") {
+        println!("throughput: run with `cargo bench -p softgrasp-tactile --bench throughput`");
+        return;
+    }
     let seconds: f64 = std::env::var("TACTILE_SOAK_SECONDS")
         .ok()
         .and_then(|s| s.parse().ok())
