@@ -8,8 +8,9 @@ cd "$(dirname "$0")/.."
 
 # g++, arduino-core-avr, arduino-builder and universal-ctags: the tactile board firmware is built for the
 # host and for an ATmega328P in drivers/tactile/tests/firmware.rs (drivers/firmware/build-avr.sh).
+# procps: the tests use pgrep and /usr/bin/kill (a minimal Debian image may lack them).
 APT_PACKAGES=(libopencv-dev libopencv-contrib-dev clang libclang-dev pkg-config socat tmux python3-venv
-  g++ arduino-core-avr arduino-builder universal-ctags)
+  g++ arduino-core-avr arduino-builder universal-ctags procps)
 PIP_PACKAGES=(qi==3.1.5 mcap "opencv-contrib-python-headless>=4.7,<5" numpy)
 
 missing=()
@@ -28,8 +29,24 @@ if ! command -v cargo >/dev/null 2>&1; then
   echo "install-deps: no Rust toolchain (cargo) on PATH: install Rust 1.85 or newer with rustup first" >&2
   exit 1
 fi
+# CI runs `cargo fmt --check` and `cargo clippy`: a minimal rustup profile has neither.
+if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
+  if command -v rustup >/dev/null 2>&1; then
+    echo "install-deps: rustup components rustfmt clippy"
+    rustup component add rustfmt clippy
+  else
+    echo "install-deps: cargo fmt or cargo clippy missing and no rustup to add them" >&2
+    exit 1
+  fi
+fi
 
-PY=${PYTHON:-python3}
+# The venv is built with CPython 3.11 when there is one (Debian 12's python3 is 3.11; the `qi` wheel
+# pinned below is built for a matching CPython, and the venv used so far is 3.11). PYTHON overrides.
+if [ -z "${PYTHON:-}" ] && command -v python3.11 >/dev/null 2>&1; then
+  PY=python3.11
+else
+  PY=${PYTHON:-python3}
+fi
 if [ ! -x .venv/bin/python ]; then
   echo "install-deps: creating .venv"
   "$PY" -m venv .venv
