@@ -49,7 +49,7 @@ impl OnLinkLoss {
     }
 }
 
-pub fn run(cmd: &TactileCmd) -> Result<ExitCode> {
+pub fn run(cmd: &TactileCmd, devices: &crate::setup::DeviceArgs) -> Result<ExitCode> {
     match cmd {
         TactileCmd::Monitor {
             port,
@@ -61,7 +61,9 @@ pub fn run(cmd: &TactileCmd) -> Result<ExitCode> {
             let config = BoardConfig {
                 rate_hz: *rate,
                 on_link_loss: on_link_loss.action(),
-                ..BoardConfig::default()
+                // The global --tactile-link-timeout; the monitor's own --on-link-loss wins over the global
+                // --tactile-on-loss.
+                ..crate::setup::tactile_board_config(devices)
             };
             monitor(port, *json, *seconds, config)
         }

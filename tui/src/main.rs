@@ -122,7 +122,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Cmd::Train(args)) => cli_eval::run_train(&cli.devices, &args),
         Some(Cmd::Reach(args)) => cli_eval::run_reach(&cli.devices, &args),
         Some(Cmd::Sim(args)) => cli_sim::run(&cli.devices, &args),
-        Some(Cmd::Tactile { command }) => cli_tactile::run(&command),
+        Some(Cmd::Tactile { command }) => cli_tactile::run(&command, &cli.devices),
         Some(Cmd::Arm { command }) => cli_arm::run(&cli.devices, &command),
         Some(Cmd::Sessions { command }) => cli_sessions::run(&cli.devices.sessions_dir, &command),
         Some(Cmd::Replay(args)) => cli_sessions::replay(&cli.devices.sessions_dir, &args, &cli.app),

@@ -22,6 +22,10 @@ pub struct DeviceArgs {
     /// authenticated (anyone on the network could pose as the robot): an explicit choice only.
     #[arg(long, global = true, conflicts_with = "nao_cert")]
     pub nao_insecure: bool,
+    /// With a NAO robot: timeout of one control call (setAngles, getAngles) in milliseconds; a call
+    /// that takes longer counts as a link loss (default: the driver's, 500 ms).
+    #[arg(long, global = true, value_name = "MS", value_parser = clap::value_parser!(u64).range(1..))]
+    pub nao_call_timeout: Option<u64>,
     /// Seed of the simulator (same seed, same run).
     #[arg(long, global = true, default_value_t = 1)]
     pub seed: u64,
@@ -36,6 +40,10 @@ pub struct DeviceArgs {
     /// `deflate` (let go) or `hold` (keep a grasp). The board deflates on its own watchdog regardless.
     #[arg(long, global = true, value_enum, default_value = "deflate")]
     pub tactile_on_loss: crate::cli_tactile::OnLinkLoss,
+    /// Silence after which the board counts as lost, in milliseconds, for --tactile and `tactile
+    /// monitor` (default: the board default, 150 ms).
+    #[arg(long, global = true, value_name = "MS", value_parser = clap::value_parser!(u64).range(1..))]
+    pub tactile_link_timeout: Option<u64>,
     /// Record the run to `SESSIONS_DIR/NAME/session.mcap` from the start (like the `record NAME` command).
     #[arg(long, global = true, value_name = "NAME")]
     pub record: Option<String>,
@@ -55,6 +63,18 @@ pub struct DeviceArgs {
     /// cubes/target.toml.
     #[arg(long, value_name = "FILE")]
     pub cubes: Vec<PathBuf>,
+}
+
+/// The --tactile board's configuration from the --tactile-* options.
+pub fn tactile_board_config(args: &DeviceArgs) -> softgrasp_tactile::BoardConfig {
+    let default = softgrasp_tactile::BoardConfig::default();
+    softgrasp_tactile::BoardConfig {
+        on_link_loss: args.tactile_on_loss.action(),
+        link_timeout: args
+            .tactile_link_timeout
+            .map_or(default.link_timeout, std::time::Duration::from_millis),
+        ..default
+    }
 }
 
 /// Which clock: simulated time runs as fast as it can headless; the TUI watches the simulator at wall time.
@@ -87,6 +107,9 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
             .any(|s| url.starts_with(s)) =>
         {
             let mut config = softgrasp_nao::NaoConfig::new(url).with_env_credentials();
+            if let Some(ms) = args.nao_call_timeout {
+                config.call_timeout = std::time::Duration::from_millis(ms);
+            }
             config.connect.tls_trust = match (&args.nao_cert, args.nao_insecure) {
                 (Some(path), _) => softgrasp_nao::TlsTrust::Pinned(path.clone()),
                 (None, true) => softgrasp_nao::TlsTrust::AnyCertificate,
@@ -125,15 +148,9 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
         Box<dyn softgrasp_engine::Gripper>,
     ) = match &args.tactile {
         Some(path) => {
-            let (t, g) = softgrasp_tactile::TactileBoard::open(
-                path,
-                softgrasp_tactile::BoardConfig {
-                    on_link_loss: args.tactile_on_loss.action(),
-                    ..softgrasp_tactile::BoardConfig::default()
-                },
-                clock.clone(),
-            )
-            .with_context(|| format!("--tactile {path}"))?;
+            let (t, g) =
+                softgrasp_tactile::TactileBoard::open(path, tactile_board_config(args), clock.clone())
+                    .with_context(|| format!("--tactile {path}"))?;
             (Box::new(t), Box::new(g))
         }
         None => (parts.tactile, parts.gripper),
