@@ -195,7 +195,12 @@ fn a_silent_stream_is_reported_within_the_open_timeout() {
     .err()
     .expect("a silent server cannot open")
     .to_string();
-    assert!(t.elapsed() < Duration::from_secs(5), "took {:?}", t.elapsed());
+    // Not before the open timeout; the upper bound only catches "hung" (a loaded machine is slow).
+    assert!(
+        t.elapsed() >= Duration::from_millis(1500) && t.elapsed() < Duration::from_secs(15),
+        "took {:?}",
+        t.elapsed()
+    );
     assert!(
         e.contains(&url) && e.contains("did not open within 1500 ms"),
         "{e}"
