@@ -85,7 +85,7 @@ fn mutate(text: &str, mutations: &[Mutation]) -> String {
             }
             Mutation::Insert(i, c) => {
                 let k = i.index(lines.len());
-                let at = lines[k].char_indices().count();
+                let at = lines[k].chars().count();
                 let pos = lines[k]
                     .char_indices()
                     .nth(i.index(at + 1))

@@ -47,6 +47,23 @@ fn the_example_recording_opens_whole() {
     assert_eq!(decoded, counted);
 }
 
+/// Found by the `session_file` fuzz target: a 74-byte file whose Header record gives its profile string
+/// a length of 0xff000013. The mcap crate reserves that many bytes before reading (4 GiB of address
+/// space; libFuzzer's 2 GiB malloc limit reported it as out-of-memory), then fails on the short record.
+/// The file must be refused or recovered with an error, never a panic. Not fixed here: the reservation
+/// is inside mcap 0.26's string reader (docs/FUZZING.md).
+#[test]
+fn a_header_with_a_4_gib_string_length_is_refused_without_a_panic() {
+    let bytes = include_bytes!("../../fuzz/regressions/session_file-oom-mcap-string-length");
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("oom.mcap");
+    std::fs::write(&p, bytes).unwrap();
+    match SessionReader::open(&p) {
+        Ok(r) => assert!(!r.finished()),
+        Err(e) => assert!(e.to_string().contains("oom.mcap"), "{e}"),
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 48, .. ProptestConfig::default() })]
 
