@@ -1243,22 +1243,41 @@ fn replay_label(c: &ReplayControl) -> String {
 }
 
 fn help(f: &mut Frame, area: Rect, keys: &KeyMap) {
-    let w = area.width.min(70);
-    let h = area.height.min(keys.keys.len() as u16 + 2);
+    // Two columns when one does not fit the height (80x24 holds 22 rows, the key map has more).
+    let n = keys.keys.len();
+    let two = n + 2 > area.height as usize && area.width >= 70;
+    let per_col = if two { n.div_ceil(2) } else { n };
+    let w = area.width.min(if two { 140 } else { 70 });
+    let h = area.height.min(per_col as u16 + 2);
     let r = Rect {
         x: area.x + (area.width - w) / 2,
         y: area.y + (area.height - h) / 2,
         width: w,
         height: h,
     };
-    let rows: Vec<Row> = keys
-        .keys
-        .iter()
-        .map(|(k, b)| Row::new(vec![k.clone(), b.describe()]))
+    let cells: Vec<[String; 2]> = keys.keys.iter().map(|(k, b)| [k.clone(), b.describe()]).collect();
+    let rows: Vec<Row> = (0..per_col)
+        .map(|i| {
+            let mut row: Vec<String> = cells[i].to_vec();
+            if two {
+                row.extend(cells.get(i + per_col).cloned().unwrap_or_default());
+            }
+            Row::new(row)
+        })
         .collect();
+    let widths: &[Constraint] = if two {
+        &[
+            Constraint::Length(10),
+            Constraint::Fill(1),
+            Constraint::Length(10),
+            Constraint::Fill(1),
+        ]
+    } else {
+        &[Constraint::Length(10), Constraint::Min(20)]
+    };
     f.render_widget(Clear, r);
     f.render_widget(
-        Table::new(rows, [Constraint::Length(10), Constraint::Min(20)]).block(block("keys (? closes)")),
+        Table::new(rows, widths.to_vec()).block(block("keys (? closes)")),
         r,
     );
 }
