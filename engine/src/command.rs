@@ -145,6 +145,16 @@ pub enum Command {
     Poke { position: [f64; 3] },
     /// Simulator: take the fingertip away.
     Unpoke,
+    /// Teleoperation, hold to move: move one joint in `direction` (+1 or -1) at `speed` (fraction of its
+    /// maximum speed) for a short lease that each repeat of the command renews; the arm stops when the
+    /// lease runs out (a key released on a terminal that does not report releases) or on `jog stop`.
+    Jog {
+        joint: crate::joints::Joint,
+        direction: i8,
+        speed: Option<f64>,
+    },
+    /// End a jog at once (the key was released).
+    JogStop,
     /// Simulator: inject a device fault (or end one), now or `after` seconds of clock time from now (so a
     /// script can have it strike in the middle of the next motion).
     Fault { fault: SimFault, after: Option<f64> },
@@ -473,6 +483,34 @@ impl FromStr for Command {
                     id: number(v, "cube id", w.pos(0, "a cube id")?)?,
                 })
             }
+            "jog" => {
+                if w.positional.first().copied() == Some("stop") {
+                    w.no_more(1, &[])?;
+                    return Ok(Command::JogStop);
+                }
+                w.no_more(2, &["speed"])?;
+                let joint: crate::joints::Joint = w.pos(0, "a joint name, or `stop`")?.parse().map_err(
+                    |e: crate::joints::UnknownJoint| CommandParseError {
+                        message: format!("jog: {e}"),
+                    },
+                )?;
+                let direction = match w.pos(1, "a direction, + or -")? {
+                    "+" => 1,
+                    "-" => -1,
+                    d => return err(format!("jog: direction {d:?}: expected + or -")),
+                };
+                let speed: Option<f64> = w.opt("speed", "a fraction 0..1")?;
+                if let Some(v) = speed {
+                    if !(v > 0.0 && v <= 1.0) {
+                        return err(format!("jog: speed={v} is outside (0, 1]"));
+                    }
+                }
+                Ok(Command::Jog {
+                    joint,
+                    direction,
+                    speed,
+                })
+            }
             "fault" => {
                 w.no_more(2, &["after"])?;
                 let words = w.positional.join(" ");
@@ -668,6 +706,18 @@ impl fmt::Display for Command {
             Command::Remove { id } => write!(f, "remove {id}"),
             Command::Poke { position } => write!(f, "poke {}", fmt_triple(position)),
             Command::Unpoke => write!(f, "unpoke"),
+            Command::Jog {
+                joint,
+                direction,
+                speed,
+            } => {
+                write!(f, "jog {joint} {}", if *direction > 0 { "+" } else { "-" })?;
+                if let Some(v) = speed {
+                    write!(f, " speed={v}")?;
+                }
+                Ok(())
+            }
+            Command::JogStop => write!(f, "jog stop"),
             Command::Fault { fault, after } => {
                 write!(f, "fault {}", fault.text())?;
                 if let Some(t) = after {
@@ -710,6 +760,9 @@ mod tests {
             "place 1 0.1,0.05,0.7 rotvec=0,0.2,0",
             "poke 0,0.01,0",
             "fault camera freeze",
+            "jog RElbowRoll +",
+            "jog RShoulderPitch - speed=0.2",
+            "jog stop",
             "fault camera thaw",
             "fault arm lose after=0.25",
             "fault arm restore",
@@ -742,6 +795,9 @@ mod tests {
             ("train ik epoch=3", "unknown option \"epoch\""),
             ("record ../etc", "session name"),
             ("reset now", "unexpected argument"),
+            ("jog RKnee +", "jog: unknown joint \"RKnee\""),
+            ("jog RElbowRoll up", "direction \"up\": expected + or -"),
+            ("jog RElbowRoll + speed=3", "speed=3 is outside"),
             (
                 "fault camera melt",
                 "fault \"camera melt\": unknown fault (known: camera freeze",

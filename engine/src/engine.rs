@@ -616,7 +616,12 @@ impl Engine {
         // Commands addressed to the running job go to it first.
         if matches!(
             cmd,
-            Command::Step | Command::Run | Command::Abort | Command::Release
+            Command::Step
+                | Command::Run
+                | Command::Abort
+                | Command::Release
+                | Command::Jog { .. }
+                | Command::JogStop
         ) {
             if let Some(mut job) = self.job.take() {
                 let taken = {
@@ -703,6 +708,16 @@ impl Engine {
                 self.start(Box::new(MoveJob::new(joints, speed.unwrap_or(0.2))), &line)
             }
             Command::Rest => self.start(Box::new(MoveJob::new(REST_POSE, 0.2).then_limp()), &line),
+            // A jog that no running jog took starts one; a stop with no jog running has nothing to do.
+            Command::Jog {
+                joint,
+                direction,
+                speed,
+            } => {
+                let job = JogJob::new(joint, direction, speed.unwrap_or(JOG_SPEED), now + JOG_LEASE);
+                self.start(Box::new(job), &line)
+            }
+            Command::JogStop => Ok(()),
             Command::Select { id } => {
                 self.selected_target = Some(id);
                 Ok(())
@@ -1060,6 +1075,99 @@ impl Engine {
 
 /// Move to joint angles on a straight joint-space line at a fraction of each joint's max speed, then
 /// wait until the encoders settle.
+/// How long one `jog` command keeps the joint moving, seconds of the engine's clock. A terminal that
+/// reports key releases ends a jog at once (`jog stop`); one that does not repeats the key every 30-50 ms
+/// after an initial delay of 250-600 ms, so the lease bridges that delay and the arm stops this long
+/// after the key is let go.
+pub const JOG_LEASE: f64 = 0.5;
+/// Default jog speed, fraction of the joint's maximum speed (about 0.8 rad/s for the shoulder).
+pub const JOG_SPEED: f64 = 0.1;
+
+/// Hold-to-move teleoperation of one joint: each control period moves the joint's target by
+/// `direction · speed · max_speed · period` while the lease lasts (the safety decorators still clamp and
+/// limit every command); the job ends when the lease runs out or on `jog stop`.
+pub struct JogJob {
+    joint: crate::joints::Joint,
+    direction: f64,
+    speed: f64,
+    lease_until: f64,
+    target: Option<JointAngles>,
+    finished: Option<serde_json::Value>,
+    elapsed: f64,
+}
+
+impl JogJob {
+    pub fn new(joint: crate::joints::Joint, direction: i8, speed: f64, lease_until: f64) -> JogJob {
+        JogJob {
+            joint,
+            direction: f64::from(direction.signum()),
+            speed: speed.clamp(0.0, 1.0),
+            lease_until,
+            target: None,
+            finished: None,
+            elapsed: 0.0,
+        }
+    }
+
+    fn summary(&self, why: &str) -> serde_json::Value {
+        serde_json::json!({
+            "joint": self.joint.name(), "ended": why, "seconds": self.elapsed,
+            "target": self.target,
+        })
+    }
+}
+
+impl Job for JogJob {
+    fn name(&self) -> String {
+        "jog".into()
+    }
+    fn moves_arm(&self) -> bool {
+        true
+    }
+    fn handle(&mut self, cmd: &Command, ctx: &mut JobCtx<'_>) -> Result<bool, EngineError> {
+        match cmd {
+            Command::Jog {
+                joint,
+                direction,
+                speed,
+            } => {
+                self.joint = *joint;
+                self.direction = f64::from(direction.signum());
+                self.speed = speed.unwrap_or(JOG_SPEED).clamp(0.0, 1.0);
+                self.lease_until = ctx.now() + JOG_LEASE;
+                Ok(true)
+            }
+            Command::JogStop => {
+                self.finished = Some(self.summary("released"));
+                Ok(true)
+            }
+            _ => Ok(false),
+        }
+    }
+    fn take_finished(&mut self) -> Option<serde_json::Value> {
+        self.finished.take()
+    }
+    fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {
+        if ctx.now() > self.lease_until {
+            return Ok(JobStatus::Done(self.summary("lease ran out")));
+        }
+        let period = ctx.devices.arm.control_period();
+        self.elapsed += period;
+        let mut target = match self.target {
+            Some(t) => t,
+            None => ctx.devices.arm.read()?.commanded,
+        };
+        let spec = self.joint.spec();
+        // Stop at the safety margin instead of pressing a clamped command against it.
+        let margin = crate::safety::SafetyConfig::default().margin;
+        let step = self.direction * self.speed * spec.max_speed * period;
+        target[self.joint] = (target[self.joint] + step).clamp(spec.min + margin, spec.max - margin);
+        self.target = Some(target);
+        ctx.devices.arm.command(&target)?;
+        Ok(JobStatus::Running)
+    }
+}
+
 pub struct MoveJob {
     target: JointAngles,
     speed: f64,
@@ -1161,6 +1269,8 @@ mod stop_tests {
 
     /// The arm's command does not change over `seconds` of ticks (and the job makes no progress).
     fn assert_held(engine: &mut Engine, seconds: f64) {
+        // The state's reading is from the start of the last tick; one more tick reads every command sent.
+        let _ = engine.tick();
         let held = commanded(engine);
         let until = engine.clock.now() + seconds;
         while engine.clock.now() < until {
@@ -1242,6 +1352,96 @@ mod stop_tests {
         let reason = engine.estop_handle().reason().unwrap();
         assert!(reason.starts_with("deadman: no heartbeat"), "{reason}");
         assert_held(&mut engine, 0.5);
+    }
+
+    fn jog(engine: &mut Engine, direction: i8) {
+        engine
+            .submit(Command::Jog {
+                joint: crate::joints::Joint::RElbowYaw,
+                direction,
+                speed: Some(0.1),
+            })
+            .unwrap();
+    }
+
+    #[test]
+    fn a_held_jog_moves_one_joint_and_stops_a_lease_after_the_last_repeat() {
+        let (mut engine, _sim) = sim_engine(&Default::default(), 1);
+        let start = engine.state().arm.unwrap().commanded;
+        // Key repeats every 40 ms for one second.
+        let t0 = engine.clock.now();
+        let mut last_repeat = t0;
+        jog(&mut engine, 1);
+        while engine.clock.now() < t0 + 1.0 {
+            if engine.clock.now() - last_repeat >= 0.04 {
+                jog(&mut engine, 1);
+                last_repeat = engine.clock.now();
+            }
+            engine.tick().unwrap();
+        }
+        let moved = commanded(&mut engine);
+        let yaw = crate::joints::Joint::RElbowYaw;
+        let spec = yaw.spec();
+        let want = 0.1 * spec.max_speed * 1.0;
+        assert!(
+            (moved[yaw] - start[yaw] - want).abs() < 0.1 * want,
+            "{moved:?} from {start:?}"
+        );
+        for j in crate::joints::Joint::ALL.into_iter().filter(|j| *j != yaw) {
+            assert_eq!(moved[j], start[j], "{j} moved");
+        }
+        // The key is let go (no release event): the jog ends one lease after the last repeat.
+        engine.run_until_idle(5.0).unwrap();
+        let ended = engine.clock.now() - last_repeat;
+        assert!(
+            (JOG_LEASE..=JOG_LEASE + 0.011).contains(&ended),
+            "ended {ended} s after the last repeat"
+        );
+        assert_held(&mut engine, 0.5);
+    }
+
+    #[test]
+    fn jog_stop_ends_the_jog_at_once_and_a_jog_stops_at_the_safety_margin() {
+        let (mut engine, _sim) = sim_engine(&Default::default(), 1);
+        jog(&mut engine, -1);
+        for _ in 0..10 {
+            engine.tick().unwrap();
+        }
+        engine.submit(Command::JogStop).unwrap();
+        assert!(!engine.is_busy(), "jog stop ends the job in the same call");
+        assert_held(&mut engine, 0.3);
+        // The wrist toward its limit for longer than the travel takes: the target stops at the margin.
+        let wrist = crate::joints::Joint::RWristYaw;
+        let margin = crate::safety::SafetyConfig::default().margin;
+        let t0 = engine.clock.now();
+        let wrist_jog = Command::Jog {
+            joint: wrist,
+            direction: 1,
+            speed: Some(0.5),
+        };
+        while engine.clock.now() < t0 + 1.0 {
+            engine.submit(wrist_jog.clone()).unwrap();
+            engine.tick().unwrap();
+        }
+        let c = commanded(&mut engine);
+        assert!((c[wrist] - (wrist.spec().max - margin)).abs() < 1e-9, "{c:?}");
+        let yaw = crate::joints::Joint::RElbowYaw;
+        // A jog while another job runs is refused, naming it.
+        engine.submit(Command::JogStop).unwrap();
+        engine
+            .submit(Command::Move {
+                joints: FAR,
+                speed: Some(0.2),
+            })
+            .unwrap();
+        let e = engine
+            .submit(Command::Jog {
+                joint: yaw,
+                direction: 1,
+                speed: None,
+            })
+            .unwrap_err();
+        assert!(e.to_string().contains("job `move` is running"), "{e}");
     }
 
     #[test]
