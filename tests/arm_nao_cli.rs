@@ -304,7 +304,13 @@ fn losing_the_robot_mid_move_latches_the_estop_and_exits_with_the_reason() {
     let err = stderr(&o);
     assert!(!o.status.success(), "exit 0 after losing the robot: {err}");
     assert!(err.contains("E-STOP: arm lost"), "{err}");
-    assert!(err.contains("e-stop is latched"), "{err}");
+    // Whichever notices first, the engine's read (the script stops on the latched e-stop) or the move's
+    // own command (the job fails on the lost link, and latches the e-stop itself), the exit names it.
+    assert!(
+        err.contains("e-stop is latched") || err.contains("job `move` failed: nao://"),
+        "{err}"
+    );
+    assert!(err.contains("not connected") || err.contains("arm lost"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
 

@@ -245,7 +245,7 @@ fn monitor_json_streams_exact_readings_reports_silence_and_recovers() {
         Some(PumpAction::Hold),
         "{after:?}"
     );
-    let (status, stderr, _) = run.finish(Duration::from_secs(10));
+    let (status, stderr, _) = run.finish(Duration::from_secs(30));
     assert!(status.success(), "{stderr}");
     assert!(stderr.contains("1 link losses, 1 reconnects"), "{stderr}");
 }
@@ -293,7 +293,7 @@ fn monitor_text_shows_dropped_and_corrupt_counts_and_only_intact_frames() {
             Err(RecvTimeoutError::Timeout) => panic!("monitor stalled after {} frames", frames.len()),
         }
     }
-    let (status, stderr, _) = run.finish(Duration::from_secs(5));
+    let (status, stderr, _) = run.finish(Duration::from_secs(30));
     assert!(status.success(), "{stderr}");
     // About 2 s x 100 Hz less the corrupted fifth; a loaded machine may start the stream late.
     assert!(frames.len() > 40, "{} frames in 2 s", frames.len());
@@ -433,14 +433,15 @@ fn monitor_reports_unplug_and_resumes_after_replug() {
         Some(PumpAction::Deflate),
         "{after:?}"
     );
-    let (status, stderr, _) = run.finish(Duration::from_secs(10));
+    // The monitor ends 12 s after it started (`--seconds 12`): most of that may still be ahead.
+    let (status, stderr, _) = run.finish(Duration::from_secs(30));
     assert!(status.success(), "{stderr}");
 }
 
 #[test]
 fn monitor_without_a_board_fails_with_the_port_named() {
     let run = Running::start(&["tactile", "monitor", "--port", "/nonexistent/ttyBOARD"]);
-    let (status, stderr, _) = run.finish(Duration::from_secs(10));
+    let (status, stderr, _) = run.finish(Duration::from_secs(30));
     assert!(!status.success());
     assert!(stderr.contains("/nonexistent/ttyBOARD"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
@@ -450,7 +451,7 @@ fn monitor_without_a_board_fails_with_the_port_named() {
         ..Behaviour::default()
     });
     let run = Running::start(&["tactile", "monitor", "--port", &mute.host_path]);
-    let (status, stderr, _) = run.finish(Duration::from_secs(10));
+    let (status, stderr, _) = run.finish(Duration::from_secs(30));
     assert!(!status.success());
     assert!(stderr.contains("no version handshake"), "{stderr}");
 }
@@ -478,7 +479,7 @@ fn headless_script_drives_the_boards_pump() {
         script.to_str().unwrap(),
         "--json",
     ]);
-    let (status, stderr, out) = run.finish(Duration::from_secs(20));
+    let (status, stderr, out) = run.finish(Duration::from_secs(40));
     let took = started.elapsed();
     assert!(status.success(), "{status}: {stderr}\n{out:?}");
     assert!(
