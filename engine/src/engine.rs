@@ -714,7 +714,7 @@ impl Engine {
                 direction,
                 speed,
             } => {
-                let job = JogJob::new(joint, direction, speed.unwrap_or(JOG_SPEED), now + JOG_LEASE);
+                let job = JogJob::new(joint, direction, speed, now + JOG_LEASE);
                 self.start(Box::new(job), &line)
             }
             Command::JogStop => Ok(()),
@@ -816,9 +816,9 @@ impl Engine {
             self.next_period += period;
             match self.clock.wall_rate() {
                 // In wall time a new e-stop cuts the sleep short: its hold goes out at once, not at the
-                // period's end (the job does not step in a period the e-stop latched in). One already
+                // period's end (the job does not step in a period the e-stop latched in). So does the
+                // deadman's deadline: the stop goes out when the heartbeat is overdue. An e-stop already
                 // seen does not, or a `wait` under a latched e-stop would spin.
-                // So does the deadman's deadline: the stop goes out when the heartbeat is overdue.
                 Some(rate) if rate > 0.0 && !self.estop_seen => {
                     let overdue = self
                         .deadman
@@ -828,15 +828,18 @@ impl Engine {
                     let wall = ((wake - self.clock.now()) / rate).max(0.0);
                     self.estop
                         .sleep_unless_latched(std::time::Duration::from_secs_f64(wall));
+                    // Woken at the deadline, the deadman latches here; otherwise sleep out the period.
                     self.check_deadman();
                     if !self.estop.is_latched() {
                         self.clock.sleep_until(self.next_period);
                     }
                 }
-                _ => self.clock.sleep_until(self.next_period),
+                _ => {
+                    self.clock.sleep_until(self.next_period);
+                    self.check_deadman();
+                }
             }
             // What happened during the sleep counts before this period's command goes out.
-            self.check_deadman();
             self.observe_estop();
         }
         let now = self.clock.now();
@@ -1097,16 +1100,27 @@ pub struct JogJob {
 }
 
 impl JogJob {
-    pub fn new(joint: crate::joints::Joint, direction: i8, speed: f64, lease_until: f64) -> JogJob {
-        JogJob {
+    /// `speed` defaults to [`JOG_SPEED`].
+    pub fn new(joint: crate::joints::Joint, direction: i8, speed: Option<f64>, lease_until: f64) -> JogJob {
+        let mut job = JogJob {
             joint,
-            direction: f64::from(direction.signum()),
-            speed: speed.clamp(0.0, 1.0),
+            direction: 0.0,
+            speed: 0.0,
             lease_until,
             target: None,
             finished: None,
             elapsed: 0.0,
-        }
+        };
+        job.aim(joint, direction, speed, lease_until);
+        job
+    }
+
+    /// What a `jog` command sets: at start, and on each repeat (which may change joint or direction).
+    fn aim(&mut self, joint: crate::joints::Joint, direction: i8, speed: Option<f64>, lease_until: f64) {
+        self.joint = joint;
+        self.direction = f64::from(direction.signum());
+        self.speed = speed.unwrap_or(JOG_SPEED).clamp(0.0, 1.0);
+        self.lease_until = lease_until;
     }
 
     fn summary(&self, why: &str) -> serde_json::Value {
@@ -1131,10 +1145,7 @@ impl Job for JogJob {
                 direction,
                 speed,
             } => {
-                self.joint = *joint;
-                self.direction = f64::from(direction.signum());
-                self.speed = speed.unwrap_or(JOG_SPEED).clamp(0.0, 1.0);
-                self.lease_until = ctx.now() + JOG_LEASE;
+                self.aim(*joint, *direction, *speed, ctx.now() + JOG_LEASE);
                 Ok(true)
             }
             Command::JogStop => {
