@@ -11,10 +11,15 @@ Two modes:
       cv2.aruco.ArucoDetector with sub-pixel corner refinement, then cv2.solvePnP (ITERATIVE, no guess)
       over every corner of the cube's markers that were found. Writes one result per image.
 
-  bench [--runs N] [--image PNG]
-      Speed, side by side in one run: detection on a 640x480 frame by OpenCV's Python ArucoDetector and by
-      softgrasp (its `camera_bench` example, built in release mode), plus softgrasp's capture-to-pose
-      latency from a video file. Prints a table.
+  bench [--runs N] [--image PNG] [--system-python /usr/bin/python3]
+      Speed, side by side in one run: detection on a 640x480 frame by OpenCV's Python bindings (the
+      venv's pip wheel, and Debian's python3-opencv 4.6 under the system Python: the same OpenCV the
+      Rust code links), each with OpenCV's default parameters and with softgrasp's, and by softgrasp (its
+      `camera_bench` example, built in release mode), plus softgrasp's capture-to-pose latency from a
+      video file. Prints a table.
+
+  time IMAGE RUNS DICTIONARY [PARAMS_JSON]
+      One Python timing (what `bench` runs under the other interpreter): JSON on stdout.
 """
 
 import argparse
@@ -40,19 +45,35 @@ except ImportError as e:  # the tests look for this message
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def make_detector(dictionary_name, win_size=None):
-    if not hasattr(cv2, "aruco") or not hasattr(cv2.aruco, "ArucoDetector"):
-        sys.stderr.write(
-            "camera_compare.py: cv2 %s has no cv2.aruco.ArucoDetector (need opencv-contrib-python-headless>=4.7)\n"
-            % cv2.__version__
-        )
+def make_detector(dictionary_name, win_size=None, params_json=None):
+    """A detect(gray) -> (corners, ids) function. Sub-pixel corners by default; `params_json` (softgrasp's
+    detector parameters, from camera_bench) replaces them. OpenCV 4.7+ has cv2.aruco.ArucoDetector;
+    4.6 (Debian's python3-opencv) the free function cv2.aruco.detectMarkers."""
+    if not hasattr(cv2, "aruco"):
+        sys.stderr.write("camera_compare.py: cv2 %s has no aruco module (need the contrib build)\n" % cv2.__version__)
         sys.exit(3)
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary_name))
-    params = cv2.aruco.DetectorParameters()
+    modern = hasattr(cv2.aruco, "ArucoDetector")
+    params = cv2.aruco.DetectorParameters() if modern else cv2.aruco.DetectorParameters_create()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     if win_size is not None:
         params.cornerRefinementWinSize = win_size
-    return cv2.aruco.ArucoDetector(dictionary, params)
+    for name, value in (params_json or {}).items():
+        setattr(params, name, value)
+    if modern:
+        detector = cv2.aruco.ArucoDetector(dictionary, params)
+
+        def detect(gray):
+            corners, ids, _ = detector.detectMarkers(gray)
+            return corners, ids
+
+    else:
+
+        def detect(gray):
+            corners, ids, _ = cv2.aruco.detectMarkers(gray, dictionary, parameters=params)
+            return corners, ids
+
+    return detect
 
 
 def reference(job_path, out_path):
@@ -60,7 +81,7 @@ def reference(job_path, out_path):
         job = json.load(f)
     k = np.array(job["camera_matrix"], dtype=np.float64)
     dist = np.array(job["distortion"], dtype=np.float64)
-    detector = make_detector(job["dictionary"])
+    detect = make_detector(job["dictionary"])
     cube_markers = {int(mid): np.array(c, dtype=np.float64) for mid, c in job["markers"].items()}
     results = []
     for path in job["images"]:
@@ -69,7 +90,7 @@ def reference(job_path, out_path):
             results.append({"image": path, "found": False, "error": "unreadable"})
             continue
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        corners, ids, _ = detector.detectMarkers(gray)
+        corners, ids = detect(gray)
         obj, pts, used = [], [], []
         if ids is not None:
             for c, i in zip(corners, ids.flatten()):
@@ -102,22 +123,51 @@ def reference(job_path, out_path):
         json.dump({"opencv_version": cv2.__version__, "results": results}, f)
 
 
-def time_python(gray, dictionary_name, runs):
-    detector = make_detector(dictionary_name)
+def time_python(gray, dictionary_name, runs, params_json=None):
+    cv2.setNumThreads(int(os.environ.get("SOFTGRASP_BENCH_THREADS", "-1")))
+    detect = make_detector(dictionary_name, params_json=params_json)
     for _ in range(5):
-        detector.detectMarkers(gray)
+        detect(gray)
     times = []
     n = 0
     for _ in range(runs):
         t0 = time.perf_counter()
-        corners, ids, _ = detector.detectMarkers(gray)
+        corners, ids = detect(gray)
         times.append(time.perf_counter() - t0)
         n = 0 if ids is None else len(ids)
     return times, n
 
 
+def time_mode(image, runs, dictionary_name, params_text):
+    img = cv2.imread(image, cv2.IMREAD_COLOR)
+    if img is None:
+        sys.exit("camera_compare.py: cannot read %s" % image)
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    params_json = json.loads(params_text) if params_text else None
+    times, n = time_python(gray, dictionary_name, runs, params_json)
+    print(json.dumps({"version": cv2.__version__, "markers": n, "samples_ms": [t * 1000.0 for t in times]}))
+
+
+def other_python(python, image, runs, dictionary_name, params_json):
+    """The same timing under another interpreter (Debian's python3 with python3-opencv 4.6); None if it
+    has no cv2."""
+    cmd = [python, os.path.abspath(__file__), "time", image, str(runs), dictionary_name]
+    if params_json is not None:
+        cmd.append(json.dumps(params_json))
+    run = subprocess.run(cmd, capture_output=True, text=True)
+    if run.returncode != 0:
+        sys.stderr.write("camera_compare.py: %s has no usable cv2 (%s); install python3-opencv\n" % (
+            python, run.stderr.strip().splitlines()[-1:] or ""))
+        return None
+    return json.loads(run.stdout)
+
+
 def summary(times):
-    ms = sorted(t * 1000.0 for t in times)
+    return summary_ms([t * 1000.0 for t in times])
+
+
+def summary_ms(values):
+    ms = sorted(values)
     return statistics.median(ms), ms[int(0.9 * (len(ms) - 1))], statistics.mean(ms)
 
 
@@ -140,28 +190,72 @@ def bench(args):
         if img is None:
             sys.exit("camera_compare.py: cannot read %s" % image)
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        py_times, py_n = time_python(gray, args.dictionary, args.runs)
-        out = subprocess.run(
-            [exe, "detect", image, str(args.runs)], check=True, capture_output=True, text=True
-        ).stdout
-        rs = json.loads(out)
-        video = os.path.join(tmp, "scene.avi")
-        lat = json.loads(
-            subprocess.run([exe, "latency", video, str(min(args.runs, 100))], check=True, capture_output=True, text=True).stdout
-        )
-    py_med, py_p90, py_mean = summary(py_times)
-    rs_med, rs_p90, rs_mean = rs["median_ms"], rs["p90_ms"], rs["mean_ms"]
-    print("ArUco detection on a %dx%d frame, %d runs each (cv2 %s Python vs softgrasp on OpenCV %s)" % (
-        img.shape[1], img.shape[0], args.runs, cv2.__version__, rs.get("opencv_version", "?")))
-    print("| pipeline | markers | median ms | p90 ms | mean ms |")
-    print("|---|---|---|---|---|")
-    print("| OpenCV Python ArucoDetector.detectMarkers (subpix) | %d | %.2f | %.2f | %.2f |" % (py_n, py_med, py_p90, py_mean))
-    print("| OpenCV 4.6 C++ detectMarkers alone, no corner refinement (from Rust) | - | %.2f | %.2f | %.2f |" % (
-        rs["plain_median_ms"], rs["plain_p90_ms"], rs["plain_mean_ms"]))
-    print("| softgrasp markers only (detect_markers: contour corners + edge-line refinement) | %d | %.2f | %.2f | %.2f |" % (
-        rs["markers"], rs["markers_median_ms"], rs["markers_p90_ms"], rs["markers_mean_ms"]))
-    print("| softgrasp markers + cube poses | %d | %.2f | %.2f | %.2f |" % (rs["markers"], rs_med, rs_p90, rs_mean))
-    print("ratio softgrasp markers / Python: %.2fx; with cube poses: %.2fx" % (rs["markers_median_ms"] / py_med, rs_med / py_med))
+        # Every pipeline runs a share of its runs in each of several rounds, in turn: the machine is shared
+        # and its load drifts, and pooling the rounds gives every column the same mix of it.
+        rounds = max(1, min(args.rounds, args.runs))
+        per_round = max(1, args.runs // rounds)
+        labels = [("pip", None), ("pip", "ours"), ("system", None), ("system", "ours")]
+        py = {k: [] for k in labels}
+        py_n = {}
+        versions = {"pip": cv2.__version__}
+        rust = {"plain": [], "markers": [], "full": []}
+        rs = None
+        for _ in range(rounds):
+            out = subprocess.run(
+                [exe, "detect", image, str(per_round)], check=True, capture_output=True, text=True
+            ).stdout
+            rs = json.loads(out)
+            for k in rust:
+                rust[k] += rs["samples_ms"][k]
+            for which, p in labels:
+                params = rs["params"] if p == "ours" else None
+                if which == "pip":
+                    times, n = time_python(gray, args.dictionary, per_round, params)
+                    py[(which, p)] += [t * 1000.0 for t in times]
+                    py_n[(which, p)] = n
+                else:
+                    other = other_python(args.system_python, image, per_round, args.dictionary, params)
+                    if other is None:
+                        continue
+                    versions["system"] = other["version"]
+                    py[(which, p)] += other["samples_ms"]
+                    py_n[(which, p)] = other["markers"]
+        columns = []
+        for (which, p), ms in py.items():
+            if not ms:
+                continue
+            name = ("pip cv2 %s Python" % versions["pip"]) if which == "pip" else (
+                "Debian cv2 %s Python (%s)" % (versions["system"], args.system_python))
+            label = "softgrasp's parameters" if p == "ours" else "default parameters, sub-pixel corners"
+            columns.append(("%s, %s" % (name, label), py_n[(which, p)]) + summary_ms(ms))
+        ours = rs["params"]
+        for k, prefix in (("plain", "plain_"), ("markers", "markers_"), ("full", "")):
+            rs[prefix + "median_ms"], rs[prefix + "p90_ms"], rs[prefix + "mean_ms"] = summary_ms(rust[k])
+        lat = None
+        if not args.skip_latency:
+            video = os.path.join(tmp, "scene.avi")
+            lat = json.loads(
+                subprocess.run([exe, "latency", video, str(min(args.runs, 100))], check=True, capture_output=True, text=True).stdout
+            )
+    goal = columns[0][2]
+    print("ArUco detection on a %dx%d grey frame, %d runs each in %d rounds taken in turn; softgrasp on OpenCV %s" % (
+        img.shape[1], img.shape[0], rounds * per_round, rounds, rs.get("opencv_version", "?")))
+    print("softgrasp's parameters: %s; OpenCV threads: %s" % (json.dumps(ours), os.environ["SOFTGRASP_BENCH_THREADS"]))
+    print("| pipeline | markers | median ms | p90 ms | mean ms | median / pip default |")
+    print("|---|---|---|---|---|---|")
+    for label, n, med, p90, mean in columns:
+        print("| %s | %d | %.2f | %.2f | %.2f | %.2fx |" % (label, n, med, p90, mean, med / goal))
+    print("| OpenCV %s C++ detectMarkers alone, softgrasp's parameters (from Rust) | %d | %.2f | %.2f | %.2f | %.2fx |" % (
+        rs["opencv_version"], rs["plain_markers"], rs["plain_median_ms"], rs["plain_p90_ms"], rs["plain_mean_ms"],
+        rs["plain_median_ms"] / goal))
+    print("| softgrasp markers (detect_markers: OpenCV contour corners + edge-line refinement) | %d | %.2f | %.2f | %.2f | %.2fx |" % (
+        rs["markers"], rs["markers_median_ms"], rs["markers_p90_ms"], rs["markers_mean_ms"], rs["markers_median_ms"] / goal))
+    print("| softgrasp markers + cube poses (%d cubes) | %d | %.2f | %.2f | %.2f | %.2fx |" % (
+        rs["cubes"], rs["markers"], rs["median_ms"], rs["p90_ms"], rs["mean_ms"], rs["median_ms"] / goal))
+    print("goal: softgrasp markers within 1.2x of pip cv2 %s's ArucoDetector with its defaults (%.2f ms): %.2fx, %s" % (
+        cv2.__version__, goal, rs["markers_median_ms"] / goal, "met" if rs["markers_median_ms"] <= 1.2 * goal else "NOT met"))
+    if lat is None:
+        return
     print()
     print("Capture-to-pose latency (softgrasp CubeCamera on a %d-frame MJPG video, read + decode + detect + pose):" % lat["frames"])
     print("| stage | median ms | p90 ms |")
@@ -180,9 +274,26 @@ def main():
     b.add_argument("--runs", type=int, default=200)
     b.add_argument("--image")
     b.add_argument("--dictionary", default="DICT_4X4_100")
+    b.add_argument("--threads", type=int, default=1,
+                   help="OpenCV threads for every pipeline (1: one core each, steady on a loaded machine; -1: OpenCV's default)")
+    b.add_argument("--skip-latency", action="store_true", help="detection timing only")
+    b.add_argument("--rounds", type=int, default=10, help="runs are split into this many rounds taken in turn")
+    b.add_argument("--system-python", default="/usr/bin/python3",
+                   help="interpreter with Debian's python3-opencv (the OpenCV the Rust code links)")
+    t = sub.add_parser("time")
+    t.add_argument("image")
+    t.add_argument("runs", type=int)
+    t.add_argument("dictionary")
+    t.add_argument("params", nargs="?")
     args = ap.parse_args()
+    if args.mode == "bench":
+        # Every pipeline, Python and Rust, in this process and the ones it starts, runs OpenCV on this many
+        # threads (cv::setNumThreads; -1 = OpenCV's default, all cores).
+        os.environ["SOFTGRASP_BENCH_THREADS"] = str(args.threads)
     if args.mode == "reference":
         reference(args.job, args.out)
+    elif args.mode == "time":
+        time_mode(args.image, args.runs, args.dictionary, args.params)
     else:
         bench(args)
 

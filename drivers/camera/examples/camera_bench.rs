@@ -33,6 +33,28 @@ fn scene(set: &CubeSet, i: u64) -> Result<opencv::core::Mat, String> {
     render_cubes(&camera(), &list, 640, 480, i + 1).map_err(|e| e.to_string())
 }
 
+/// Bench-only overrides of the detector's parameters, to try others without a rebuild:
+/// SOFTGRASP_BENCH_WINDOWS=min,max,step and SOFTGRASP_BENCH_PERIMETER=rate.
+fn tune(det: &mut Detector) -> Result<(), String> {
+    if let Ok(w) = std::env::var("SOFTGRASP_BENCH_WINDOWS") {
+        let v: Vec<i32> = w.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+        let [min, max, step] = v[..] else {
+            return Err(format!("SOFTGRASP_BENCH_WINDOWS={w}: expected min,max,step"));
+        };
+        let p = det.params_mut();
+        p.set_adaptive_thresh_win_size_min(min);
+        p.set_adaptive_thresh_win_size_max(max);
+        p.set_adaptive_thresh_win_size_step(step);
+    }
+    if let Ok(r) = std::env::var("SOFTGRASP_BENCH_PERIMETER") {
+        let rate: f64 = r
+            .parse()
+            .map_err(|_| format!("SOFTGRASP_BENCH_PERIMETER={r}: not a number"))?;
+        det.params_mut().set_min_marker_perimeter_rate(rate);
+    }
+    Ok(())
+}
+
 fn stats(ms: &mut [f64]) -> (f64, f64, f64) {
     ms.sort_by(|a, b| a.total_cmp(b));
     let n = ms.len();
@@ -46,6 +68,13 @@ fn stats(ms: &mut [f64]) -> (f64, f64, f64) {
 }
 
 fn run(args: &[String]) -> Result<(), String> {
+    // OpenCV's threads, as camera_compare.py sets them for every pipeline (-1: OpenCV's default).
+    if let Ok(t) = std::env::var("SOFTGRASP_BENCH_THREADS") {
+        let n: i32 = t
+            .parse()
+            .map_err(|_| format!("SOFTGRASP_BENCH_THREADS={t}: not a number"))?;
+        opencv::core::set_num_threads(n).map_err(|e| e.to_string())?;
+    }
     let set = CubeSet::builtin();
     let intr = camera();
     match args.first().map(String::as_str) {
@@ -57,17 +86,32 @@ fn run(args: &[String]) -> Result<(), String> {
         Some("detect") => {
             let image = args.get(1).ok_or("detect IMAGE RUNS")?;
             let runs: usize = args.get(2).and_then(|r| r.parse().ok()).unwrap_or(200).max(1);
-            let img = read_image(std::path::Path::new(image)).map_err(|e| e.to_string())?;
-            let det = Detector::new(&intr, &set).map_err(|e| e.to_string())?;
+            let bgr = read_image(std::path::Path::new(image)).map_err(|e| e.to_string())?;
+            // Grey in, as the Python side is timed (its cvtColor is outside the timing too).
+            let img = softgrasp_camera::detect::to_gray(&bgr).map_err(|e| e.to_string())?;
+            let mut det = Detector::new(&intr, &set).map_err(|e| e.to_string())?;
+            tune(&mut det)?;
             for _ in 0..5 {
                 det.detect(&img).map_err(|e| e.to_string())?;
             }
             // OpenCV 4.6's detectMarkers alone (no corner refinement at all), to split the time.
             let mut plain = Detector::new(&intr, &set).map_err(|e| e.to_string())?;
+            tune(&mut plain)?;
             plain.set_edge_refinement(false);
             plain
                 .params_mut()
                 .set_corner_refinement_method(opencv::aruco::CORNER_REFINE_NONE);
+            let plain_markers = plain.detect_markers(&img).map_err(|e| e.to_string())?.len();
+            let params = {
+                let p = det.params_mut();
+                serde_json::json!({
+                    "adaptiveThreshWinSizeMin": p.adaptive_thresh_win_size_min(),
+                    "adaptiveThreshWinSizeMax": p.adaptive_thresh_win_size_max(),
+                    "adaptiveThreshWinSizeStep": p.adaptive_thresh_win_size_step(),
+                    "minMarkerPerimeterRate": p.min_marker_perimeter_rate(),
+                    "cornerRefinementMethod": p.corner_refinement_method(),
+                })
+            };
             let mut plain_ms = Vec::with_capacity(runs);
             let mut markers_ms = Vec::with_capacity(runs);
             let mut full_ms = Vec::with_capacity(runs);
@@ -85,6 +129,11 @@ fn run(args: &[String]) -> Result<(), String> {
                 cubes = det.detect(&img).map_err(|e| e.to_string())?.cubes.len();
                 full_ms.push(t.elapsed().as_secs_f64() * 1e3);
             }
+            // The raw times too: camera_compare.py pools several short runs of every pipeline taken in
+            // turn, so that all of them see the same (shared, loaded) machine.
+            let samples = serde_json::json!({
+                "plain": plain_ms.clone(), "markers": markers_ms.clone(), "full": full_ms.clone(),
+            });
             let (m_med, m_p90, m_mean) = stats(&mut markers_ms);
             let (f_med, f_p90, f_mean) = stats(&mut full_ms);
             let (p_med, p_p90, p_mean) = stats(&mut plain_ms);
@@ -93,7 +142,8 @@ fn run(args: &[String]) -> Result<(), String> {
                 serde_json::json!({
                     "opencv_version": format!("{}.{}.{}", opencv::core::CV_VERSION_MAJOR, opencv::core::CV_VERSION_MINOR,
                         opencv::core::CV_VERSION_REVISION),
-                    "runs": runs, "markers": markers, "cubes": cubes,
+                    "runs": runs, "markers": markers, "cubes": cubes, "params": params,
+                    "plain_markers": plain_markers, "samples_ms": samples,
                     "markers_median_ms": m_med, "markers_p90_ms": m_p90, "markers_mean_ms": m_mean,
                     "plain_median_ms": p_med, "plain_p90_ms": p_p90, "plain_mean_ms": p_mean,
                     "median_ms": f_med, "p90_ms": f_p90, "mean_ms": f_mean,

@@ -179,6 +179,19 @@ impl CubeSpec {
         out
     }
 
+    /// The same cube, markers and layout at another edge length: every length scaled by `edge / self.edge`
+    /// (what `--camera sim-render` draws for a simulator whose cubes have another size than the files').
+    pub fn scaled_to(&self, edge: f64) -> CubeSpec {
+        let k = edge / self.edge;
+        let mut out = self.clone();
+        out.edge = edge;
+        for m in out.faces.iter_mut().flat_map(|f| f.markers.iter_mut()) {
+            m.center = [m.center[0] * k, m.center[1] * k];
+            m.size *= k;
+        }
+        out
+    }
+
     pub fn marker_ids(&self) -> impl Iterator<Item = u32> + '_ {
         self.faces.iter().flat_map(|f| f.markers.iter().map(|m| m.id))
     }
@@ -496,6 +509,22 @@ mod tests {
             };
             assert!((f.center(2.0).coords - r.column(2)).norm() < 1e-12);
         }
+    }
+
+    #[test]
+    fn scaled_cube_scales_every_length() {
+        let hand = CubeSet::builtin().get(0).expect("hand").clone();
+        let small = hand.scaled_to(0.04);
+        assert_eq!(small.edge, 0.04);
+        let k = 0.04 / hand.edge;
+        for (a, b) in hand.placements().iter().zip(small.placements()) {
+            assert_eq!(a.id, b.id);
+            assert!((b.size - a.size * k).abs() < 1e-12);
+            for (p, q) in a.corners.iter().zip(b.corners) {
+                assert!((q.coords - p.coords * k).norm() < 1e-12, "marker {}", a.id);
+            }
+        }
+        small.validate("scaled").expect("a scaled valid cube is valid");
     }
 
     #[test]

@@ -31,6 +31,18 @@ pub const AMBIGUITY_RATIO: f64 = 1.5;
 /// cube is fitted again without it.
 const OUTLIER_PX: f64 = 4.0;
 
+/// OpenCV's adaptive-threshold window sizes (min, max, step), pixels: windows 3 and 13. OpenCV's
+/// default (3, 23, 10) thresholds and traces contours three times a frame; the 23-px pass adds nothing
+/// for the cubes' markers (10-50 px a side from 0.3 to 1.3 m: the bench scene's 19 markers are all
+/// found with two passes, and one 7-px pass loses one; tests/views.rs holds the distances) and costs
+/// about a third of OpenCV's time (docs/PERFORMANCE.md, Camera).
+pub const THRESHOLD_WINDOWS: (i32, i32, i32) = (3, 13, 10);
+
+/// Smallest marker perimeter OpenCV considers, as a fraction of the image's larger side: 0.04 of 640 px
+/// is a 6.4-px square, about a pixel a module for a 4x4 marker, the least that can be decoded at all
+/// (OpenCV's default 0.03 also traces smaller contours that can never be markers).
+pub const MIN_MARKER_PERIMETER_RATE: f64 = 0.04;
+
 /// One detected marker: OpenCV's corners (TL, TR, BR, BL of the marker's own image), pixels.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DetectedMarker {
@@ -190,6 +202,11 @@ impl Detector {
     ) -> Result<Detector> {
         let mut params = aruco::DetectorParameters::create().cv("detector parameters")?;
         params.set_corner_refinement_method(aruco::CORNER_REFINE_NONE);
+        let (min, max, step) = THRESHOLD_WINDOWS;
+        params.set_adaptive_thresh_win_size_min(min);
+        params.set_adaptive_thresh_win_size_max(max);
+        params.set_adaptive_thresh_win_size_step(step);
+        params.set_min_marker_perimeter_rate(MIN_MARKER_PERIMETER_RATE);
         let dicts = dicts
             .into_iter()
             .map(|d| Ok((d, d.load()?)))
@@ -235,7 +252,7 @@ impl Detector {
 
     /// Markers in an 8-bit grey, BGR or BGRA image.
     pub fn detect_markers(&self, image: &Mat) -> Result<Vec<DetectedMarker>> {
-        let gray = to_gray(image)?;
+        let gray = gray_view(image)?;
         let mut out = Vec::new();
         let sampler = if self.edge_refine {
             Some(crate::refine::Sampler::new(&gray)?)
@@ -247,7 +264,7 @@ impl Detector {
             let mut corners: Vector<Vector<Point2f>> = Vector::new();
             let mut ids: Vector<i32> = Vector::new();
             let mut rejected: Vector<Vector<Point2f>> = Vector::new();
-            aruco::detect_markers(&gray, d, &mut corners, &mut ids, &self.params, &mut rejected)
+            aruco::detect_markers(&*gray, d, &mut corners, &mut ids, &self.params, &mut rejected)
                 .cv("detecting markers")?;
             for (c, id) in corners.iter().zip(ids.iter()) {
                 if c.len() != 4 || id < 0 {
@@ -351,18 +368,19 @@ impl Detector {
         Ok(out)
     }
 
-    /// RMS distance in pixels between `img` and `obj` projected at (rvec, tvec).
-    fn rms(&self, obj: &[[f64; 3]], img: &[[f64; 2]], r: [f64; 3], t: [f64; 3]) -> Result<f64> {
+    /// `obj` projected at (rvec, tvec), pixels.
+    fn project(&self, obj: &[[f64; 3]], r: [f64; 3], t: [f64; 3]) -> Result<Vector<Point2d>> {
         let o: Vector<Point3d> = obj.iter().map(|p| Point3d::new(p[0], p[1], p[2])).collect();
-        let mut proj: Vector<Point2d> = Vector::new();
+        let mut proj: Vector<Point2d> = Vector::with_capacity(obj.len());
         calib3d::project_points_def(&o, &mat3(r)?, &mat3(t)?, &self.k, &self.dist, &mut proj)
             .cv("projecting")?;
-        let sum: f64 = proj
-            .iter()
-            .zip(img)
-            .map(|(p, q)| (p.x - q[0]).powi(2) + (p.y - q[1]).powi(2))
-            .sum();
-        Ok((sum / img.len().max(1) as f64).sqrt())
+        Ok(proj)
+    }
+
+    /// RMS distance in pixels between `img` and `obj` projected at (rvec, tvec).
+    fn rms(&self, obj: &[[f64; 3]], img: &[[f64; 2]], r: [f64; 3], t: [f64; 3]) -> Result<f64> {
+        let proj = self.project(obj, r, t)?;
+        Ok(rms_of(proj.iter().zip(img)))
     }
 
     /// LM refinement (solvePnPRefineLM) over all points from a seed; returns (rvec, tvec, rms).
@@ -437,10 +455,19 @@ impl Detector {
             };
             // Drop the worst marker if it is far off the fit and enough remain to fit without it.
             if list.len() > 2 {
+                // One projection of every corner, then each marker's four.
+                let obj: Vec<[f64; 3]> = list
+                    .iter()
+                    .flat_map(|(_, p)| p.corners.iter().map(|c| [c.x, c.y, c.z]))
+                    .collect();
+                let proj = self.project(&obj, fit.rotvec, fit.position)?;
                 let mut worst: Option<(usize, f64)> = None;
-                for (idx, (m, p)) in list.iter().enumerate() {
-                    let obj: Vec<[f64; 3]> = p.corners.iter().map(|c| [c.x, c.y, c.z]).collect();
-                    let e = self.rms(&obj, &m.corners, fit.rotvec, fit.position)?;
+                for (idx, (m, _)) in list.iter().enumerate() {
+                    let e = rms_of(
+                        (idx * 4..idx * 4 + 4)
+                            .filter_map(|k| proj.get(k).ok())
+                            .zip(&m.corners),
+                    );
                     if worst.is_none_or(|(_, w)| e > w) {
                         worst = Some((idx, e));
                     }
@@ -574,8 +601,42 @@ impl Detector {
     }
 }
 
-/// Grey view of an 8-bit image (1, 3 or 4 channels).
+/// RMS distance between projected and detected points, pixels (0 for none).
+fn rms_of<'a>(pairs: impl Iterator<Item = (Point2d, &'a [f64; 2])>) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (p, q) in pairs {
+        sum += (p.x - q[0]).powi(2) + (p.y - q[1]).powi(2);
+        n += 1;
+    }
+    (sum / n.max(1) as f64).sqrt()
+}
+
+/// Grey copy of an 8-bit image (1, 3 or 4 channels).
 pub fn to_gray(image: &Mat) -> Result<Mat> {
+    Ok(match gray_view(image)? {
+        Gray::Borrowed(m) => m.try_clone().cv("copy")?,
+        Gray::Owned(m) => m,
+    })
+}
+
+/// A continuous 8-bit grey image: the input itself when it already is one (no copy per frame), else a
+/// converted copy.
+enum Gray<'a> {
+    Borrowed(&'a Mat),
+    Owned(Mat),
+}
+
+impl std::ops::Deref for Gray<'_> {
+    type Target = Mat;
+    fn deref(&self) -> &Mat {
+        match self {
+            Gray::Borrowed(m) => m,
+            Gray::Owned(m) => m,
+        }
+    }
+}
+
+fn gray_view(image: &Mat) -> Result<Gray<'_>> {
     if image.empty() {
         return Err(CameraError::Invalid {
             what: "image".into(),
@@ -589,7 +650,8 @@ pub fn to_gray(image: &Mat) -> Result<Mat> {
         });
     }
     let code = match image.channels() {
-        1 => return image.try_clone().cv("copy"),
+        1 if image.is_continuous() => return Ok(Gray::Borrowed(image)),
+        1 => return Ok(Gray::Owned(image.try_clone().cv("copy")?)),
         3 => imgproc::COLOR_BGR2GRAY,
         4 => imgproc::COLOR_BGRA2GRAY,
         n => {
@@ -601,7 +663,7 @@ pub fn to_gray(image: &Mat) -> Result<Mat> {
     };
     let mut gray = Mat::default();
     imgproc::cvt_color_def(image, &mut gray, code).cv("to grey")?;
-    Ok(gray)
+    Ok(Gray::Owned(gray))
 }
 
 /// Read an image file, with a clear error when it is missing or not an image.

@@ -137,8 +137,13 @@ impl Intrinsics {
             }
             Ok(n)
         };
-        let read_mat = |name: &str| -> Result<Vec<f64>> {
-            let m = node(name)?
+        // FileNode::mat() allocates rows x cols x channels elements before it counts the data: one changed
+        // byte in `cols` made it ask for 48 GiB (camera_files fuzz target, docs/FUZZING.md). So the node's
+        // shape is read and checked first, and only a matrix of an accepted shape reaches mat().
+        let read_mat = |name: &str, shapes: &[(i32, i32)]| -> Result<Vec<f64>> {
+            let n = node(name)?;
+            check_matrix_node(&n, name, shapes).map_err(err)?;
+            let m = n
                 .mat()
                 .map_err(|e| err(format!("{name}: not a matrix ({})", e.message)))?;
             if m.empty() {
@@ -167,14 +172,19 @@ impl Intrinsics {
             let v = n.to_i32().map_err(|e| err(format!("{name}: {}", e.message)))?;
             u32::try_from(v).map_err(|_| err(format!("{name}: negative ({v})")))
         };
-        let k = read_mat("camera_matrix")?;
+        let k = read_mat("camera_matrix", &[(3, 3)])?;
         if k.len() != 9 {
             return Err(err(format!(
                 "camera_matrix: {} values, expected a 3x3 matrix",
                 k.len()
             )));
         }
-        let distortion = read_mat("distortion_coefficients")?;
+        let dist_shapes: Vec<(i32, i32)> = DIST_LENGTHS
+            .iter()
+            .filter(|n| **n > 0)
+            .flat_map(|n| [(1, *n as i32), (*n as i32, 1)])
+            .collect();
+        let distortion = read_mat("distortion_coefficients", &dist_shapes)?;
         let width = read_int("image_width")?;
         let height = read_int("image_height")?;
         let intr = Intrinsics {
@@ -228,6 +238,71 @@ impl Intrinsics {
         })?;
         std::fs::rename(&tmp, path).map_err(|source| CameraError::Io { path: origin, source })
     }
+}
+
+/// Check an `opencv-matrix` node's shape before FileNode::mat() allocates from it: a map with integer
+/// `rows` and `cols` forming one of `shapes`, no n-dimensional `sizes`, a one-channel element type `dt`,
+/// and a `data` sequence of exactly rows x cols values. The error names the field and what it holds.
+fn check_matrix_node(
+    n: &core::FileNode,
+    name: &str,
+    shapes: &[(i32, i32)],
+) -> std::result::Result<(), String> {
+    let expected = || {
+        let list: Vec<String> = shapes.iter().map(|(r, c)| format!("{r}x{c}")).collect();
+        list.join(", ")
+    };
+    let cv = |what: &str, e: opencv::Error| format!("{name}: {what}: {}", e.message);
+    if !n.is_map().map_err(|e| cv("node", e))? {
+        return Err(format!(
+            "{name}: not a matrix (write it as an opencv-matrix with rows, cols, dt, data)"
+        ));
+    }
+    let child = |key: &str| n.get(key).map_err(|e| cv(key, e));
+    let present = |c: &core::FileNode| !(c.is_none().unwrap_or(true) || c.empty().unwrap_or(true));
+    if present(&child("sizes")?) {
+        return Err(format!(
+            "{name}: an n-dimensional matrix (`sizes`); expected {}",
+            expected()
+        ));
+    }
+    let int = |key: &str| -> std::result::Result<i32, String> {
+        let c = child(key)?;
+        if !present(&c) || !c.is_int().unwrap_or(false) {
+            return Err(format!("{name}: `{key}` is missing or not an integer"));
+        }
+        c.to_i32().map_err(|e| cv(key, e))
+    };
+    let (rows, cols) = (int("rows")?, int("cols")?);
+    if !shapes.contains(&(rows, cols)) {
+        return Err(format!("{name}: a {rows}x{cols} matrix; expected {}", expected()));
+    }
+    let dt = child("dt")?;
+    let dt = if dt.is_string().unwrap_or(false) {
+        dt.to_string().map_err(|e| cv("dt", e))?
+    } else {
+        String::new()
+    };
+    // One element type letter (uchar, char, ushort, short, int, float, double); a count before it
+    // ("3d") would mean that many channels per element.
+    if dt.len() != 1 || !"ucwsifd".contains(dt.as_str()) {
+        return Err(format!(
+            "{name}: element type `dt` is {dt:?}; expected one of u, c, w, s, i, f, d"
+        ));
+    }
+    let data = child("data")?;
+    let count = if data.is_seq().unwrap_or(false) {
+        data.size().map_err(|e| cv("data", e))?
+    } else {
+        0
+    };
+    if count != (rows * cols) as usize {
+        return Err(format!(
+            "{name}: `data` holds {count} values, a {rows}x{cols} matrix needs {}",
+            rows * cols
+        ));
+    }
+    Ok(())
 }
 
 fn to_cv_error(e: CameraError) -> opencv::Error {

@@ -25,46 +25,68 @@ fn sample(img: &[u8], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
     )
 }
 
-/// A grey image for sampling (a copy of its bytes: sampling reads them directly, no float image).
-pub struct Sampler {
-    data: Vec<u8>,
+/// Profile step of the final edge search, pixels. A tenth of a pixel: at a fifth the median cube
+/// position error grows from 3 to 4 mm (the gradient of the bilinear profile is piecewise constant, so
+/// a coarse step biases the parabola fit).
+const FINE_STEP: f64 = 0.1;
+/// Step of the first, coarse pass that only finds where the edge is, pixels.
+const COARSE_STEP: f64 = 0.5;
+/// Half-width of the fine window around the coarse peak, pixels: the coarse peak is within half a coarse
+/// step of the fine one, and the parabola needs one more fine sample either side.
+const FINE_HALF_WINDOW: f64 = 0.5 * COARSE_STEP + 2.0 * FINE_STEP;
+/// Profile samples that fit on the stack: the coarse pass over [`MAX_REACH`] and the fine window both
+/// fit (the exhaustive reference search allocates beyond).
+const MAX_PROFILE: usize = 64;
+/// The farthest an edge is searched from the contour's edge, pixels (0.6 of a 20-px module: a marker
+/// filling a third of the image).
+const MAX_REACH: f64 = 12.0;
+
+/// A borrowed 8-bit grey image for sampling: bilinear samples straight from its bytes, no copy and no
+/// float image.
+pub struct Sampler<'a> {
+    data: &'a [u8],
     w: usize,
     h: usize,
 }
 
-impl Sampler {
-    pub fn new(gray: &Mat) -> Result<Sampler> {
-        let owned;
-        let gray = if gray.is_continuous() {
-            gray
-        } else {
-            owned = gray.try_clone().cv("grey image")?;
-            &owned
-        };
-        if gray.typ() != core::CV_8UC1 {
+impl<'a> Sampler<'a> {
+    /// A sampler over `gray`, which must be a continuous 8-bit single-channel image (what
+    /// [`crate::detect::to_gray`] returns).
+    pub fn new(gray: &'a Mat) -> Result<Sampler<'a>> {
+        if gray.typ() != core::CV_8UC1 || !gray.is_continuous() {
             return Err(crate::error::CameraError::Invalid {
                 what: "edge refinement".into(),
-                reason: format!("needs an 8-bit grey image, got type {}", gray.typ()),
+                reason: format!(
+                    "needs a continuous 8-bit grey image, got type {} (continuous: {})",
+                    gray.typ(),
+                    gray.is_continuous()
+                ),
             });
         }
-        let data = gray.data_bytes().cv("grey image")?.to_vec();
         Ok(Sampler {
-            data,
+            data: gray.data_bytes().cv("grey image")?,
             w: gray.cols() as usize,
             h: gray.rows() as usize,
         })
     }
 
     fn at(&self, x: f64, y: f64) -> Option<f64> {
-        sample(&self.data, self.w, self.h, x, y)
+        sample(self.data, self.w, self.h, x, y)
     }
 
     /// Refine the corners (TL, TR, BR, BL) of a marker with `cells` modules a side (bits + 2 border).
     /// Returns None when an edge cannot be located (then keep OpenCV's corners).
     pub fn refine(&self, corners: &[[f64; 2]; 4], cells: f64) -> Option<[[f64; 2]; 4]> {
+        self.refine_with(corners, cells, Search::CoarseToFine)
+    }
+
+    fn refine_with(&self, corners: &[[f64; 2]; 4], cells: f64, search: Search) -> Option<[[f64; 2]; 4]> {
         let mut c = *corners;
+        // Twice: the second pass samples across the edges where the first put them (the contour's
+        // corners can be a pixel off, which tilts the sampling lines of the first pass).
+        let mut pts = Vec::with_capacity(60);
         for _ in 0..2 {
-            c = self.refine_once(&c, cells)?;
+            c = self.refine_once(&c, cells, search, &mut pts)?;
         }
         // A refinement that moves a corner by more than a module is not a refinement.
         let side = ((corners[0][0] - corners[2][0]).hypot(corners[0][1] - corners[2][1])) / 2f64.sqrt();
@@ -77,7 +99,87 @@ impl Sampler {
         Some(c)
     }
 
-    fn refine_once(&self, c: &[[f64; 2]; 4], cells: f64) -> Option<[[f64; 2]; 4]> {
+    /// The intensity profile along `n` through `p` at offsets `from + k * step` (k = 0..count) into
+    /// `prof`; None if it leaves the image.
+    fn profile(&self, p: [f64; 2], n: [f64; 2], from: f64, step: f64, prof: &mut [f64]) -> Option<()> {
+        for (k, v) in prof.iter_mut().enumerate() {
+            let off = from + k as f64 * step;
+            *v = self.at(p[0] + n[0] * off, p[1] + n[1] * off)?;
+        }
+        Some(())
+    }
+
+    /// Offset along the outward normal `n` of the strongest dark-to-bright step within `reach` of `p`
+    /// (sub-sample by a parabola through the gradient peak), with its gradient; None if there is none.
+    fn edge_offset(&self, p: [f64; 2], n: [f64; 2], reach: f64, search: Search) -> Option<(f64, f64)> {
+        // The fine grid over the whole reach: offsets -reach + k * FINE_STEP, k = 0..=last.
+        let last = (2.0 * reach / FINE_STEP) as usize;
+        let (first, count) = match search {
+            Search::Exhaustive => (0, last + 1),
+            Search::CoarseToFine => {
+                // Where the step is, to half a pixel; then the fine grid only around it. The window
+                // holds the exhaustive search's peak whenever the profile has one clear step (the
+                // black border inside, the white quiet zone outside), and its samples are the same
+                // grid points, so the result is the same.
+                let m = (2.0 * reach / COARSE_STEP).ceil() as usize;
+                let step = 2.0 * reach / m as f64;
+                let mut coarse = [0.0; MAX_PROFILE];
+                let prof = coarse.get_mut(..m + 1)?;
+                self.profile(p, n, -reach, step, prof)?;
+                let (k, _) = (1..m)
+                    .map(|k| (k, prof[k + 1] - prof[k - 1]))
+                    .fold((0, f64::MIN), |acc, (k, g)| if g > acc.1 { (k, g) } else { acc });
+                if k == 0 {
+                    return None;
+                }
+                let centre = k as f64 * step; // from -reach, in pixels
+                let lo = ((centre - FINE_HALF_WINDOW) / FINE_STEP).floor().max(0.0) as usize;
+                let hi = (((centre + FINE_HALF_WINDOW) / FINE_STEP).ceil() as usize).min(last);
+                (lo, hi.checked_sub(lo)? + 1)
+            }
+        };
+        if count < 5 {
+            return None;
+        }
+        let mut fine = [0.0; MAX_PROFILE];
+        let mut long = Vec::new();
+        let prof: &mut [f64] = if count <= MAX_PROFILE {
+            &mut fine[..count]
+        } else {
+            long.resize(count, 0.0);
+            &mut long
+        };
+        let from = -reach + first as f64 * FINE_STEP;
+        self.profile(p, n, from, FINE_STEP, prof)?;
+        // Derivative along the outward normal (dark inside to bright outside: positive); g(k) is at
+        // profile sample k + 1.
+        let g = |k: usize| (prof[k + 2] - prof[k]) / (2.0 * FINE_STEP);
+        let glen = count - 2;
+        let (kmax, gmax) =
+            (0..glen)
+                .map(|k| (k, g(k)))
+                .fold((0, f64::MIN), |acc, (k, v)| if v > acc.1 { (k, v) } else { acc });
+        // A peak at the window's end is not located (at the reach's end it is no edge of this marker).
+        if gmax <= 5.0 || kmax == 0 || kmax + 1 >= glen {
+            return None;
+        }
+        let (gl, gr) = (g(kmax - 1), g(kmax + 1));
+        let denom = gl - 2.0 * gmax + gr;
+        let frac = if denom.abs() > 1e-12 {
+            0.5 * (gl - gr) / denom
+        } else {
+            0.0
+        };
+        Some((from + (kmax as f64 + 1.0 + frac) * FINE_STEP, gmax))
+    }
+
+    fn refine_once(
+        &self,
+        c: &[[f64; 2]; 4],
+        cells: f64,
+        search: Search,
+        pts: &mut Vec<([f64; 2], f64)>,
+    ) -> Option<[[f64; 2]; 4]> {
         let centre = [
             (c[0][0] + c[1][0] + c[2][0] + c[3][0]) / 4.0,
             (c[0][1] + c[1][1] + c[2][1] + c[3][1]) / 4.0,
@@ -98,49 +200,23 @@ impl Sampler {
                 n = [-n[0], -n[1]];
             }
             let module = len / cells;
-            // Search within half a module either side: inside is the black border (one module), outside
-            // the white quiet zone.
-            let reach = (0.6 * module).max(1.0);
-            // A tenth of a pixel: at a fifth the median cube position error grows from 3 to 4 mm.
-            let step = 0.1;
+            // Search within about half a module either side: inside is the black border (one module),
+            // outside the white quiet zone.
+            let reach = (0.6 * module).clamp(1.0, MAX_REACH);
             let samples = (len.ceil() as usize).clamp(6, 60);
-            let mut pts: Vec<([f64; 2], f64)> = Vec::new();
+            pts.clear();
             for s in 0..samples {
                 // The middle 70 % of the edge: corners are rounded by blur.
                 let t = 0.15 + 0.7 * (s as f64 + 0.5) / samples as f64;
                 let p = [a[0] + dx * t, a[1] + dy * t];
-                let m = (2.0 * reach / step) as i32;
-                let mut prof = Vec::with_capacity(m as usize + 1);
-                for k in 0..=m {
-                    let off = -reach + k as f64 * step;
-                    prof.push(self.at(p[0] + n[0] * off, p[1] + n[1] * off)?);
+                if let Some((off, g)) = self.edge_offset(p, n, reach, search) {
+                    pts.push(([p[0] + n[0] * off, p[1] + n[1] * off], g));
                 }
-                // Derivative along the outward normal (dark inside to bright outside: positive).
-                let g: Vec<f64> = (1..prof.len() - 1)
-                    .map(|k| (prof[k + 1] - prof[k - 1]) / (2.0 * step))
-                    .collect();
-                let (kmax, gmax) =
-                    g.iter()
-                        .copied()
-                        .enumerate()
-                        .fold((0, f64::MIN), |acc, (k, v)| if v > acc.1 { (k, v) } else { acc });
-                if gmax <= 5.0 || kmax == 0 || kmax + 1 >= g.len() {
-                    continue;
-                }
-                let (gl, gr) = (g[kmax - 1], g[kmax + 1]);
-                let denom = gl - 2.0 * gmax + gr;
-                let frac = if denom.abs() > 1e-12 {
-                    0.5 * (gl - gr) / denom
-                } else {
-                    0.0
-                };
-                let off = -reach + (kmax as f64 + 1.0 + frac) * step;
-                pts.push(([p[0] + n[0] * off, p[1] + n[1] * off], gmax));
             }
             if pts.len() < 4 {
                 return None;
             }
-            lines[i] = fit_line(&pts)?;
+            lines[i] = fit_line(pts)?;
         }
         let mut out = [[0.0; 2]; 4];
         // Corner k joins edge k-1 (into it) and edge k (out of it).
@@ -149,6 +225,16 @@ impl Sampler {
         }
         Some(out)
     }
+}
+
+/// How an edge is searched across: the whole reach at the fine step (the reference), or a coarse pass
+/// first and the fine step only around its peak (the same result for a fraction of the samples).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Search {
+    // The reference the tests hold the fast search to.
+    #[cfg_attr(not(test), allow(dead_code))]
+    Exhaustive,
+    CoarseToFine,
 }
 
 /// Weighted total-least-squares line: (point, direction).
@@ -177,4 +263,62 @@ fn intersect(l1: ([f64; 2], [f64; 2]), l2: ([f64; 2], [f64; 2])) -> Option<[f64;
     }
     let t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / cross;
     Some([p[0] + t * r[0], p[1] + t * r[1]])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cube::CubeSet;
+    use crate::detect::{to_gray, Detector};
+    use crate::intrinsics::Intrinsics;
+    use crate::render::render_cubes;
+    use softgrasp_engine::Pose;
+
+    /// The coarse-to-fine search finds the same corners as searching the whole reach at the fine step,
+    /// on OpenCV-rendered markers (blur and noise) near and far.
+    #[test]
+    fn coarse_to_fine_matches_the_exhaustive_search() {
+        let intr = Intrinsics::pinhole(640, 480, 554.0);
+        let set = CubeSet::builtin();
+        let hand = set.get(0).expect("hand cube").clone();
+        let mut plain = Detector::new(&intr, &set).expect("detector");
+        plain.set_edge_refinement(false);
+        plain
+            .params_mut()
+            .set_corner_refinement_method(opencv::aruco::CORNER_REFINE_NONE);
+        let (mut compared, mut same) = (0, 0);
+        for (i, z) in [0.35, 0.6, 0.8, 1.1].into_iter().enumerate() {
+            let pose = Pose::new([0.02, -0.01, z], [0.5, 0.6, 0.1]);
+            let img = render_cubes(&intr, &[(hand.clone(), pose)], 640, 480, i as u64 + 1).expect("render");
+            let gray = to_gray(&img).expect("grey");
+            let sampler = Sampler::new(&gray).expect("sampler");
+            let markers = plain.detect_markers(&img).expect("detect");
+            assert!(markers.len() >= 4, "{} markers at {z} m", markers.len());
+            for m in &markers {
+                let fast = sampler.refine_with(&m.corners, 6.0, Search::CoarseToFine);
+                let full = sampler.refine_with(&m.corners, 6.0, Search::Exhaustive);
+                compared += 1;
+                if let (Some(a), Some(b)) = (fast, full) {
+                    let d = (0..4)
+                        .map(|k| (a[k][0] - b[k][0]).hypot(a[k][1] - b[k][1]))
+                        .fold(0.0, f64::max);
+                    assert!(d < 1e-9, "marker {} at {z} m: corners differ by {d} px", m.id);
+                    same += 1;
+                } else {
+                    assert_eq!(fast.is_some(), full.is_some(), "marker {} at {z} m", m.id);
+                }
+            }
+        }
+        assert!(
+            same * 10 >= compared * 9,
+            "only {same} of {compared} markers refined"
+        );
+    }
+
+    #[test]
+    fn a_non_grey_image_is_refused_with_its_type() {
+        let bgr = Mat::new_rows_cols_with_default(4, 4, core::CV_8UC3, core::Scalar::all(0.0)).expect("mat");
+        let err = Sampler::new(&bgr).err().expect("refused").to_string();
+        assert!(err.contains("8-bit grey"), "{err}");
+    }
 }

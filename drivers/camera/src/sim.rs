@@ -62,11 +62,25 @@ impl TargetCamera for SimTruthCamera {
     }
 }
 
+/// The cubes as the simulator has them: each file's markers and layout at the simulator's cube edge
+/// (`camera.cube_edge`, 4 cm by default; the shipped files describe the printed 6 cm cubes). The
+/// simulator's occlusion and touch use its own edge, so the picture must show that size, and the
+/// detector must look for it, or every detected pose would be a cube the simulator does not have.
+pub fn sim_cubes(camera: &CameraConfig, cubes: &CubeSet) -> CubeSet {
+    let mut out = cubes.clone();
+    for c in &mut out.cubes {
+        *c = c.scaled_to(camera.cube_edge);
+    }
+    out
+}
+
 /// `--camera sim-render`: the simulator's scene rendered at the simulator camera's intrinsics and size,
-/// detected with the cubes of `cubes`. `seed` fixes the image noise (same seed, same run).
+/// detected with the cubes of `cubes` at the simulator's cube edge ([`sim_cubes`]). `seed` fixes the
+/// image noise (same seed, same run).
 pub fn sim_render_camera(handle: SimHandle, cubes: &CubeSet, seed: u64) -> Result<RenderedCamera> {
-    let intr = sim_intrinsics(&handle.config().camera);
-    let detector = Detector::new(&intr, cubes)?;
+    let camera = handle.config().camera;
+    let intr = sim_intrinsics(&camera);
+    let detector = Detector::new(&intr, &sim_cubes(&camera, cubes))?;
     RenderedCamera::new(
         Box::new(SimTruthCamera::new(handle)),
         detector,

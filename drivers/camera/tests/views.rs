@@ -1,6 +1,8 @@
 //! Hard views of a cube, rendered with OpenCV: edge-on (two faces at 45 degrees, or one face and one at
 //! a grazing angle), partly occluded, and single faces seen nearly head-on, where a planar target has two
 //! poses that fit (the IPPE ambiguity): the detector must resolve it or report it with the other pose.
+//! Also the range of distances the detector's tuned parameters (threshold windows, smallest marker) must
+//! still cover.
 
 mod common;
 
@@ -165,4 +167,40 @@ fn single_face_ambiguity_is_resolved_or_reported() {
     );
     // Measured: 26 of 40 within 3 degrees, all the others flagged (head-on faces are truly ambiguous).
     assert!(right >= 20, "only {right} of 40 single-face poses right");
+}
+
+/// The detector's parameters (fewer threshold windows than OpenCV's default, a smallest marker fitted to
+/// the cubes) still find the cube from 30 cm (markers ~50 px) to 1.3 m (~11 px), in several
+/// orientations, at about 1 % of the distance.
+#[test]
+fn cubes_are_found_across_the_workspace_distances() {
+    let (intr, cube, det) = setup();
+    let orientations = [
+        ([0.3, 1.0, 0.1], 35.0),
+        ([1.0, 0.2, -0.3], 60.0),
+        ([0.1, 0.3, 1.0], 25.0),
+    ];
+    let mut seed = 100;
+    for z in [0.3, 0.45, 0.6, 0.8, 1.0, 1.15, 1.3] {
+        for (axis, deg) in orientations {
+            seed += 1;
+            let truth = pose([0.03 * z, -0.02 * z, z], axis, deg);
+            let img = render_cubes(&intr, &[(cube.clone(), truth)], 640, 480, seed).expect("render");
+            let d = det.detect(&img).expect("detect");
+            let c = d
+                .cubes
+                .iter()
+                .find(|c| c.id == cube.id)
+                .unwrap_or_else(|| panic!("at {z} m, {deg} deg about {axis:?}: not found"));
+            let (mm, ang) = errors(&c.pose(), &truth);
+            println!(
+                "{z:.2} m {deg:>4} deg: markers {:?}: {mm:.2} mm {ang:.2} deg",
+                c.markers
+            );
+            assert!(
+                mm < 10.0 * z && ang < 3.0,
+                "at {z} m, {deg} deg about {axis:?}: {mm:.2} mm {ang:.2} deg"
+            );
+        }
+    }
 }
