@@ -390,3 +390,55 @@ fn the_link_state_shows_lost_reconnecting_and_connected_again() {
     assert_eq!(passed.len(), 3, "{seen:?}");
     drop(peer);
 }
+
+#[test]
+fn a_robot_that_stalls_mid_move_latches_the_estop_and_exits_with_the_reason() {
+    let mut peer = Peer::start();
+    // Not `bin()`: this test wants a short call timeout (1 s), since the stall is what it measures.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_softgrasp"))
+        .args([
+            "--nao-call-timeout",
+            "1000",
+            "arm",
+            "move",
+            "--robot",
+            &peer.url,
+            "--joints",
+            "0.3,-0.4,0.5,0.8,-0.2",
+            "--speed",
+            "0.05",
+        ])
+        .env(
+            "SOFTGRASP_LOG_DIR",
+            std::env::temp_dir().join("softgrasp-arm-nao-cli-test-logs"),
+        )
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn softgrasp");
+    let t0 = Instant::now();
+    while peer.calls_of("setAngles").len() < 5 {
+        assert!(t0.elapsed() < Duration::from_secs(15), "the move never started");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The robot stops answering but keeps the connection open (a hung NAOqi, a saturated link).
+    peer.control(serde_json::json!({"op": "delay", "method": "setAngles", "seconds": 60.0}));
+    peer.control(serde_json::json!({"op": "delay", "method": "getAngles", "seconds": 60.0}));
+    let before = peer.calls_of("setAngles").len();
+    let o = wait_exit(&mut child, Duration::from_secs(40));
+    let err = stderr(&o);
+    assert!(!o.status.success(), "exit 0 on a stalled robot: {err}");
+    assert!(err.contains("E-STOP"), "the e-stop latched: {err}");
+    assert!(
+        err.contains("no answer within 1000 ms"),
+        "the operator is told why: {err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    // Commands do not pile up behind the stall: at most the in-flight bound, then the oldest's timeout
+    // stops the loop.
+    let after = peer.calls_of("setAngles").len() - before;
+    assert!(
+        after <= 2 * softgrasp_nao::MAX_COMMANDS_IN_FLIGHT,
+        "{after} setAngles were sent into the stall"
+    );
+}

@@ -102,6 +102,11 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
+    setup::check_realtime(&cli.devices)?;
+    if !matches!(cli.command, None | Some(Cmd::Replay(_))) {
+        // Headless, the main thread runs the engine's control loop; the TUI gives it a thread of its own.
+        setup::promote_engine_thread();
+    }
     match cli.command {
         None => app::run(&cli.devices, &cli.app).map(|_| ExitCode::SUCCESS),
         Some(Cmd::Run { script, json }) => headless::run_script(&cli.devices, &script, json),

@@ -26,6 +26,12 @@ pub struct DeviceArgs {
     /// that takes longer counts as a link loss (default: the driver's, 500 ms).
     #[arg(long, global = true, value_name = "MS", value_parser = clap::value_parser!(u64).range(1..))]
     pub nao_call_timeout: Option<u64>,
+    /// Run the engine's control loop at real-time priority (SCHED_FIFO, default 40), as a robot PC
+    /// should: a 100 Hz stream to a NAO misses periods on a busy machine without it. Needs root,
+    /// CAP_SYS_NICE or an rtprio limit; refused at start with the fix named otherwise.
+    #[arg(long, global = true, value_name = "PRIORITY", num_args = 0..=1,
+          default_missing_value = "40", value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub realtime: Option<i32>,
     /// Seed of the simulator (same seed, same run).
     #[arg(long, global = true, default_value_t = 1)]
     pub seed: u64,
@@ -63,6 +69,38 @@ pub struct DeviceArgs {
     /// cubes/target.toml.
     #[arg(long, value_name = "FILE")]
     pub cubes: Vec<PathBuf>,
+}
+
+/// The real-time priority the engine thread takes, set once at start by [`check_realtime`].
+static ENGINE_PRIORITY: std::sync::OnceLock<i32> = std::sync::OnceLock::new();
+
+/// With --realtime: check at start, in a probe thread, that this process may take real-time priority
+/// (so a refusal is an error before anything connects, not a warning from a thread), then remember it
+/// for [`promote_engine_thread`].
+pub fn check_realtime(args: &DeviceArgs) -> Result<()> {
+    let Some(priority) = args.realtime else {
+        return Ok(());
+    };
+    let probe = std::thread::Builder::new()
+        .name("realtime-probe".into())
+        .spawn(move || softgrasp_nao::realtime::promote_current_thread(priority))
+        .context("starting the real-time probe thread")?
+        .join()
+        .map_err(|_| anyhow::anyhow!("the real-time probe thread panicked"))?;
+    probe.context("--realtime")?;
+    let _ = ENGINE_PRIORITY.set(priority);
+    Ok(())
+}
+
+/// Called first by whichever thread runs the engine's control loop (the TUI's engine thread, or the
+/// main thread headless). Does nothing without --realtime.
+pub fn promote_engine_thread() {
+    if let Some(&priority) = ENGINE_PRIORITY.get() {
+        match softgrasp_nao::realtime::promote_current_thread(priority) {
+            Ok(()) => tracing::info!(priority, "engine thread runs SCHED_FIFO"),
+            Err(e) => tracing::warn!(error = %e, "engine thread keeps default scheduling"),
+        }
+    }
 }
 
 /// The --tactile board's configuration from the --tactile-* options.

@@ -6,6 +6,9 @@
 //! 2. A 100 Hz command stream (command + read each period) held for SOFTGRASP_BENCH_STREAM_SECONDS
 //!    (default 60 s), counting periods that start more than 5 ms late.
 //!
+//! The client's threads run SCHED_FIFO as under `softgrasp --realtime` (SOFTGRASP_BENCH_REALTIME=0 keeps
+//! default scheduling); the peer, standing in for the robot, keeps normal scheduling.
+//!
 //! Run: `CARGO_TARGET_DIR=/work/target-nao cargo bench -p softgrasp-nao --bench round_trip`
 
 #[path = "../tests/common/mod.rs"]
@@ -47,6 +50,15 @@ fn main() {
     }
     let iterations = 2000;
     let peer = common::Peer::start();
+    // After the peer (the robot's stand-in keeps normal scheduling), before any connection: the client's
+    // reader and supervisor threads inherit the policy, as under `softgrasp --realtime`.
+    if std::env::var("SOFTGRASP_BENCH_REALTIME").as_deref() != Ok("0") {
+        let priority = softgrasp_nao::realtime::DEFAULT_PRIORITY;
+        if let Err(e) = softgrasp_nao::realtime::promote_current_thread(priority) {
+            eprintln!("default scheduling: {e}");
+        }
+    }
+    println!("client threads: {}", softgrasp_nao::realtime::current_policy());
 
     // 1a. The two calls through a bare session.
     let session = Session::connect(&parse_url(&peer.url).unwrap(), &ConnectOptions::default()).unwrap();
@@ -183,13 +195,16 @@ fn main() {
         .unwrap_or(60.0);
     let period = Duration::from_millis(10);
     let periods = (seconds / period.as_secs_f64()).round() as usize;
+    let policy = softgrasp_nao::realtime::current_policy();
     let start = Instant::now() + period;
     let (mut late, mut errors) = (0usize, 0usize);
     let mut lateness = Vec::with_capacity(periods);
-    // When setAngles for period k has been answered, relative to k's due time: what the robot sees.
+    // When setAngles for period k is on the wire (pipelined: `command` does not wait for the reply),
+    // relative to k's due time: what the robot sees.
     let mut sent_late = Vec::with_capacity(periods);
     let mut sent_missed = 0usize;
     let mut cycle = Vec::with_capacity(periods);
+    let (mut command_us, mut read_us) = (Vec::with_capacity(periods), Vec::with_capacity(periods));
     for k in 0..periods {
         let due = start + period * k as u32;
         let now = Instant::now();
@@ -210,20 +225,26 @@ fn main() {
             sent_missed += 1;
         }
         sent_late.push(sent.as_secs_f64() * 1e6);
+        command_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        let t1 = Instant::now();
         if commanded.and_then(|_| arm.read()).is_err() {
             errors += 1;
         }
+        read_us.push(t1.elapsed().as_secs_f64() * 1e6);
         cycle.push(t0.elapsed().as_secs_f64() * 1e6);
     }
     row(
         &format!("100 Hz stream: start lateness ({seconds:.0} s)"),
         lateness.clone(),
     );
-    row("100 Hz stream: setAngles answered, after due", sent_late);
+    row("100 Hz stream: setAngles sent, after due", sent_late);
+    row("100 Hz stream: command (send, take replies)", command_us);
+    row("100 Hz stream: read (waits <= read_wait)", read_us);
     row("100 Hz stream: command + read per period", cycle);
     println!(
-        "\n100 Hz stream for {seconds:.0} s: {periods} periods, {late} started > 5 ms late, {sent_missed} with \
-         setAngles answered > 5 ms after the due time, {errors} failed calls, max start lateness {:.2} ms",
+        "\n100 Hz stream for {seconds:.0} s ({policy}): {periods} periods, {late} started > 5 ms late, \
+         {sent_missed} with setAngles sent > 5 ms after the due time, {errors} failed calls, max start \
+         lateness {:.2} ms",
         lateness.iter().copied().fold(0.0, f64::max) / 1000.0
     );
 }

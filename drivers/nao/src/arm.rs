@@ -2,9 +2,16 @@
 //!
 //! - `command` sends `setAngles(names, angles, fractionMaxSpeed)` once per control period, with the
 //!   fraction bounded by [`NaoConfig::speed_fraction`]; the engine's safety decorators (limits, speed,
-//!   e-stop) sit in front of this arm, so nothing reaches the robot unchecked.
+//!   e-stop) sit in front of this arm, so nothing reaches the robot unchecked. It does not wait for the
+//!   reply (setAngles is fire-and-forget on the robot too): the reply, or the robot's error, is collected
+//!   by the next `command` or `read`, so a slow round trip (Wi-Fi, a busy robot) does not stretch the
+//!   control period. At most [`MAX_COMMANDS_IN_FLIGHT`] may be unanswered: past that, `command` waits for
+//!   the oldest, so a stalled robot slows the loop (and then times out) instead of piling up targets.
 //! - `read` sends `getAngles(names, true)` (encoders) and `getStiffnesses(names)` together and waits for
-//!   both, one round trip.
+//!   both, one round trip, for at most [`NaoConfig::read_wait`]. If the replies are late, it returns the
+//!   last reading, stamped with the time it was asked for (so its age shows), and takes the late replies
+//!   at the next `read`; only when no reading is younger than the call timeout does it wait that long and
+//!   fail.
 //! - `set_stiffness` ramps with `stiffnessInterpolation`, never `setStiffnesses`: stiffness never jumps.
 //! - The link is watched by a supervisor thread: a dropped connection shows as `Lost` at once (the
 //!   reader thread sees the socket close), then `Reconnecting` with exponential backoff until the robot
@@ -16,13 +23,17 @@
 //! target it got. The speed decorator limits each target to one period's travel past the previous one,
 //! so the arm stops within about one control period of motion after the last command.
 
-use crate::client::{parse_url, ClientError, ConnectOptions, Credentials, Endpoint, MetaObject, Session};
-use crate::message::Address;
+use crate::client::{
+    parse_url, reply_value, ClientError, ConnectOptions, Credentials, Endpoint, MetaObject, PendingCall,
+    Session,
+};
+use crate::message::{Address, Message};
 use crate::signature::Sig;
 use crate::value::Value;
 use softgrasp_engine::clock::Clock;
 use softgrasp_engine::devices::{Arm, ArmState, DeviceError, LinkState};
 use softgrasp_engine::joints::{Joint, JointAngles};
+use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -46,6 +57,9 @@ pub struct NaoConfig {
     pub speed_fraction: f64,
     /// Timeout of one control call (setAngles, getAngles).
     pub call_timeout: Duration,
+    /// How long `read` waits for fresh angles before it returns the last reading (a fraction of the
+    /// control period, so the period holds when one round trip is slow).
+    pub read_wait: Duration,
     /// Seconds a full 0 -> 1 stiffness ramp takes; smaller changes take proportionally less.
     pub stiffness_ramp_seconds: f64,
     pub connect: ConnectOptions,
@@ -63,6 +77,7 @@ impl NaoConfig {
             control_period: 0.02,
             speed_fraction: 0.5,
             call_timeout: Duration::from_millis(500),
+            read_wait: Duration::from_millis(4),
             stiffness_ramp_seconds: 1.0,
             connect: ConnectOptions::default(),
             backoff_initial: Duration::from_millis(100),
@@ -175,6 +190,33 @@ pub struct NaoArm {
     clock: Arc<dyn Clock>,
     last_command: Option<JointAngles>,
     names: Value,
+    /// setAngles sent and not yet answered, oldest first.
+    commands: VecDeque<InFlight>,
+    /// The getAngles + getStiffnesses pair in flight, if a `read` returned before its replies.
+    reading: Option<InFlightRead>,
+    /// The newest complete reading, returned while a fresher one is late.
+    last_state: Option<ArmState>,
+}
+
+/// At most this many setAngles unanswered at once: a quarter second at 100 Hz, so a robot (or link) that
+/// hiccups for tens of milliseconds does not stretch the control period, while one that stalls is
+/// noticed by the oldest call's timeout long before the queue is full.
+pub const MAX_COMMANDS_IN_FLIGHT: usize = 25;
+
+/// A call sent on one connection and not yet answered.
+struct InFlight {
+    call: PendingCall,
+    motion: Arc<Motion>,
+    sent: Instant,
+}
+
+struct InFlightRead {
+    angles: InFlight,
+    stiffness: PendingCall,
+    angles_reply: Option<Message>,
+    stiffness_reply: Option<Message>,
+    /// Engine clock when asked: the reading's time (its age is never understated).
+    asked_at: f64,
 }
 
 fn joint_names() -> Value {
@@ -229,6 +271,9 @@ impl NaoArm {
             clock,
             last_command: None,
             names: joint_names(),
+            commands: VecDeque::new(),
+            reading: None,
+            last_state: None,
         })
     }
 
@@ -299,6 +344,77 @@ impl NaoArm {
         }
     }
 
+    /// The connection for a control call. Calls still in flight on a connection that has since been
+    /// lost are dropped (never resent); if the engine has not heard of that loss yet, it hears it now.
+    fn current_motion(&mut self) -> Result<Arc<Motion>, DeviceError> {
+        let motion = match self.motion() {
+            Ok(m) => m,
+            Err(e) => {
+                self.forget_in_flight();
+                return Err(e);
+            }
+        };
+        let stale = self.commands.iter().any(|f| !Arc::ptr_eq(&f.motion, &motion))
+            || self
+                .reading
+                .as_ref()
+                .is_some_and(|r| !Arc::ptr_eq(&r.angles.motion, &motion));
+        if stale {
+            let unanswered = self.commands.len();
+            self.forget_in_flight();
+            self.last_command = None;
+            return Err(DeviceError::Disconnected {
+                device: self.describe.clone(),
+                reason: format!(
+                    "the link was lost and made again while {unanswered} setAngles were unanswered; \
+                     none is resent"
+                ),
+            });
+        }
+        Ok(motion)
+    }
+
+    fn forget_in_flight(&mut self) {
+        self.commands.clear();
+        self.reading = None;
+        self.last_state = None;
+    }
+
+    /// Take the answers of earlier setAngles; the first error (the robot's refusal, a timeout, a lost
+    /// link) is returned. Waits for the oldest only while more than `room` are unanswered.
+    fn collect_commands(&mut self, motion: &Arc<Motion>, room: usize) -> Result<(), DeviceError> {
+        let timeout = self.config.call_timeout;
+        while let Some(oldest) = self.commands.front() {
+            let crowded = self.commands.len() > room;
+            let waited = oldest.sent.elapsed();
+            let budget = if crowded {
+                timeout.saturating_sub(waited)
+            } else {
+                Duration::ZERO
+            };
+            let polled = oldest.call.poll(budget);
+            let unanswered_for = oldest.sent.elapsed();
+            let answer = match polled {
+                Ok(None) if unanswered_for < timeout => {
+                    if crowded {
+                        continue;
+                    }
+                    return Ok(());
+                }
+                Ok(None) => self.commands.pop_front().map(|f| Err(f.call.give_up(timeout))),
+                Ok(Some(m)) => self
+                    .commands
+                    .pop_front()
+                    .map(|f| reply_value(&m, &Sig::Void, f.call.what()).map(|_| ())),
+                Err(e) => self.commands.pop_front().map(|_| Err(e)),
+            };
+            if let Some(answer) = answer {
+                self.settle(motion, answer)?;
+            }
+        }
+        Ok(())
+    }
+
     fn call(
         &mut self,
         action: fn(&Motion) -> u32,
@@ -308,7 +424,12 @@ impl NaoArm {
         timeout: Duration,
         what: &str,
     ) -> Result<Value, DeviceError> {
-        let motion = self.motion()?;
+        let motion = self.current_motion()?;
+        // Earlier setAngles answer first (their errors are the caller's to hear), and no reading taken
+        // before this call may pass for one taken after it.
+        self.collect_commands(&motion, 0)?;
+        self.reading = None;
+        self.last_state = None;
         let sig = |s: &str| Sig::parse(s).unwrap_or(Sig::Dynamic);
         let r = motion.session.call(
             motion.address(action(&motion)),
@@ -372,6 +493,40 @@ impl NaoArm {
         lock(&self.link.inner).last_error.clone()
     }
 
+    /// Put getAngles (encoders) and getStiffnesses in flight together: one round trip for both.
+    fn start_read(&mut self, motion: &Arc<Motion>) -> Result<InFlightRead, DeviceError> {
+        let asked_at = self.clock.now();
+        let started = motion
+            .session
+            .start(
+                motion.address(motion.get_angles),
+                &Sig::Tuple(vec![Sig::Dynamic, Sig::Bool], None),
+                &Value::Tuple(vec![self.names.clone(), Value::Bool(true)]),
+                "ALMotion.getAngles",
+            )
+            .and_then(|angles| {
+                let stiffness = motion.session.start(
+                    motion.address(motion.get_stiffnesses),
+                    &Sig::Tuple(vec![Sig::Dynamic], None),
+                    &Value::Tuple(vec![self.names.clone()]),
+                    "ALMotion.getStiffnesses",
+                )?;
+                Ok((angles, stiffness))
+            });
+        let (angles, stiffness) = self.settle(motion, started)?;
+        Ok(InFlightRead {
+            angles: InFlight {
+                call: angles,
+                motion: motion.clone(),
+                sent: Instant::now(),
+            },
+            stiffness,
+            angles_reply: None,
+            stiffness_reply: None,
+            asked_at,
+        })
+    }
+
     fn five(&self, v: &Value, what: &str) -> Result<[f64; 5], DeviceError> {
         let bad = |reason: String| DeviceError::BadData {
             device: self.describe.clone(),
@@ -396,38 +551,71 @@ impl NaoArm {
 
 impl Arm for NaoArm {
     fn read(&mut self) -> Result<ArmState, DeviceError> {
-        let motion = self.motion()?;
-        let floats = Sig::List(Box::new(Sig::Float));
-        let t = self.config.call_timeout;
-        // Both calls in flight at once: one round trip.
-        let both = (|| {
-            let angles = motion.session.start(
-                motion.address(motion.get_angles),
-                &Sig::Tuple(vec![Sig::Dynamic, Sig::Bool], None),
-                &Value::Tuple(vec![self.names.clone(), Value::Bool(true)]),
-                "ALMotion.getAngles",
-            )?;
-            let stiff = motion.session.start(
-                motion.address(motion.get_stiffnesses),
-                &Sig::Tuple(vec![Sig::Dynamic], None),
-                &Value::Tuple(vec![self.names.clone()]),
-                "ALMotion.getStiffnesses",
-            )?;
-            let a = angles.value(&floats, t);
-            let s = stiff.value(&floats, t);
-            Ok::<_, ClientError>((a?, s?))
+        let motion = self.current_motion()?;
+        self.collect_commands(&motion, MAX_COMMANDS_IN_FLIGHT)?;
+        let mut reading = match self.reading.take() {
+            Some(r) => r,
+            None => self.start_read(&motion)?,
+        };
+        let timeout = self.config.call_timeout;
+        let now = self.clock.now();
+        // A reading younger than the call timeout may stand in while the fresh one is late.
+        let stand_in = self
+            .last_state
+            .clone()
+            .filter(|s| now - s.time < timeout.as_secs_f64());
+        let until = reading.angles.sent
+            + if stand_in.is_some() {
+                self.config.read_wait.min(timeout)
+            } else {
+                timeout
+            };
+        let polled = (|| {
+            if reading.angles_reply.is_none() {
+                let left = until.saturating_duration_since(Instant::now());
+                reading.angles_reply = reading.angles.call.poll(left)?;
+            }
+            if reading.angles_reply.is_some() && reading.stiffness_reply.is_none() {
+                let left = until.saturating_duration_since(Instant::now());
+                reading.stiffness_reply = reading.stiffness.poll(left)?;
+            }
+            Ok::<_, ClientError>(())
         })();
-        let time = self.clock.now();
-        let (angles, stiffness) = self.settle(&motion, both)?;
+        if let Err(e) = polled {
+            return self.settle(&motion, Err(e));
+        }
+        let (Some(angles), Some(stiffness)) = (&reading.angles_reply, &reading.stiffness_reply) else {
+            if reading.angles.sent.elapsed() < timeout {
+                if let Some(last) = stand_in {
+                    self.reading = Some(reading);
+                    return Ok(last);
+                }
+            }
+            let late = if reading.angles_reply.is_none() {
+                reading.angles.call
+            } else {
+                reading.stiffness
+            };
+            return self.settle(&motion, Err(late.give_up(timeout)));
+        };
+        let floats = Sig::List(Box::new(Sig::Float));
+        let replies = reply_value(angles, &floats, "ALMotion.getAngles")
+            .and_then(|a| Ok((a, reply_value(stiffness, &floats, "ALMotion.getStiffnesses")?)));
+        let (angles, stiffness) = self.settle(&motion, replies)?;
         let measured = JointAngles(self.five(&angles, "getAngles")?);
         let stiffness = self.five(&stiffness, "getStiffnesses")?;
-        Ok(ArmState {
-            time,
+        let state = ArmState {
+            time: reading.asked_at,
             measured,
             commanded: self.last_command.unwrap_or(measured),
             // The weakest joint: what the arm can be trusted to hold.
             stiffness: stiffness.iter().copied().fold(f64::INFINITY, f64::min),
-        })
+        };
+        self.last_state = Some(state.clone());
+        // Answers to earlier setAngles that came in while this read waited are heard now, not a period
+        // later.
+        self.collect_commands(&motion, MAX_COMMANDS_IN_FLIGHT)?;
+        Ok(state)
     }
 
     fn command(&mut self, target: &JointAngles) -> Result<(), DeviceError> {
@@ -437,20 +625,26 @@ impl Arm for NaoArm {
                 reason: format!("non-finite target {target:?}"),
             });
         }
+        let motion = self.current_motion()?;
+        self.collect_commands(&motion, MAX_COMMANDS_IN_FLIGHT - 1)?;
         let args = Value::Tuple(vec![
             self.names.clone(),
             Value::dyn_floats(target.0.iter().map(|&a| a as f32)),
             Value::Float(self.config.speed_fraction as f32),
         ]);
-        let t = self.config.call_timeout;
-        self.call(
-            |m| m.set_angles,
-            SET_ANGLES.1,
-            SET_ANGLES.2,
-            args,
-            t,
+        let params = Sig::parse(SET_ANGLES.1).unwrap_or(Sig::Dynamic);
+        let started = motion.session.start(
+            motion.address(motion.set_angles),
+            &params,
+            &args,
             "ALMotion.setAngles",
-        )?;
+        );
+        let call = self.settle(&motion, started)?;
+        self.commands.push_back(InFlight {
+            call,
+            motion,
+            sent: Instant::now(),
+        });
         self.last_command = Some(*target);
         Ok(())
     }

@@ -364,30 +364,60 @@ impl PendingCall {
     pub fn wait(self, timeout: Duration) -> Result<Message, ClientError> {
         match self.rx.recv_timeout(timeout) {
             Ok(m) => Ok(m),
-            Err(mpsc::RecvTimeoutError::Timeout) => {
-                lock(&self.inner.pending).remove(&self.id);
-                let cancel_id = self.inner.next_id.fetch_add(1, Ordering::Relaxed);
-                let cancel = Message::new(
-                    cancel_id,
-                    MessageType::Cancel,
-                    Address {
-                        action: 0,
-                        ..self.address
-                    },
-                    self.id.to_le_bytes().to_vec(),
-                );
-                // A failed cancel means the link is gone; the timeout is still what the caller sees.
-                let _ = self.inner.send(&cancel, &self.what);
-                Err(ClientError::Timeout {
-                    what: self.what,
-                    after_ms: timeout.as_millis() as u64,
-                })
-            }
+            Err(mpsc::RecvTimeoutError::Timeout) => Err(self.give_up(timeout)),
             Err(mpsc::RecvTimeoutError::Disconnected) => Err(ClientError::Disconnected {
                 what: self.what,
                 reason: self.inner.loss_reason(),
             }),
         }
+    }
+
+    /// Wait at most `budget` for the reply without giving the call up: `Ok(None)` while it is still
+    /// outstanding, so a control loop can go on and look again next period (pipelined calls).
+    pub fn poll(&self, budget: Duration) -> Result<Option<Message>, ClientError> {
+        let r = if budget.is_zero() {
+            self.rx.try_recv().map_err(|e| match e {
+                mpsc::TryRecvError::Empty => mpsc::RecvTimeoutError::Timeout,
+                mpsc::TryRecvError::Disconnected => mpsc::RecvTimeoutError::Disconnected,
+            })
+        } else {
+            self.rx.recv_timeout(budget)
+        };
+        match r {
+            Ok(m) => Ok(Some(m)),
+            Err(mpsc::RecvTimeoutError::Timeout) => Ok(None),
+            Err(mpsc::RecvTimeoutError::Disconnected) => Err(ClientError::Disconnected {
+                what: self.what.clone(),
+                reason: self.inner.loss_reason(),
+            }),
+        }
+    }
+
+    /// Stop waiting: cancel the call at the peer (type 7); its late reply, if one comes, is dropped by
+    /// the reader. Returns the timeout error the caller reports, `waited` being how long it waited.
+    pub fn give_up(self, waited: Duration) -> ClientError {
+        lock(&self.inner.pending).remove(&self.id);
+        let cancel_id = self.inner.next_id.fetch_add(1, Ordering::Relaxed);
+        let cancel = Message::new(
+            cancel_id,
+            MessageType::Cancel,
+            Address {
+                action: 0,
+                ..self.address
+            },
+            self.id.to_le_bytes().to_vec(),
+        );
+        // A failed cancel means the link is gone; the timeout is still what the caller sees.
+        let _ = self.inner.send(&cancel, &self.what);
+        ClientError::Timeout {
+            what: self.what,
+            after_ms: waited.as_millis() as u64,
+        }
+    }
+
+    /// What this call is, for messages.
+    pub fn what(&self) -> &str {
+        &self.what
     }
 
     /// Wait, then decode the reply as `returns` (or report the peer's error).

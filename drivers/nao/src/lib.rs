@@ -11,10 +11,11 @@
 pub mod arm;
 pub mod client;
 pub mod message;
+pub mod realtime;
 pub mod signature;
 pub mod transport;
 pub mod value;
 
-pub use arm::{NaoArm, NaoConfig, NaoError};
+pub use arm::{NaoArm, NaoConfig, NaoError, MAX_COMMANDS_IN_FLIGHT};
 pub use client::{ClientError, ConnectOptions, Credentials, Endpoint, Session};
 pub use transport::{TlsError, TlsTrust};

@@ -108,6 +108,10 @@ fn arm_sets_and_reads_angles_and_ramps_stiffness() {
 
     let target = JointAngles([0.3, -0.4, 0.5, 0.8, -0.2]);
     arm.command(&target).unwrap();
+    // setAngles is pipelined: the call is on the wire when `command` returns, answered later.
+    wait_for("the peer to get setAngles", Duration::from_secs(5), || {
+        !peer.calls_of("setAngles").is_empty()
+    });
     let sent = peer.calls_of("setAngles");
     assert_eq!(sent.len(), 1);
     assert_eq!(
@@ -154,14 +158,80 @@ fn an_error_raised_by_the_service_is_a_refusal_with_its_message() {
     peer.control(
         json!({"op": "fail", "method": "setAngles", "message": "ALMotion: joint overheated", "count": 1}),
     );
-    let e = arm.command(&JointAngles([0.0, -0.2, 0.0, 0.5, 0.0])).unwrap_err();
+    // setAngles does not wait for its reply: the robot's refusal is what the next call reports.
+    arm.command(&JointAngles([0.0, -0.2, 0.0, 0.5, 0.0])).unwrap();
+    // The peer may answer a later getAngles first (libqi serves calls on a thread pool).
+    let mut reads = 0;
+    let e = loop {
+        match arm.read() {
+            Err(e) => break e,
+            Ok(_) if reads < 100 => reads += 1,
+            Ok(s) => panic!("the refusal never reached the caller; last reading {s:?}"),
+        }
+    };
     match &e {
-        DeviceError::Refused { reason, .. } => assert!(reason.contains("joint overheated"), "{reason}"),
+        DeviceError::Refused { reason, .. } => {
+            assert!(reason.contains("joint overheated"), "{reason}");
+            assert!(reason.contains("setAngles"), "names the refused call: {reason}");
+        }
         other => panic!("expected Refused, got {other:?}"),
     }
     // One failed call does not break the link.
     assert_eq!(arm.link(), LinkState::Connected);
     arm.command(&JointAngles([0.0, -0.2, 0.0, 0.5, 0.0])).unwrap();
+    arm.read().unwrap();
+}
+
+#[test]
+fn commands_are_pipelined_and_a_stalled_robot_times_out_instead_of_piling_them_up() {
+    let mut peer = Peer::start();
+    let mut cfg = test_config(&peer.url);
+    cfg.call_timeout = Duration::from_millis(1500);
+    let mut arm = NaoArm::connect(cfg, Arc::new(WallClock::new())).unwrap();
+    arm.read().unwrap();
+    // The robot stalls: every setAngles is answered only after 20 s.
+    peer.control(json!({"op": "delay", "method": "setAngles", "seconds": 20.0}));
+    let t0 = Instant::now();
+    for _ in 0..softgrasp_nao::MAX_COMMANDS_IN_FLIGHT {
+        arm.command(&JointAngles([0.0, -0.2, 0.0, 0.5, 0.0])).unwrap();
+    }
+    // None of them waited for its reply (which is 20 s away): they are all in flight together.
+    assert!(
+        t0.elapsed() < Duration::from_secs(10),
+        "commands waited: {:?}",
+        t0.elapsed()
+    );
+    // One more cannot be queued: it waits for the oldest, which times out; the timeout stops motion.
+    let e = arm.command(&JointAngles([0.0, -0.2, 0.0, 0.5, 0.0])).unwrap_err();
+    assert!(matches!(e, DeviceError::Timeout { after_ms: 1500, .. }), "{e:?}");
+    assert!(e.is_link_loss(), "a stalled robot stops motion");
+    assert!(
+        t0.elapsed() >= Duration::from_millis(1500),
+        "gave up before the timeout: {:?}",
+        t0.elapsed()
+    );
+}
+
+#[test]
+fn a_late_reading_stands_in_with_its_own_time_and_the_fresh_one_is_taken_next() {
+    let mut peer = Peer::start();
+    let mut cfg = test_config(&peer.url);
+    cfg.read_wait = Duration::from_millis(20);
+    let mut arm = NaoArm::connect(cfg, Arc::new(WallClock::new())).unwrap();
+    let first = arm.read().unwrap();
+    // getAngles now takes 0.6 s: longer than read_wait, shorter than the 3 s call timeout.
+    peer.control(json!({"op": "delay", "method": "getAngles", "seconds": 0.6}));
+    let late = arm.read().unwrap();
+    assert_eq!(
+        late.time, first.time,
+        "the stand-in is the last reading, stamped when it was taken"
+    );
+    peer.control(json!({"op": "delay", "method": "getAngles", "seconds": 0.0}));
+    // The late replies are taken by a later read (not dropped, not mistaken for another call's).
+    wait_for("a fresh reading", Duration::from_secs(10), || {
+        arm.read().unwrap().time > first.time
+    });
+    assert_eq!(arm.link(), LinkState::Connected);
 }
 
 #[test]
@@ -232,6 +302,7 @@ fn killed_and_restarted_server_reconnects_without_replaying_anything() {
     arm.set_stiffness(1.0).unwrap();
     let fresh = JointAngles([0.2, -0.3, 0.1, 0.6, 0.0]);
     arm.command(&fresh).unwrap();
+    arm.read().unwrap();
     let sent = peer.calls_of("setAngles");
     assert_eq!(sent.len(), 1, "{sent:?}");
     let angles: Vec<f64> = sent[0][2][1]

@@ -81,6 +81,7 @@ impl EngineHost {
         let thread = std::thread::Builder::new()
             .name("engine".into())
             .spawn(move || {
+                crate::setup::promote_engine_thread();
                 host_loop(engine, req_rx, snap_tx, replay);
                 drop(done_tx);
             })
