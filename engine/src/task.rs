@@ -52,6 +52,9 @@ pub struct TaskConfig {
     pub warmup_frames: usize,
     /// Untrusted servo decisions in a row before the task fails.
     pub untrusted_limit: usize,
+    /// Servo decisions in a row that may take the hand to be where the last action sent it, when the
+    /// camera has not seen the hand cube for `untrusted_limit` tries.
+    pub unseen_hand_limit: usize,
     /// Inflation (0..1) at which the gripper counts as closed (the simulated pump grasps at full
     /// inflation, so the default waits for it).
     pub inflated_at: f64,
@@ -70,6 +73,7 @@ impl Default for TaskConfig {
             camera_frames: 10,
             warmup_frames: 20,
             untrusted_limit: 20,
+            unseen_hand_limit: 2,
             inflated_at: 1.0,
             inflate_timeout: 5.0,
             grasp_when_step_limit: true,
@@ -218,6 +222,13 @@ pub struct GraspTask {
     phase: Phase,
     target: Option<Pose>,
     goal: Option<Pose>,
+    /// The goal of the action now moving, and of the last one that finished (settled, not cut short):
+    /// where the learned reach sent the hand. Stands in for the hand cube's pose when the camera loses
+    /// it (the hand itself, or the target cube, can hide its markers), see `decide`.
+    moving_to: Option<Pose>,
+    sent_to: Option<Pose>,
+    /// Servo decisions in a row made on `sent_to` instead of a seen hand.
+    unseen_hand_in_row: usize,
     reaches: usize,
     corrections: usize,
     servo_steps: usize,
@@ -275,6 +286,9 @@ impl GraspTask {
             phase: Phase::Reach,
             target: None,
             goal: None,
+            moving_to: None,
+            sent_to: None,
+            unseen_hand_in_row: 0,
             reaches: 0,
             corrections: 0,
             servo_steps: 0,
@@ -432,7 +446,9 @@ impl GraspTask {
         self.history
             .push(serde_json::to_value(&planned).unwrap_or(serde_json::Value::Null));
         match planned {
-            Planned::Reach { plan, .. } | Planned::Servo { plan, .. } => {
+            Planned::Reach { plan, goal } | Planned::Servo { plan, goal, .. } => {
+                self.moving_to = Some(goal);
+                self.sent_to = None;
                 let servo = matches!(planned, Planned::Servo { .. });
                 if servo {
                     self.servo_steps += 1;
@@ -488,13 +504,34 @@ impl GraspTask {
     }
 
     /// The hand cube pose that grasps a target cube seen at `target`: the gripper centre on the cube's
-    /// centre and the gripper's axes along the cube's faces. A cube looks the same in 24 orientations, so
-    /// of those the one nearest the hand orientations babbling saw around that place is taken (the nearest
-    /// training sample by position): the arm cannot reach every orientation, and the training data says
-    /// which it can.
+    /// centre and the gripper's axes along the cube's faces. A cube looks the same in 24 orientations;
+    /// the arm (four joints) can hold only a one-parameter family of hand orientations at a given place,
+    /// and the training data says which. So each of the 24 goals is measured against the trained
+    /// workspace (its distance to the nearest training sample, the inverse model's own input metric) and
+    /// the nearest is taken. Without an inverse model: the orientation nearest the training sample
+    /// closest by position.
     fn reach_goal(&self, learned: &Learned, target: &Pose) -> Pose {
         let mount = &self.layout.mount;
         let gripper_from_cube = mount.cube_from_gripper().inverse();
+        let r_target = target.rotation();
+        let goal_for = |r: nalgebra::UnitQuaternion<f64>| {
+            let rv = r.scaled_axis();
+            mount.hand_goal_for(&target.position, &[rv.x, rv.y, rv.z])
+        };
+        let candidates: Vec<_> = cube_symmetries()
+            .into_iter()
+            .map(|s| r_target * s * gripper_from_cube)
+            .collect();
+        if let Some(ik) = learned.ik_net.as_ref().filter(|_| !learned.workspace.is_empty()) {
+            let best = candidates
+                .iter()
+                .map(|r| goal_for(*r))
+                .map(|g| (learned.workspace.nearest(ik, &g.features()).0, g))
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            if let Some((_, goal)) = best {
+                return goal;
+            }
+        }
         let reference = learned
             .ik_data
             .iter()
@@ -504,17 +541,14 @@ impl GraspTask {
                 da.total_cmp(&db)
             })
             .map(|s| s.pose.rotation());
-        let r_target = target.rotation();
-        let best = cube_symmetries()
+        let best = candidates
             .into_iter()
-            .map(|s| r_target * s * gripper_from_cube)
             .min_by(|a, b| match reference {
                 Some(r) => a.angle_to(&r).total_cmp(&b.angle_to(&r)),
                 None => std::cmp::Ordering::Equal,
             })
             .unwrap_or(r_target * gripper_from_cube);
-        let rv = best.scaled_axis();
-        mount.hand_goal_for(&target.position, &[rv.x, rv.y, rv.z])
+        goal_for(best)
     }
 
     fn summary(&self, ctx: &JobCtx<'_>) -> serde_json::Value {
@@ -554,22 +588,48 @@ impl GraspTask {
         hand: Option<Pose>,
     ) -> Result<(), EngineError> {
         self.last_centre = Some(frame.stimulation);
-        let Some(hand) = hand else {
-            self.untrusted_in_row += 1;
-            if self.untrusted_in_row >= self.config.untrusted_limit {
-                return Err(EngineError::Invalid(
-                    "grasp: the camera does not see the hand cube; cannot turn the tactile step into a pose"
-                        .into(),
-                ));
+        let hand = match hand {
+            Some(h) => {
+                self.unseen_hand_in_row = 0;
+                h
             }
-            self.warn(ctx, "grasp: hand cube not seen; sensing again".into());
-            self.stage = Stage::Sensing {
-                tactile: Vec::new(),
-                hand: Vec::new(),
-                tries: 0,
-                after_reach: false,
-            };
-            return Ok(());
+            None => {
+                self.untrusted_in_row += 1;
+                if self.untrusted_in_row < self.config.untrusted_limit {
+                    self.warn(ctx, "grasp: hand cube not seen; sensing again".into());
+                    self.stage = Stage::Sensing {
+                        tactile: Vec::new(),
+                        hand: Vec::new(),
+                        tries: 0,
+                        after_reach: false,
+                    };
+                    return Ok(());
+                }
+                // Still unseen: the hand is where the last finished action sent it, to within the learned
+                // reach's error (a few millimetres, against a servo step of up to a centimetre). A tactile
+                // step is relative to the hand, so that is good enough for a step or two; never more
+                // than `unseen_hand_limit` in a row, and never after an action was cut short.
+                match self
+                    .sent_to
+                    .filter(|_| self.unseen_hand_in_row < self.config.unseen_hand_limit)
+                {
+                    Some(goal) => {
+                        self.unseen_hand_in_row += 1;
+                        self.warn(
+                            ctx,
+                            "grasp: the camera does not see the hand cube; taking the hand to be where the \
+                             last action sent it"
+                                .into(),
+                        );
+                        goal
+                    }
+                    None => return Err(EngineError::Invalid(
+                        "grasp: the camera does not see the hand cube; cannot turn the tactile step into \
+                             a pose"
+                            .into(),
+                    )),
+                }
+            }
         };
         let d = crate::servo::decide(frame, &self.layout, &hand, &self.layout.mount, &self.layout.servo);
         if !matches!(d, ServoDecision::Untrusted { .. }) {
@@ -877,6 +937,7 @@ impl Job for GraspTask {
                 let interrupted =
                     last_cmd.is_some_and(|c| (0..5).any(|i| (c.0[i] - state.commanded.0[i]).abs() > 1e-9));
                 if interrupted {
+                    self.moving_to = None;
                     self.warn(
                         ctx,
                         "grasp: the action was interrupted; sensing and planning again".into(),
@@ -895,6 +956,7 @@ impl Job for GraspTask {
                 self.read_tactile(ctx)?;
                 match settled {
                     Some(_) => {
+                        self.sent_to = self.moving_to.take();
                         self.stage = Stage::Sensing {
                             tactile: Vec::new(),
                             hand: Vec::new(),
@@ -1183,6 +1245,36 @@ mod tests {
 
     fn job_detail(e: &mut Engine) -> serde_json::Value {
         e.state().job.map(|j| j.detail).unwrap_or(serde_json::Value::Null)
+    }
+
+    #[test]
+    fn the_reach_goal_is_the_cube_orientation_the_arm_can_take_whichever_face_the_camera_names() {
+        let (e, h) = setup(25);
+        let learned = e.learned();
+        let task = GraspTask::new(learned, Some(TARGET_ID), false).unwrap();
+        let ik = learned.ik_net.as_ref().unwrap();
+        let radius = learned.workspace.radius(&learned.config);
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(25);
+        for _ in 0..20 {
+            let q = crate::eval_grasp::random_configuration(learned, &mut rng, 0.15);
+            let cube = crate::eval_grasp::cube_pose_at(&h, &q);
+            let goal = task.reach_goal(learned, &cube);
+            let (nearest, _) = learned.workspace.nearest(ik, &goal.features());
+            assert!(
+                nearest <= radius,
+                "goal {goal:?} is {nearest:.3} from the data (radius {radius:.3})"
+            );
+            // The cube looks the same turned by any of its symmetries: the goal must not change.
+            for sym in cube_symmetries() {
+                let r = (cube.rotation() * sym).scaled_axis();
+                let turned = Pose::new(cube.position, [r.x, r.y, r.z]);
+                let g = task.reach_goal(learned, &turned);
+                assert!(
+                    g.distance_to(&goal) < 1e-6 && g.angle_to(&goal) < 1e-6,
+                    "{g:?} vs {goal:?}"
+                );
+            }
+        }
     }
 
     #[test]
