@@ -13,13 +13,20 @@ shift || true
 targets=("$@")
 [ ${#targets[@]} -eq 0 ] && targets=(qi_message qi_value tactile_frames session_file command_line config_toml camera_files)
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-/work/target-fuzz}
-[ "${SKIP_BUILD:-0}" = 1 ] || cargo +nightly fuzz build -O || exit 1
+if [ "${SKIP_BUILD:-0}" != 1 ]; then
+  echo "build from $(date -u +%H:%M:%S) at HEAD $(git rev-parse --short HEAD)" \
+    "($(git status --porcelain --untracked-files=no | wc -l) files with uncommitted edits)"
+  cargo +nightly fuzz build -O || exit 1
+  echo "built at $(date -u +%H:%M:%S)"
+fi
 bin="$CARGO_TARGET_DIR/x86_64-unknown-linux-gnu/release"
 mkdir -p logs
 for t in "${targets[@]}"; do
   mkdir -p "corpus/$t" "artifacts/$t"
   log="logs/$t.log"
-  echo "== $t for ${secs}s (log fuzz/$log) from $(date -u +%H:%M:%S)"
+  # Which code the run is on: the binary's build time and the commit (plus uncommitted edits) then.
+  echo "== $t for ${secs}s (log fuzz/$log) from $(date -u +%H:%M:%S); binary built $(date -u -r "$bin/$t" +%H:%M:%S)," \
+    "HEAD $(git rev-parse --short HEAD)"
   "$bin/$t" -artifact_prefix="artifacts/$t/" -max_total_time="$secs" -rss_limit_mb=2048 -timeout=10 \
     -print_final_stats=1 ${FUZZ_FLAGS:-} "corpus/$t" "seeds/$t" >"$log" 2>&1
   rc=$?
