@@ -47,21 +47,31 @@ fn the_example_recording_opens_whole() {
     assert_eq!(decoded, counted);
 }
 
-/// Found by the `session_file` fuzz target: a 74-byte file whose Header record gives its profile string
-/// a length of 0xff000013. The mcap crate reserves that many bytes before reading (4 GiB of address
-/// space; libFuzzer's 2 GiB malloc limit reported it as out-of-memory), then fails on the short record.
-/// The file must be refused or recovered with an error, never a panic. Not fixed here: the reservation
-/// is inside mcap 0.26's string reader (docs/FUZZING.md).
+/// Found by the `session_file` fuzz target: a 70-byte file whose Header record gives its library string
+/// a length of 0xff000013. mcap 0.26 reserved that many bytes before reading (4 GiB; libFuzzer's 2 GiB
+/// malloc limit reported it as out-of-memory). Fixed by session::bounded, which checks every length
+/// field against the record before mcap parses it: the recovery scan stops at that record and says
+/// which field of which record at which byte (the allocation bound is checked in session_reader_alloc.rs).
 #[test]
-fn a_header_with_a_4_gib_string_length_is_refused_without_a_panic() {
+fn a_header_with_a_4_gib_string_length_is_refused_by_its_length_field() {
     let bytes = include_bytes!("../../fuzz/regressions/session_file-oom-mcap-string-length");
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("oom.mcap");
     std::fs::write(&p, bytes).unwrap();
-    match SessionReader::open(&p) {
-        Ok(r) => assert!(!r.finished()),
-        Err(e) => assert!(e.to_string().contains("oom.mcap"), "{e}"),
-    }
+    let r = SessionReader::open(&p).unwrap();
+    assert!(!r.finished());
+    let loss = r.loss().expect("the damaged record is reported as a loss");
+    assert_eq!((loss.offset, loss.bytes), (8, bytes.len() as u64 - 8));
+    assert!(
+        loss.reason.contains(
+            "record at byte 8 is damaged: Header record: the length of `library` at byte 4 of the record \
+             claims 4278190099 bytes, but only 19 are left in it"
+        ),
+        "{}",
+        loss.reason
+    );
+    let warning = r.warning().unwrap();
+    assert!(warning.contains("oom.mcap"), "{warning}");
 }
 
 proptest! {

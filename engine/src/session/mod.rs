@@ -12,6 +12,8 @@
 //!   (play at a speed, pause, step, seek), plus re-running the recorded commands through an engine.
 //! - [`inspect`]: what `softgrasp sessions list/inspect` print.
 
+/// Length checks in front of the mcap crate's record parser (hostile length fields, docs/FUZZING.md).
+mod bounded;
 pub mod inspect;
 pub mod reader;
 pub mod record;

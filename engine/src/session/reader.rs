@@ -4,6 +4,7 @@
 //! filled, bytes were damaged) is scanned chunk by chunk up to its last good chunk, and the reader says
 //! how much was lost. A file that is not an MCAP at all gets a clear error.
 
+use super::bounded::{self, BoundedParseError};
 use super::{to_seconds, SessionError};
 use mcap::records::{op, Record};
 use std::collections::{BTreeMap, BTreeSet};
@@ -266,7 +267,7 @@ impl SessionReader {
                 )
             })?;
             pos = next;
-            match mcap::read::parse_record(opcode, body) {
+            match bounded::parse_record(opcode, body) {
                 Ok(Record::Schema { header, data }) => {
                     schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
                 }
@@ -309,7 +310,7 @@ impl SessionReader {
         for m in metadata_indexes {
             let rec = self.read_at(m.offset, m.length)?;
             if let Some((opcode, body, _)) = split_record(&rec, 0) {
-                if let Ok(Record::Metadata(md)) = mcap::read::parse_record(opcode, body) {
+                if let Ok(Record::Metadata(md)) = bounded::parse_record(opcode, body) {
                     self.metadata.insert(md.name, md.metadata);
                 }
             }
@@ -353,7 +354,7 @@ impl SessionReader {
                 break;
             }
             let body = self.read_at(pos + 9, len)?;
-            let record = match mcap::read::parse_record(opcode, &body) {
+            let record = match bounded::parse_record(opcode, &body) {
                 Ok(r) => r,
                 Err(e) => {
                     stop = Some((format!("record at byte {pos} is damaged: {e}"), None));
@@ -537,7 +538,7 @@ struct DecodedChunk {
 /// Decode one chunk record (`head`: opcode and length; `body`). The chunk's CRC is checked before any
 /// record inside is parsed, and lengths are capped, so damaged bytes give an error, never a wild
 /// allocation.
-fn decode_chunk(head: &[u8], body: &[u8]) -> Result<DecodedChunk, mcap::McapError> {
+fn decode_chunk(head: &[u8], body: &[u8]) -> Result<DecodedChunk, BoundedParseError> {
     let mut out = DecodedChunk {
         schemas: Vec::new(),
         channels: Vec::new(),
@@ -546,6 +547,7 @@ fn decode_chunk(head: &[u8], body: &[u8]) -> Result<DecodedChunk, mcap::McapErro
         start: None,
         end: None,
     };
+    bounded::check_chunk_sizes(body, MAX_RECORD_LEN)?;
     let mut lr = mcap::sans_io::LinearReader::new_with_options(
         mcap::sans_io::LinearReaderOptions::default()
             .with_skip_start_magic(true)
@@ -568,7 +570,7 @@ fn decode_chunk(head: &[u8], body: &[u8]) -> Result<DecodedChunk, mcap::McapErro
                 input = &input[n..];
             }
             mcap::sans_io::LinearReadEvent::Record { data, opcode } => {
-                records.push(mcap::read::parse_record(opcode, data)?.into_owned());
+                records.push(bounded::parse_record(opcode, data)?.into_owned());
             }
         }
     }
