@@ -155,10 +155,7 @@ impl SensorLayout {
         let file: LayoutFile = toml::from_str(text).map_err(|e| {
             let field = e
                 .span()
-                .map(|s| {
-                    let line = text[..s.start.min(text.len())].lines().count().max(1);
-                    format!("line {line}")
-                })
+                .map(|s| format!("line {}", line_at(text, s.start)))
                 .unwrap_or_else(|| "toml".into());
             bad(field, e.message().to_string())
         })?;
@@ -549,9 +546,45 @@ pub fn centre_of_stimulation(
     })
 }
 
+/// 1-based line of byte `offset` in `text`. Counts newline bytes instead of slicing the text, so an
+/// offset inside a multi-byte character (a parser's span may point anywhere) cannot panic, and an
+/// offset at the start of a line names that line (slicing and `lines()` named the one before).
+fn line_at(text: &str, offset: usize) -> usize {
+    let end = offset.min(text.len());
+    1 + text.as_bytes()[..end].iter().filter(|b| **b == b'\n').count()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn line_at_is_safe_inside_a_multi_byte_character() {
+        let text = "a = 1\n\u{e9}\u{1F600} = 2\n";
+        // Byte 7 is inside 'é' (bytes 6..8), byte 9 inside the emoji (bytes 8..12).
+        assert!(!text.is_char_boundary(7) && !text.is_char_boundary(9));
+        assert_eq!(line_at(text, 7), 2);
+        assert_eq!(line_at(text, 9), 2);
+        assert_eq!(line_at(text, 6), 2, "an offset at a line's start names that line");
+        assert_eq!(line_at(text, 0), 1);
+        assert_eq!(line_at(text, 5), 1);
+        assert_eq!(line_at(text, 1000), 3, "past the end: the last line");
+    }
+
+    /// A layout whose TOML error sits right at a multi-byte character that starts a line: the error names
+    /// the file and that line (the line before, and a possible slice panic, before the fix).
+    #[test]
+    fn a_toml_error_at_a_multi_byte_character_names_its_line() {
+        let text = format!("{}\n\u{e9}\u{1F600} = 1\n", DEFAULT_LAYOUT_TOML);
+        let line = text.lines().count();
+        match SensorLayout::parse(&text, "bad.toml") {
+            Err(TactileError::Layout { path, field, .. }) => {
+                assert_eq!(path, "bad.toml");
+                assert_eq!(field, format!("line {line}"));
+            }
+            other => panic!("expected a layout error, got {other:?}"),
+        }
+    }
 
     fn frame(seq: u64, filtered: Vec<f64>) -> TactileFrame {
         TactileFrame {
