@@ -152,3 +152,73 @@ fn a_closed_terminal_ends_the_app() {
         std::thread::sleep(Duration::from_millis(100));
     }
 }
+
+/// The commanded angle of `joint` in the Babbling screen's joints table (`RElbowRoll  45.7  45.8 ...`).
+fn commanded_deg(screen: &str, joint: &str) -> Option<f64> {
+    let line = screen.lines().find(|l| l.contains(joint))?;
+    let rest = &line[line.find(joint)? + joint.len()..];
+    let mut numbers = rest.split_whitespace().filter_map(|w| w.parse::<f64>().ok());
+    let _measured = numbers.next()?;
+    numbers.next()
+}
+
+/// Hold-to-move in a terminal that does not report key releases (tmux): the held key is a stream of
+/// presses (sent here every 40 ms, as a keyboard's auto-repeat), the joint moves and the header says a
+/// jog runs; when the presses stop the engine's lease runs out and the arm stops.
+#[test]
+fn a_held_jog_key_moves_the_joint_and_it_stops_when_the_repeats_stop() {
+    let t = Tmux::start("jog", 160, 48, "");
+    let s = t.wait_for_all(&["arm simulator", "RElbowRoll", "release = repeat timeout"], T);
+    assert!(
+        s.contains("▶RElbowRoll"),
+        "the elbow roll is the jog joint at start:\n{s}"
+    );
+    let s = t.wait_until(T, "a commanded RElbowRoll angle", |s| {
+        commanded_deg(s, "RElbowRoll").is_some()
+    });
+    let start = commanded_deg(&s, "RElbowRoll").unwrap();
+    // Toward the middle of its range (2..89°), so the travel is not cut by the limit.
+    let key = if start > 45.0 { "-" } else { "+" };
+    let holding = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let repeat = {
+        let holding = holding.clone();
+        let session = t.session.clone();
+        std::thread::spawn(move || {
+            while holding.load(std::sync::atomic::Ordering::SeqCst) {
+                let _ = Command::new("tmux")
+                    .args(["-L", &session, "send-keys", "-t", &session, "-l", key])
+                    .output();
+                std::thread::sleep(Duration::from_millis(40));
+            }
+        })
+    };
+    t.wait_for(&format!("JOG RElbowRoll {key}"), T);
+    let moved = t.wait_until(T, "RElbowRoll to move 5°", |s| {
+        commanded_deg(s, "RElbowRoll").is_some_and(|a| (a - start).abs() >= 5.0)
+    });
+    let moved_deg = commanded_deg(&moved, "RElbowRoll").unwrap();
+    assert_eq!(moved_deg > start, key == "+", "{start} -> {moved_deg} on {key}");
+    holding.store(false, std::sync::atomic::Ordering::SeqCst);
+    repeat.join().unwrap();
+    // The presses stopped: the lease runs out, the jog ends and the joint stays where it stopped.
+    let stopped = t.wait_until(T, "the jog to end", |s| {
+        !s.contains("JOG RElbowRoll") && s.contains("jog done")
+    });
+    let at_stop = commanded_deg(&stopped, "RElbowRoll").unwrap();
+    std::thread::sleep(Duration::from_secs(1));
+    let later = commanded_deg(&t.settled(), "RElbowRoll").unwrap();
+    assert!(
+        (later - at_stop).abs() < 0.15,
+        "moved on after the stop: {at_stop} -> {later}"
+    );
+    // The other joints did not move.
+    for j in ["RShoulderPitch", "RShoulderRoll", "RElbowYaw", "RWristYaw"] {
+        let (a, b) = (commanded_deg(&s, j), commanded_deg(&stopped, j));
+        assert!(a.is_some() && a == b, "{j}: {a:?} -> {b:?}");
+    }
+    // k picks the previous joint, shown at once.
+    t.keys(&["k"]);
+    t.wait_for("▶RElbowYaw", T);
+    t.keys(&["q"]);
+    t.wait_gone("e-stop ready", T);
+}

@@ -1138,6 +1138,13 @@ impl Job for JogJob {
     fn moves_arm(&self) -> bool {
         true
     }
+    /// What a front end shows while the key is held: which joint, which way, until when.
+    fn snapshot(&self) -> serde_json::Value {
+        serde_json::json!({
+            "joint": self.joint.name(), "direction": if self.direction < 0.0 { "-" } else { "+" },
+            "speed": self.speed, "lease_until": self.lease_until,
+        })
+    }
     fn handle(&mut self, cmd: &Command, ctx: &mut JobCtx<'_>) -> Result<bool, EngineError> {
         match cmd {
             Command::Jog {

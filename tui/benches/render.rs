@@ -10,6 +10,12 @@
 #[path = "../src/app/host.rs"]
 mod host;
 #[allow(dead_code, unused_imports)]
+#[path = "../src/app/image.rs"]
+mod image;
+#[allow(dead_code, unused_imports)]
+#[path = "../src/app/jog.rs"]
+mod jog;
+#[allow(dead_code, unused_imports)]
 #[path = "../src/app/keymap.rs"]
 mod keymap;
 #[allow(dead_code, unused_imports)]
@@ -85,6 +91,38 @@ fn render(c: &mut Criterion) {
             });
         }
     }
+    // The camera screen with the simulator's 640x480 frame: halfblocks (what tmux and SSH get), then
+    // ratatui-image's kitty and sixel encoders drawing a cached encoding (the frames between two camera
+    // images, at most 5 a second) and encoding a new image (once per camera image).
+    m.tab = Tab::Camera;
+    assert!(m.frame.is_some(), "bench model has a camera frame");
+    let mut term = Terminal::new(TestBackend::new(160, 48)).expect("test backend");
+    c.bench_function("frame 160x48 Camera halfblocks", |b| {
+        b.iter(|| {
+            term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
+        })
+    });
+    for p in [
+        ratatui_image::picker::ProtocolType::Kitty,
+        ratatui_image::picker::ProtocolType::Sixel,
+    ] {
+        *m.camera_image.borrow_mut() = Some(image::CameraImage::with_protocol(p));
+        let name = image::protocol_name(p);
+        c.bench_function(&format!("frame 160x48 Camera {name} cached"), |b| {
+            b.iter(|| {
+                term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
+            })
+        });
+        c.bench_function(&format!("frame 160x48 Camera {name} new image"), |b| {
+            b.iter(|| {
+                if let Some(ci) = m.camera_image.borrow_mut().as_mut() {
+                    ci.forget();
+                }
+                term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
+            })
+        });
+    }
+    *m.camera_image.borrow_mut() = None;
     // The Replay screen of the shipped grasp session, paused at 3 s with its timeline marks, the other
     // screens fed by the replay.
     let mut m = replay_model();

@@ -30,6 +30,16 @@ pub enum UiAction {
     /// Drive a replay (`ui:replay-pause`, `ui:replay-faster`, `ui:replay-slower`, `ui:replay-step`,
     /// `ui:seek +1`, `ui:seek -10`, `ui:seek start` ...).
     Replay(ReplayControl),
+    /// Hold to move the jog joint (`ui:jog +`, `ui:jog - speed=0.2`): each press or auto-repeat sends
+    /// `jog JOINT +|-`, which renews the engine's short lease; the key's release (where the terminal
+    /// reports releases) sends `jog stop`.
+    Jog {
+        direction: i8,
+        speed: Option<f64>,
+    },
+    /// Pick the joint the jog keys move: +1 the next one, -1 the previous one (`ui:jog-next-joint`,
+    /// `ui:jog-prev-joint`).
+    JogJoint(i8),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -50,6 +60,9 @@ impl Binding {
                 "select-next" => UiAction::SelectNext,
                 "pick-target" => UiAction::PickTarget,
                 "command" => UiAction::CommandLine,
+                "jog-next-joint" => UiAction::JogJoint(1),
+                "jog-prev-joint" => UiAction::JogJoint(-1),
+                t if t.starts_with("jog ") => parse_jog(text, &t[4..])?,
                 "replay-pause" => UiAction::Replay(ReplayControl::TogglePause),
                 "replay-faster" => UiAction::Replay(ReplayControl::Faster),
                 "replay-slower" => UiAction::Replay(ReplayControl::Slower),
@@ -73,6 +86,20 @@ impl Binding {
         }
     }
 
+    /// The jog command a press of this binding sends, `joint` being the jog joint picked on the screen
+    /// (a binding may also name its own joint: `"ctrl-up" = "jog RShoulderPitch -"`).
+    pub fn jog_command(&self, joint: softgrasp_engine::joints::Joint) -> Option<Command> {
+        match self {
+            Binding::Engine(c @ Command::Jog { .. }) => Some(c.clone()),
+            Binding::Ui(UiAction::Jog { direction, speed }) => Some(Command::Jog {
+                joint,
+                direction: *direction,
+                speed: *speed,
+            }),
+            _ => None,
+        }
+    }
+
     pub fn describe(&self) -> String {
         match self {
             Binding::Engine(c) => c.to_string(),
@@ -86,6 +113,13 @@ impl Binding {
                 UiAction::SelectNext => "next cube".into(),
                 UiAction::PickTarget => "pick highlighted cube as target".into(),
                 UiAction::CommandLine => "command line (any command)".into(),
+                UiAction::Jog { direction, speed } => format!(
+                    "hold: jog joint {}{}",
+                    if *direction > 0 { "+" } else { "-" },
+                    speed.map(|s| format!(" speed={s}")).unwrap_or_default()
+                ),
+                UiAction::JogJoint(d) if *d > 0 => "next jog joint".into(),
+                UiAction::JogJoint(_) => "previous jog joint".into(),
                 UiAction::Replay(c) => match c {
                     ReplayControl::TogglePause => "replay play/pause".into(),
                     ReplayControl::Faster => "replay faster".into(),
@@ -102,10 +136,24 @@ impl Binding {
     }
 }
 
+/// `ui:jog +|- [speed=S]`: the engine's own `jog` parser checks direction and speed, with a placeholder
+/// joint (the UI fills in the jog joint at each press).
+fn parse_jog(text: &str, rest: &str) -> Result<UiAction, String> {
+    match format!("jog RElbowRoll {rest}").parse::<Command>() {
+        Ok(Command::Jog { direction, speed, .. }) => Ok(UiAction::Jog { direction, speed }),
+        Ok(_) => Err(format!("{text:?}: expected `ui:jog +` or `ui:jog -`")),
+        Err(e) => Err(format!("{text:?}: {e}")),
+    }
+}
+
 /// A key in the map's text form: `q`, `G`, `space`, `enter`, `tab`, `backtab`, `up`, `ctrl-r`, `f1` ...
 pub fn key_name(k: &KeyEvent) -> Option<String> {
     let base = match k.code {
         KeyCode::Char(' ') => "space".to_string(),
+        // A terminal with keyboard enhancement may report shift-m as `m` with SHIFT: the map says `M`.
+        KeyCode::Char(c) if k.modifiers.contains(KeyModifiers::SHIFT) && c.is_ascii_lowercase() => {
+            c.to_ascii_uppercase().to_string()
+        }
         KeyCode::Char(c) => c.to_string(),
         KeyCode::Enter => "enter".into(),
         KeyCode::Tab => "tab".into(),
@@ -178,6 +226,13 @@ const DEFAULTS: &[(&str, &str)] = &[
     ("<", "ui:seek -10"),
     ("home", "ui:seek start"),
     ("end", "ui:seek end"),
+    // Hold to move (teleoperation): + and - move the jog joint while held (`=` is + without shift on
+    // most layouts), j and k pick the joint.
+    ("+", "ui:jog +"),
+    ("=", "ui:jog +"),
+    ("-", "ui:jog -"),
+    ("j", "ui:jog-next-joint"),
+    ("k", "ui:jog-prev-joint"),
 ];
 
 impl Default for KeyMap {

@@ -3,6 +3,8 @@
 //! rate, so a slow device or a training epoch never freezes the screen.
 
 pub mod host;
+pub mod image;
+pub mod jog;
 pub mod keymap;
 pub mod model;
 pub mod replay;
@@ -31,6 +33,10 @@ pub struct AppArgs {
     /// Redraws per second at most (default 30, 15 over SSH).
     #[arg(long)]
     pub fps: Option<u32>,
+    /// How the camera frame is drawn: `auto` asks the terminal for kitty, sixel or iTerm2 graphics
+    /// (halfblocks when it has none or does not answer within 0.8 s).
+    #[arg(long, value_enum, default_value_t = image::ImageProtocol::Auto)]
+    pub image_protocol: image::ImageProtocol,
 }
 
 pub fn run(devices: &DeviceArgs, app: &AppArgs) -> Result<()> {
@@ -90,10 +96,23 @@ fn run_host(
     if let Some((stop, done)) = host.take_stopper() {
         spawn_hangup_watchdog(quit.clone(), stop, done);
     }
+    // Before the UI reads keys: the terminal's answer to the graphics query comes on stdin.
+    let (camera_image, image_note) = image::CameraImage::pick(app.image_protocol, over_ssh);
     let mut terminal = ratatui::init();
     install_panic_hook();
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
-    let result = ui_loop(&mut terminal, &host, keys, fps, quit);
+    let key_release = push_key_release_reporting();
+    let mut m = UiModel {
+        key_release,
+        camera_image: std::cell::RefCell::new(camera_image),
+        ..UiModel::default()
+    };
+    m.push_log(0.0, LogLevel::Info, image_note);
+    let how = jog::release_hint(&m);
+    m.push_log(0.0, LogLevel::Info, format!("jog keys: {how}"));
+    m.status = "starting the engine".into();
+    let result = ui_loop(&mut terminal, &host, keys, fps, quit, m);
+    pop_key_release_reporting();
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::DisableMouseCapture);
     ratatui::restore();
     host.shutdown();
@@ -101,6 +120,43 @@ fn run_host(
         eprintln!("softgrasp: {p}");
     }
     result
+}
+
+/// Set while the terminal reports key releases, so every way out (normal exit, UI panic, hang-up
+/// watchdog) turns it off again: a shell left in kitty's keyboard mode reads keys as escape codes.
+static KEY_RELEASE_PUSHED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Ask the terminal to report key releases (crossterm's keyboard enhancement) for hold-to-move: true when
+/// it does. The query is answered at once by terminals that know it and, thanks to the primary device
+/// attributes query sent with it, by those that do not (tmux, xterm); crossterm gives up after 2 s on
+/// one that answers nothing. A dumb terminal is not asked.
+fn push_key_release_reporting() -> bool {
+    use crossterm::event::{KeyboardEnhancementFlags as Flags, PushKeyboardEnhancementFlags};
+    if std::env::var("TERM").map_or(true, |t| t.is_empty() || t == "dumb") {
+        return false;
+    }
+    if !matches!(crossterm::terminal::supports_keyboard_enhancement(), Ok(true)) {
+        return false;
+    }
+    let flags = Flags::DISAMBIGUATE_ESCAPE_CODES | Flags::REPORT_EVENT_TYPES;
+    let pushed = crossterm::execute!(
+        std::io::stdout(),
+        PushKeyboardEnhancementFlags(flags),
+        crossterm::event::EnableFocusChange
+    )
+    .is_ok();
+    KEY_RELEASE_PUSHED.store(pushed, std::sync::atomic::Ordering::SeqCst);
+    pushed
+}
+
+fn pop_key_release_reporting() {
+    if KEY_RELEASE_PUSHED.swap(false, std::sync::atomic::Ordering::SeqCst) {
+        let _ = crossterm::execute!(
+            std::io::stdout(),
+            crossterm::event::PopKeyboardEnhancementFlags,
+            crossterm::event::DisableFocusChange
+        );
+    }
 }
 
 /// A panic message of a thread other than the UI's, printed once the terminal is restored.
@@ -123,6 +179,7 @@ fn install_panic_hook() {
     let ui_thread = std::thread::current().id();
     std::panic::set_hook(Box::new(move |info| {
         if std::thread::current().id() == ui_thread {
+            pop_key_release_reporting();
             let _ = crossterm::execute!(std::io::stdout(), crossterm::event::DisableMouseCapture);
             ratatui_hook(info);
             return;
@@ -156,6 +213,7 @@ fn spawn_hangup_watchdog(
         tracing::warn!("the UI did not leave after a signal; stopping the engine from the watchdog");
         let _ = stop.send(Request::Quit);
         let _ = done.recv_timeout(Duration::from_secs(5));
+        pop_key_release_reporting();
         // try_restore, not restore: the terminal is gone, and restore's eprintln of the failure would
         // panic on the dead stderr (EIO) and end this thread before it exits the process.
         let _ = ratatui::try_restore();
@@ -184,6 +242,13 @@ pub fn apply_binding(b: &Binding, m: &mut UiModel, send: &mut dyn FnMut(Command)
                 m.history_pos = None;
             }
             UiAction::Replay(c) => replay_request(m, *c),
+            UiAction::JogJoint(step) => jog::select(m, *step),
+            // A jog reached without its key event (see `handle_key` for held keys): one lease's move.
+            UiAction::Jog { .. } => {
+                if let Some(cmd) = b.jog_command(jog::jog_joint(m)) {
+                    send(cmd);
+                }
+            }
         },
     }
     false
@@ -200,6 +265,29 @@ fn replay_request(m: &mut UiModel, c: replay::ReplayControl) {
             LogLevel::Warn,
             "live session: nothing to replay (`softgrasp replay SESSION` opens a recording)".into(),
         );
+    }
+}
+
+/// One key event from the terminal: a release may end a jog; with the `:` command line open the line
+/// takes the key; otherwise the key map's binding runs (a jog key is held to move, see [`jog`]).
+/// Returns true to quit.
+pub fn handle_key(k: &KeyEvent, keys: &KeyMap, m: &mut UiModel, send: &mut dyn FnMut(Command)) -> bool {
+    if k.kind == KeyEventKind::Release {
+        jog::release(k, keys, m, send);
+        return false;
+    }
+    if m.prompt.is_some() {
+        return prompt_key(k, keys, m, send);
+    }
+    match keys.lookup(k) {
+        Some(b) if jog::press(k, b, m, send) => false,
+        Some(b) => apply_binding(b, m, send),
+        None => {
+            if let Some(name) = keymap::key_name(k) {
+                m.status = format!("key {name} is not bound (? lists the keys)");
+            }
+            false
+        }
     }
 }
 
@@ -307,8 +395,8 @@ fn ui_loop(
     keys: &KeyMap,
     fps: u32,
     quit: &std::sync::atomic::AtomicBool,
+    mut m: UiModel,
 ) -> Result<()> {
-    let mut m = UiModel::default();
     if std::env::var_os("SSH_CONNECTION").is_some() {
         // A camera image is most of a screen of true-colour cells: one a second is enough over SSH.
         m.frame_period = Duration::from_secs(1);
@@ -366,25 +454,17 @@ fn ui_loop(
         let mut send = |c: Command| host.send(Request::Submit(c));
         input = true;
         match event::read()? {
-            TermEvent::Key(k) if k.kind != KeyEventKind::Release && m.prompt.is_some() => {
-                if prompt_key(&k, keys, &mut m, &mut send) {
+            TermEvent::Key(k) => {
+                if handle_key(&k, keys, &mut m, &mut send) {
                     return Ok(());
                 }
                 dirty = true;
             }
-            TermEvent::Key(k) if k.kind != KeyEventKind::Release => {
-                match keys.lookup(&k) {
-                    Some(b) => {
-                        if apply_binding(b, &mut m, &mut send) {
-                            return Ok(());
-                        }
-                    }
-                    None => {
-                        if let Some(name) = keymap::key_name(&k) {
-                            m.status = format!("key {name} is not bound (? lists the keys)");
-                        }
-                    }
-                }
+            // A terminal that reports releases may never report this one once it loses the focus.
+            TermEvent::FocusLost if m.jog_key.is_some() && m.key_release => {
+                m.jog_key = None;
+                m.status = "jog stop: the terminal lost the focus".into();
+                send(Command::JogStop);
                 dirty = true;
             }
             // Row 2 holds the tabs: a click picks the tab under the pointer.

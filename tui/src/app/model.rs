@@ -104,6 +104,17 @@ pub struct UiModel {
     pub replay: Option<super::replay::ReplayStatus>,
     /// Replay controls the keys asked for, for the UI loop to send to the engine thread.
     pub replay_requests: Vec<super::replay::ReplayControl>,
+    /// The joint the jog keys move (index into [`softgrasp_engine::joints::Joint::ALL`]).
+    pub jog_joint: usize,
+    /// The jog key held down (its name in the key map) and when it last sent `jog`: its release
+    /// sends `jog stop`.
+    pub jog_key: Option<(String, std::time::Instant)>,
+    /// The terminal reports key releases (crossterm's keyboard enhancement): a release ends a jog at
+    /// once. Without it the jog ends when the key's auto-repeats stop and the engine's lease runs out.
+    pub key_release: bool,
+    /// The camera frame's graphics encoder (kitty, sixel, iTerm2) when the terminal has one; None draws
+    /// halfblocks. A cell because drawing (a view of `&UiModel`) keeps the latest encoding in it.
+    pub camera_image: std::cell::RefCell<Option<super::image::CameraImage>>,
 }
 
 impl Default for UiModel {
@@ -131,6 +142,11 @@ impl Default for UiModel {
             frame_period: FRAME_PERIOD,
             replay: None,
             replay_requests: Vec::new(),
+            // The elbow: a jog there swings the forearm in front of the robot, away from its body.
+            jog_joint: softgrasp_engine::joints::Joint::RElbowRoll.index(),
+            jog_key: None,
+            key_release: false,
+            camera_image: std::cell::RefCell::new(None),
         }
     }
 }

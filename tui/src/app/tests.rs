@@ -437,3 +437,219 @@ fn replay_keys_queue_controls_and_say_so_on_a_live_session() {
         m.status
     );
 }
+
+/// The keyboard of the hold-to-move tests: key events go through the app's own key handler
+/// (`handle_key`, what the UI loop calls), the commands it sends go to a real simulated engine, whose
+/// state comes back into the model as the engine thread would publish it.
+struct JogRig {
+    keys: KeyMap,
+    m: UiModel,
+    engine: softgrasp_engine::Engine,
+    sent: Vec<Command>,
+}
+
+impl JogRig {
+    fn new(key_release: bool) -> JogRig {
+        let args = DeviceArgs {
+            robot: "sim".into(),
+            seed: 7,
+            ..Default::default()
+        };
+        let mut engine = build_engine(&args, Pace::AsFastAsPossible).unwrap();
+        let mut m = UiModel {
+            key_release,
+            ..UiModel::default()
+        };
+        m.apply_state(engine.state());
+        JogRig {
+            keys: KeyMap::default(),
+            m,
+            engine,
+            sent: Vec::new(),
+        }
+    }
+
+    fn event(&mut self, k: KeyEvent) {
+        let mut out = Vec::new();
+        assert!(!super::handle_key(&k, &self.keys, &mut self.m, &mut |c| out.push(c)));
+        for c in out {
+            self.sent.push(c.clone());
+            self.engine.submit(c).unwrap();
+        }
+    }
+
+    fn kind(c: char, kind: crossterm::event::KeyEventKind) -> KeyEvent {
+        KeyEvent::new_with_kind(KeyCode::Char(c), KeyModifiers::NONE, kind)
+    }
+
+    /// Engine periods until `seconds` of simulator time have passed or the engine is idle (an idle
+    /// engine on the simulator clock does not advance it), publishing the state to the model.
+    fn run(&mut self, seconds: f64) {
+        let t0 = self.engine.clock().now();
+        while self.engine.is_busy() && self.engine.clock().now() < t0 + seconds {
+            self.engine.tick().unwrap();
+        }
+        self.m.apply_state(self.engine.state());
+    }
+
+    fn angle(&mut self, j: softgrasp_engine::joints::Joint) -> f64 {
+        self.engine.state().arm.unwrap().commanded[j]
+    }
+
+    fn jogging(&mut self) -> bool {
+        self.engine.state().job.is_some_and(|j| j.name == "jog")
+    }
+}
+
+#[test]
+fn a_jog_key_held_moves_the_joint_and_its_release_stops_it_at_once() {
+    use crossterm::event::KeyEventKind::{Press, Release, Repeat};
+    use softgrasp_engine::joints::Joint;
+    let mut rig = JogRig::new(true);
+    let before = rig.angle(Joint::RElbowRoll);
+    rig.event(JogRig::kind('+', Press));
+    rig.run(0.3);
+    // Auto-repeats renew the lease well past it: the joint keeps moving while the key is held.
+    for _ in 0..10 {
+        rig.event(JogRig::kind('+', Repeat));
+        rig.run(0.1);
+    }
+    assert!(rig.jogging(), "still held after 1.3 s");
+    let held = rig.angle(Joint::RElbowRoll);
+    assert!(held > before + 0.05, "RElbowRoll {before} -> {held}");
+    // The header and the joints pane say a jog moves the arm.
+    let s = text(&render_to_buffer(&rig.m, &rig.keys, 160, 48).unwrap());
+    assert!(s.contains("JOG RElbowRoll +"), "{s}");
+    assert!(s.contains("JOGGING RElbowRoll +"), "{s}");
+    assert!(s.contains("hold to move: key release stops"), "{s}");
+    // Releasing another key does nothing; releasing the jog key sends `jog stop` and the job ends in
+    // the same call, before any further period.
+    rig.event(JogRig::kind('m', Release));
+    assert!(rig.jogging());
+    rig.event(JogRig::kind('+', Release));
+    assert_eq!(rig.sent.last(), Some(&Command::JogStop));
+    assert!(!rig.jogging(), "jog stop ends the jog at once");
+    let stopped = rig.angle(Joint::RElbowRoll);
+    rig.run(0.5);
+    assert_eq!(
+        rig.angle(Joint::RElbowRoll),
+        stopped,
+        "no motion after the release"
+    );
+    let s = text(&render_to_buffer(&rig.m, &rig.keys, 160, 48).unwrap());
+    assert!(!s.contains("JOG RElbowRoll"), "{s}");
+    // Only presses and repeats sent jogs, then one stop.
+    let jogs = rig
+        .sent
+        .iter()
+        .filter(|c| matches!(c, Command::Jog { .. }))
+        .count();
+    assert_eq!((jogs, rig.sent.len()), (11, 12), "{:?}", rig.sent);
+    // Shift let go first: `+` comes back released as `=`, also a jog key, and still stops the jog.
+    rig.event(JogRig::kind('-', Press));
+    rig.run(0.1);
+    assert!(rig.angle(Joint::RElbowRoll) < stopped);
+    rig.event(JogRig::kind('=', Release));
+    assert!(!rig.jogging());
+}
+
+#[test]
+fn without_key_releases_a_jog_stops_a_lease_after_the_last_repeat() {
+    use softgrasp_engine::engine::JOG_LEASE;
+    use softgrasp_engine::joints::Joint;
+    let mut rig = JogRig::new(false);
+    // k twice: from the elbow roll up to the shoulder roll; j back down one: the elbow yaw.
+    for c in ['k', 'k', 'j'] {
+        rig.event(key(c));
+    }
+    assert_eq!(super::jog::jog_joint(&rig.m), Joint::RElbowYaw);
+    let s = text(&render_to_buffer(&rig.m, &rig.keys, 80, 24).unwrap());
+    assert!(s.contains("jog RElbowYaw  + / -  move  j / k  joint"), "{s}");
+    assert!(s.contains("hold to move: release = repeat timeout"), "{s}");
+    assert!(s.contains("▶RElbowY"), "{s}");
+    // Up: down from the start pose the hand would hit the thigh (the engine refuses that jog).
+    let before = rig.angle(Joint::RElbowYaw);
+    // A terminal without enhancement: the held key arrives as presses, 25 a second after a first one.
+    for _ in 0..25 {
+        rig.event(key('+'));
+        rig.run(0.04);
+    }
+    let moved = rig.angle(Joint::RElbowYaw);
+    assert!(moved > before + 0.05, "RElbowYaw {before} -> {moved}");
+    assert!(rig.jogging());
+    assert!(
+        rig.sent.iter().all(|c| matches!(
+            c,
+            Command::Jog {
+                joint: Joint::RElbowYaw,
+                direction: 1,
+                ..
+            }
+        )),
+        "{:?}",
+        rig.sent
+    );
+    // The key is let go: no event at all. The arm still moves inside the lease, then stops.
+    rig.run(JOG_LEASE * 0.5);
+    assert!(rig.jogging(), "inside the lease");
+    rig.run(JOG_LEASE * 0.5 + 0.05);
+    assert!(!rig.jogging(), "one lease after the last repeat");
+    let stopped = rig.angle(Joint::RElbowYaw);
+    rig.run(0.5);
+    assert_eq!(rig.angle(Joint::RElbowYaw), stopped);
+    assert!(stopped > moved, "it moved on during the lease");
+}
+
+#[test]
+fn jog_keys_type_into_the_command_line_and_a_key_file_can_bind_a_joint() {
+    use softgrasp_engine::joints::Joint;
+    let mut rig = JogRig::new(true);
+    rig.event(key(':'));
+    for c in "jog stop".chars() {
+        rig.event(key(c));
+    }
+    assert_eq!(
+        rig.m.prompt.as_deref(),
+        Some("jog stop"),
+        "j and k type, not select"
+    );
+    assert!(rig.sent.is_empty());
+    rig.event(press(KeyCode::Esc, KeyModifiers::NONE));
+    // A key file binds a joint of its own and a speed.
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("keys.toml");
+    std::fs::write(
+        &p,
+        "[keys]\n\"ctrl-up\" = \"jog RShoulderPitch - speed=0.3\"\n\"J\" = \"ui:jog + speed=0.5\"\n",
+    )
+    .unwrap();
+    rig.keys = KeyMap::load(&p).unwrap();
+    rig.event(press(KeyCode::Up, KeyModifiers::CONTROL));
+    assert_eq!(
+        rig.sent.last(),
+        Some(&Command::Jog {
+            joint: Joint::RShoulderPitch,
+            direction: -1,
+            speed: Some(0.3)
+        })
+    );
+    rig.event(KeyEvent::new_with_kind(
+        KeyCode::Up,
+        KeyModifiers::CONTROL,
+        crossterm::event::KeyEventKind::Release,
+    ));
+    assert_eq!(rig.sent.last(), Some(&Command::JogStop));
+    rig.event(key('J'));
+    assert_eq!(
+        rig.sent.last(),
+        Some(&Command::Jog {
+            joint: Joint::RElbowRoll,
+            direction: 1,
+            speed: Some(0.5)
+        })
+    );
+    // Bad jog bindings are refused with the key and the reason.
+    std::fs::write(&p, "[keys]\n\"J\" = \"ui:jog up\"\n").unwrap();
+    let e = KeyMap::load(&p).unwrap_err();
+    assert!(e.contains("\"J\"") && e.contains("expected + or -"), "{e}");
+}

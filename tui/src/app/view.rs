@@ -49,7 +49,7 @@ pub fn draw(f: &mut Frame, m: &UiModel, keys: &KeyMap) {
     header(f, rows[0], m, keys);
     tabs(f, rows[1], m);
     match m.tab {
-        Tab::Babble => babble(f, rows[2], m),
+        Tab::Babble => babble(f, rows[2], m, keys),
         Tab::Train => train(f, rows[2], m),
         Tab::Camera => camera(f, rows[2], m),
         Tab::Tactile => tactile(f, rows[2], m),
@@ -127,6 +127,20 @@ fn header(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
                 Some(j) => j.name.clone(),
                 None => "idle".into(),
             };
+            // A held jog key moves the arm: say so where the e-stop is, in a colour that stands out.
+            let jogging = s.job.as_ref().filter(|j| j.name == "jog").map(|j| {
+                Span::styled(
+                    format!(
+                        " JOG {} {} ",
+                        j.detail["joint"].as_str().unwrap_or("?"),
+                        j.detail["direction"].as_str().unwrap_or("")
+                    ),
+                    Style::default()
+                        .fg(Color::Black)
+                        .bg(Color::Yellow)
+                        .add_modifier(Modifier::BOLD),
+                )
+            });
             let rec = s
                 .recording
                 .clone()
@@ -158,14 +172,19 @@ fn header(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
                     )),
                 )
             } else {
+                let mut first = vec![
+                    Span::styled("softgrasp ", Style::default().add_modifier(Modifier::BOLD)),
+                    Span::raw(format!(
+                        "arm {} [{link}] stiffness {stiff} · job {job}",
+                        s.devices.arm
+                    )),
+                ];
+                if let Some(jog) = jogging {
+                    // Before the rest: a narrow terminal cuts the line's end, never this.
+                    first.insert(0, jog);
+                }
                 (
-                    Line::from(vec![
-                        Span::styled("softgrasp ", Style::default().add_modifier(Modifier::BOLD)),
-                        Span::raw(format!(
-                            "arm {} [{link}] stiffness {stiff} · job {job}",
-                            s.devices.arm
-                        )),
-                    ]),
+                    Line::from(first),
                     Line::from(format!(
                         "camera {} · tactile {} · pump {} {pump} · {rec}",
                         s.devices.camera, s.devices.tactile, s.devices.gripper
@@ -228,6 +247,7 @@ fn block(title: &str) -> Block<'_> {
 
 fn joints_table(m: &UiModel) -> Table<'static> {
     let arm = m.state.as_ref().and_then(|s| s.arm);
+    let jog_joint = super::jog::jog_joint(m);
     let rows: Vec<Row> = RIGHT_ARM
         .iter()
         .map(|spec| {
@@ -242,19 +262,26 @@ fn joints_table(m: &UiModel) -> Table<'static> {
                 width
             };
             let bar: String = (0..width).map(|i| if i == pos { '┃' } else { '─' }).collect();
+            // The jog keys' joint is marked; its row is bold.
+            let (mark, style) = if spec.joint == jog_joint {
+                ("▶", Style::default().add_modifier(Modifier::BOLD))
+            } else {
+                (" ", Style::default())
+            };
             Row::new(vec![
-                spec.joint.name().to_string(),
+                format!("{mark}{}", spec.joint.name()),
                 fmt_deg(meas),
                 fmt_deg(cmd),
                 format!("{:.0}..{:.0}", spec.min.to_degrees(), spec.max.to_degrees()),
                 bar,
             ])
+            .style(style)
         })
         .collect();
     Table::new(
         rows,
         [
-            Constraint::Length(15),
+            Constraint::Length(16),
             Constraint::Length(8),
             Constraint::Length(8),
             Constraint::Length(10),
@@ -262,7 +289,7 @@ fn joints_table(m: &UiModel) -> Table<'static> {
         ],
     )
     .header(
-        Row::new(vec!["joint", "meas°", "cmd°", "limits°", "position"])
+        Row::new(vec![" joint", "meas°", "cmd°", "limits°", "position"])
             .style(Style::default().add_modifier(Modifier::BOLD)),
     )
 }
@@ -275,7 +302,7 @@ fn fmt_deg(rad: f64) -> String {
     }
 }
 
-fn babble(f: &mut Frame, area: Rect, m: &UiModel) {
+fn babble(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
     let cols = Layout::default()
         .direction(Direction::Horizontal)
         .constraints([Constraint::Percentage(45), Constraint::Percentage(55)])
@@ -337,7 +364,74 @@ fn babble(f: &mut Frame, area: Rect, m: &UiModel) {
             .wrap(Wrap { trim: true }),
         left[1],
     );
-    f.render_widget(joints_table(m).block(block("joints")), cols[1]);
+    let b = block("joints");
+    let inner = b.inner(cols[1]);
+    f.render_widget(b, cols[1]);
+    let parts = Layout::default()
+        .direction(Direction::Vertical)
+        .constraints([Constraint::Min(6), Constraint::Length(3)])
+        .split(inner);
+    f.render_widget(joints_table(m), parts[0]);
+    f.render_widget(
+        Paragraph::new(jog_lines(m, keys)).wrap(Wrap { trim: true }),
+        parts[1],
+    );
+}
+
+/// The hold-to-move keys under the joints: which joint they move, how to pick another, how a held key
+/// stops on this terminal, and the jog under way.
+fn jog_lines(m: &UiModel, keys: &KeyMap) -> Vec<Line<'static>> {
+    let [plus, minus, next, prev] = super::jog::jog_keys(keys);
+    let joint = super::jog::jog_joint(m);
+    let key = |k: String| {
+        Span::styled(
+            format!(" {k} "),
+            Style::default().add_modifier(Modifier::REVERSED),
+        )
+    };
+    let jog = m
+        .state
+        .as_ref()
+        .and_then(|s| s.job.as_ref())
+        .filter(|j| j.name == "jog");
+    let keys_line = |lead: Span<'static>| {
+        Line::from(vec![
+            lead,
+            Span::raw(" "),
+            key(plus),
+            Span::raw("/"),
+            key(minus),
+            Span::raw(" move "),
+            key(next),
+            Span::raw("/"),
+            key(prev),
+            Span::raw(" joint"),
+        ])
+    };
+    let hint = Line::styled(super::jog::release_hint(m), Style::default().fg(Color::DarkGray));
+    match jog {
+        Some(j) => vec![
+            Line::styled(
+                format!(
+                    "JOGGING {} {}",
+                    j.detail["joint"].as_str().unwrap_or("?"),
+                    j.detail["direction"].as_str().unwrap_or("")
+                ),
+                Style::default()
+                    .fg(Color::Black)
+                    .bg(Color::Yellow)
+                    .add_modifier(Modifier::BOLD),
+            ),
+            hint,
+        ],
+        None => vec![
+            keys_line(Span::styled(
+                format!("jog {}", joint.name()),
+                Style::default().add_modifier(Modifier::BOLD),
+            )),
+            hint,
+        ],
+    }
 }
 
 /// Flatten a small JSON object into `key: value` lines (numbers rounded).
@@ -677,14 +771,36 @@ fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
         });
     match &m.frame {
         Some((_, t, frame)) => {
+            // Room to spare (160x48): the schematic view with the cube outlines and the target stays
+            // under the image (the state has no camera intrinsics to draw them on the image itself).
+            let (image_area, schematic) = if cols[0].height >= 24 {
+                let parts = Layout::default()
+                    .direction(Direction::Vertical)
+                    .constraints([Constraint::Percentage(65), Constraint::Percentage(35)])
+                    .split(cols[0]);
+                (parts[0], Some(parts[1]))
+            } else {
+                (cols[0], None)
+            };
+            let mut encoder = m.camera_image.borrow_mut();
+            let protocol = encoder.as_ref().map(|e| e.protocol()).unwrap_or("halfblocks");
+            let fps = 1.0 / m.frame_period.as_secs_f64();
             let title = format!(
-                "camera frame {}x{} · t {t:.1} s · ≤5 fps",
+                "camera frame {}x{} · t {t:.1} s · {protocol} ≤{fps:.0} fps",
                 frame.width, frame.height
             );
             let b = block(&title);
-            let inner = b.inner(cols[0]);
-            f.render_widget(b, cols[0]);
-            halfblocks(f.buffer_mut(), inner, frame);
+            let inner = b.inner(image_area);
+            f.render_widget(b, image_area);
+            let drawn = encoder
+                .as_mut()
+                .is_some_and(|e| e.render(*t, frame, inner, f.buffer_mut()));
+            if !drawn {
+                halfblocks(f.buffer_mut(), inner, frame);
+            }
+            if let Some(r) = schematic {
+                f.render_widget(view, r);
+            }
         }
         None => f.render_widget(view, cols[0]),
     }
@@ -1243,8 +1359,20 @@ fn replay_label(c: &ReplayControl) -> String {
 }
 
 fn help(f: &mut Frame, area: Rect, keys: &KeyMap) {
+    // The screen keys share one row (`123456  screens by number`), the rest one row each.
+    let mut cells: Vec<[String; 2]> = Vec::new();
+    let mut tab_keys = String::new();
+    for (k, b) in &keys.keys {
+        match b {
+            Binding::Ui(UiAction::Tab(_)) if k.chars().count() == 1 => tab_keys.push_str(k),
+            _ => cells.push([k.clone(), b.describe()]),
+        }
+    }
+    if !tab_keys.is_empty() {
+        cells.push([tab_keys, "screens by number".into()]);
+    }
     // Two columns when one does not fit the height (80x24 holds 22 rows, the key map has more).
-    let n = keys.keys.len();
+    let n = cells.len();
     let two = n + 2 > area.height as usize && area.width >= 70;
     let per_col = if two { n.div_ceil(2) } else { n };
     let w = area.width.min(if two { 140 } else { 70 });
@@ -1255,7 +1383,6 @@ fn help(f: &mut Frame, area: Rect, keys: &KeyMap) {
         width: w,
         height: h,
     };
-    let cells: Vec<[String; 2]> = keys.keys.iter().map(|(k, b)| [k.clone(), b.describe()]).collect();
     let rows: Vec<Row> = (0..per_col)
         .map(|i| {
             let mut row: Vec<String> = cells[i].to_vec();
