@@ -155,11 +155,13 @@ fn a_closed_terminal_ends_the_app() {
 
 /// The commanded angle of `joint` in the Babbling screen's joints table (`RElbowRoll  45.7  45.8 ...`).
 fn commanded_deg(screen: &str, joint: &str) -> Option<f64> {
-    let line = screen.lines().find(|l| l.contains(joint))?;
-    let rest = &line[line.find(joint)? + joint.len()..];
-    let mut numbers = rest.split_whitespace().filter_map(|w| w.parse::<f64>().ok());
-    let _measured = numbers.next()?;
-    numbers.next()
+    // The table's row: the name followed by two numbers (the header's "JOG RElbowRoll +" is not).
+    screen.lines().find_map(|line| {
+        let rest = &line[line.find(joint)? + joint.len()..];
+        let mut words = rest.split_whitespace();
+        let _measured: f64 = words.next()?.parse().ok()?;
+        words.next()?.parse().ok()
+    })
 }
 
 /// Hold-to-move in a terminal that does not report key releases (tmux): the held key is a stream of
