@@ -2,7 +2,8 @@
 //! one of its own devices at a chosen clock time, in the middle of a motion, and the test checks that the
 //! arm stops and the operator is told why (issue #10 point 4). The same faults on the real drivers' peers
 //! are tested with those drivers: a NAO that vanishes or stalls (tests/arm_nao_cli.rs), a tactile board
-//! that sends garbage or goes silent (tests/tactile_cli.rs).
+//! whose link carries garbage bytes or goes silent (tests/tactile_cli.rs). A board whose frames pass the
+//! CRC but carry garbage readings is the simulator's `fault tactile garbage`, here.
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -140,9 +141,54 @@ fn frozen_camera_stops_a_grasp_before_the_arm_moves_to_a_stale_target() {
 }
 
 #[test]
+fn a_tactile_board_sending_garbage_never_moves_the_servo_nor_inflates_and_says_why() {
+    // Garbage from the start: short frames, non-finite readings, readings past full scale, in turn. The
+    // reach needs only the camera and goes; the servo must not take one step on such frames.
+    let models = repo().join("sessions/grasp");
+    let script = format!(
+        "load {}\nfault tactile garbage\ngrasp target=1\n",
+        models.display()
+    );
+    let (ok, events, out) = run_script(&script);
+    assert!(!ok, "the script must fail: {out}");
+    let planned: Vec<&str> = of(&events, "task_planned")
+        .iter()
+        .map(|e| e["action"].as_str().unwrap_or(""))
+        .collect();
+    assert!(
+        planned.iter().all(|a| *a == "reach"),
+        "only reaches, no servo step or inflation: {planned:?}"
+    );
+    let failed = of(&events, "job_failed");
+    assert_eq!(failed.len(), 1, "{out}");
+    let reason = failed[0]["reason"].as_str().unwrap();
+    assert!(reason.contains("could not be trusted"), "{reason}");
+    assert!(
+        reason.contains("not a finite number") || reason.contains("saturated"),
+        "{reason}"
+    );
+    // Every kind of garbage was reported as it came, each naming its frame.
+    let warnings: Vec<&str> = of(&events, "warning")
+        .iter()
+        .filter_map(|e| e["message"].as_str())
+        .collect();
+    assert!(
+        warnings.iter().any(|w| w.contains("7 channels, expected 12")),
+        "{warnings:?}"
+    );
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.contains("not moving on an untrusted tactile frame")),
+        "{warnings:?}"
+    );
+}
+
+#[test]
 fn a_thawed_camera_and_a_restored_arm_work_again() {
     let (ok, events, out) = run_script(
-        "fault camera freeze\nfault camera thaw\nfault arm lose\nfault arm restore\n\
+        "fault tactile garbage\nfault tactile clear\n\
+         fault camera freeze\nfault camera thaw\nfault arm lose\nfault arm restore\n\
          move 0.2,-0.2,1.0,0.6,0 speed=0.3\nexpect devices.arm_link == connected\n",
     );
     assert!(ok, "{out}");

@@ -34,14 +34,22 @@ pub enum SimFault {
     ArmLose,
     /// The arm answers again (where it stood when the link went).
     ArmRestore,
+    /// The tactile board sends garbage: frames with the wrong channel count, non-finite readings, or
+    /// readings past the 10-bit scale, in turn (what a board with a broken ADC or a bad firmware
+    /// build hands over after its frames passed the CRC).
+    TactileGarbage,
+    /// The tactile board sends good frames again.
+    TactileClear,
 }
 
 impl SimFault {
-    const ALL: [(SimFault, &'static str); 4] = [
+    const ALL: [(SimFault, &'static str); 6] = [
         (SimFault::CameraFreeze, "camera freeze"),
         (SimFault::CameraThaw, "camera thaw"),
         (SimFault::ArmLose, "arm lose"),
         (SimFault::ArmRestore, "arm restore"),
+        (SimFault::TactileGarbage, "tactile garbage"),
+        (SimFault::TactileClear, "tactile clear"),
     ];
 
     pub fn text(self) -> &'static str {

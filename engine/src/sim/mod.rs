@@ -293,7 +293,15 @@ struct SimTactile(Arc<Mutex<World>>);
 impl Tactile for SimTactile {
     fn read(&mut self) -> Result<TactileFrame, DeviceError> {
         let mut w = lock(&self.0);
-        let (seq, filtered, baseline) = w.read_tactile();
+        let (seq, mut filtered, baseline) = w.read_tactile();
+        if w.faults.tactile_garbage {
+            // Each kind of garbage in turn: a short frame, non-finite readings, readings past full scale.
+            filtered = match seq % 3 {
+                0 => filtered[..7].to_vec(),
+                1 => vec![f64::NAN; filtered.len()],
+                _ => filtered.iter().map(|v| v + 40_000.0).collect(),
+            };
+        }
         Ok(TactileFrame {
             time: w.now(),
             seq,

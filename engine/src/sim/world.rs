@@ -91,6 +91,8 @@ pub(super) struct Faults {
     pub frozen_observation: Option<crate::devices::CameraObservation>,
     /// The arm's link is gone.
     pub arm_lost: bool,
+    /// The tactile board sends garbage frames.
+    pub tactile_garbage: bool,
     /// Faults to inject once the world's time reaches theirs.
     pub scheduled: Vec<(f64, crate::command::SimFault)>,
 }
@@ -169,6 +171,8 @@ impl World {
                 SimFault::ArmLose => self.faults.arm_lost = true,
                 // The servos held their last command while the link was down: the arm is where it was.
                 SimFault::ArmRestore => self.faults.arm_lost = false,
+                SimFault::TactileGarbage => self.faults.tactile_garbage = true,
+                SimFault::TactileClear => self.faults.tactile_garbage = false,
             }
         }
     }
