@@ -318,5 +318,60 @@ fn the_shipped_example_sessions_read_back_and_replay() {
             .output()
             .unwrap();
         assert!(o.status.success(), "{name}: {}", text(&o));
+        // Rerun: the recorded commands through the engine on the replayed devices, from what was
+        // learned before the recording (grasp: the models it was started with), must give the
+        // recorded joint commands exactly, and leave the session's files as they were.
+        let files_before = session_files(&sessions.join(name));
+        let o = bin()
+            .args([
+                "replay",
+                name,
+                "--headless",
+                "--rerun",
+                "--json",
+                "--sessions-dir",
+            ])
+            .arg(&sessions)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{name} rerun: {}", text(&o));
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        let last = stdout.lines().last().unwrap_or_default();
+        let c: serde_json::Value =
+            serde_json::from_str(last).unwrap_or_else(|e| panic!("{name}: {e}: {last}"));
+        let c = &c["comparison"];
+        let recorded = c["recorded"].as_u64().unwrap_or(0);
+        assert!(recorded > 100, "{name}: {c}");
+        assert_eq!(c["replayed"].as_u64(), Some(recorded), "{name}: {c}");
+        assert_eq!(c["matching"].as_u64(), Some(recorded), "{name}: {c}");
+        assert!(c["first_mismatch"].is_null(), "{name}: {c}");
+        assert!(
+            !String::from_utf8_lossy(&o.stderr).contains("warning"),
+            "{name} rerun: {}",
+            text(&o)
+        );
+        assert!(
+            files_before == session_files(&sessions.join(name)),
+            "{name}: the rerun changed its files"
+        );
     }
+}
+
+/// Every file under `dir` with its bytes, sorted by path.
+fn session_files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                todo.push(p);
+            } else {
+                let bytes = std::fs::read(&p).unwrap();
+                out.push((p, bytes));
+            }
+        }
+    }
+    out.sort();
+    out
 }

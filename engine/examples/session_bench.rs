@@ -13,12 +13,14 @@
 use serde_json::{json, Value};
 use softgrasp_engine::cpg::{CpgPhase, CpgState, JointCpgState, NeuronState};
 use softgrasp_engine::devices::{ArmState, TactileFrame};
+use softgrasp_engine::devices::{CameraObservation, CubeDetection};
 use softgrasp_engine::engine::Recorder;
 use softgrasp_engine::joints::JointAngles;
+use softgrasp_engine::pose::Pose;
 use softgrasp_engine::session::reader::SessionReader;
 use softgrasp_engine::session::record::{cpg_message, McapRecorder};
 use softgrasp_engine::session::replay::{ReplayMode, ReplaySource};
-use softgrasp_engine::session::tap::{normalised, quantize_reading};
+use softgrasp_engine::session::tap::{normalised, quantize_observation, quantize_reading, quantize_target};
 use softgrasp_engine::session::SessionSettings;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -52,18 +54,23 @@ impl Generator {
     fn tick(&mut self, k: usize, out: &mut Vec<(&'static str, f64, Value)>) {
         let period = 0.01;
         let t = k as f64 * period;
-        // A target that moves all the time (the worst case: the CPG never idles), full f64 digits.
-        let target: Vec<f64> = (0..5).map(|j| (0.3 * t + j as f64).sin() * 0.8).collect();
-        let previous: Vec<f64> = (0..5)
-            .map(|j| (0.3 * (t - period) + j as f64).sin() * 0.8)
-            .collect();
+        // A target that moves all the time (the worst case: the CPG never idles), full f64 digits as
+        // the CPG computes it, sent (and recorded) on the tap's grid.
+        let target_at = |t: f64| {
+            let mut a = JointAngles([0.0; 5]);
+            for (j, v) in a.0.iter_mut().enumerate() {
+                *v = (0.3 * t + j as f64).sin() * 0.8;
+            }
+            quantize_target(a)
+        };
+        let target = target_at(t);
+        let previous = target_at(t - period);
         // Encoders: the arm lags its last command a little, plus 1 mrad of noise (the simulator's).
         let mut measured = [0.0; 5];
         for (j, m) in measured.iter_mut().enumerate() {
-            *m = previous[j] + 0.002 * (0.3 * t).cos() + 2e-3 * self.noise();
+            *m = previous.0[j] + 0.002 * (0.3 * t).cos() + 2e-3 * self.noise();
         }
-        let mut commanded = [0.0; 5];
-        commanded.copy_from_slice(&previous);
+        let commanded = previous.0;
         let reading = quantize_reading(ArmState {
             time: t,
             measured: JointAngles(measured),
@@ -74,12 +81,27 @@ impl Generator {
         out.push(("joint_commands", t, json!({"time": t, "target": target})));
         // SESSION_BENCH_CAMERA_EVERY=3: detections at a 33 Hz camera's rate instead of 100 Hz.
         if k % self.camera_every == 0 {
-            let cubes = json!([{"id": 0, "pose": {"position": [0.1 + 1e-4 * self.noise(), 0.05, 0.7],
-                "rotvec": [0.01, 0.2 + 1e-4 * self.noise(), 0.0]}, "reprojection_px": 0.3}]);
+            // A marker pose with full f64 digits of noise on every coordinate, as solvePnP gives it.
+            let mut n = [0.0; 7];
+            for v in n.iter_mut() {
+                *v = self.noise();
+            }
+            let o = quantize_observation(CameraObservation {
+                time: t,
+                cubes: vec![CubeDetection {
+                    id: 0,
+                    pose: Pose {
+                        position: [0.1 + 1e-4 * n[0], 0.05 + 1e-4 * n[1], 0.7 + 1e-4 * n[2]],
+                        rotvec: [0.01 + 1e-3 * n[3], 0.2 + 1e-3 * n[4], 1e-3 * n[5]],
+                    },
+                    reprojection_px: 0.3 + 0.05 * n[6],
+                }],
+                frame: None,
+            });
             out.push((
                 "detections",
                 t,
-                json!({"time": t, "observation_time": t, "cubes": cubes, "has_frame": false}),
+                json!({"time": t, "observation_time": o.time, "cubes": o.cubes, "has_frame": false}),
             ));
         }
         let frame = TactileFrame {
@@ -119,7 +141,7 @@ impl Generator {
                     extensor: neuron(x),
                     flexor: neuron(-x),
                     delta_theta: 0.2 * x,
-                    target: target[j],
+                    target: target.0[j],
                 }
             })
             .collect();

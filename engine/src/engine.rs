@@ -458,12 +458,38 @@ impl Engine {
         } else {
             "wall"
         };
-        let rec = crate::session::record::McapRecorder::create(&dir, &self.session_settings, &devices, clock)
-            .map_err(|e| EngineError::File {
-                what: "session",
-                path: dir.display().to_string(),
-                reason: e.to_string(),
+        // What was learned before the recording starts goes into the session too (metadata says so):
+        // a rerun of the session starts from it, as the run did.
+        let learned = self.learned.summary();
+        let learned_before = learned.ik_trained
+            || learned.modulation_trained
+            || learned.ik_samples > 0
+            || learned.modulation_samples > 0;
+        let mut settings = self.session_settings.clone();
+        if learned_before {
+            settings.extra.push((
+                crate::session::replay::LEARNED_AT_START_KEY.to_string(),
+                crate::session::replay::LEARNED_AT_START_DIR.to_string(),
+            ));
+        }
+        let rec =
+            crate::session::record::McapRecorder::create(&dir, &settings, &devices, clock).map_err(|e| {
+                EngineError::File {
+                    what: "session",
+                    path: dir.display().to_string(),
+                    reason: e.to_string(),
+                }
             })?;
+        if learned_before {
+            if let Err(e) = self
+                .learned
+                .save_copy(&dir.join(crate::session::replay::LEARNED_AT_START_DIR))
+            {
+                let mut rec = rec;
+                let _ = rec.finish();
+                return Err(e);
+            }
+        }
         self.set_recorder(Some(Box::new(rec)));
         Ok(())
     }
@@ -487,6 +513,12 @@ impl Engine {
         let anything = learned.modulation_samples > 0 || learned.ik_samples > 0;
         if dir.is_dir() && anything {
             self.learned.save(&dir)?;
+            // Nothing learned during the recording: the copy taken at its start is the same files.
+            crate::session::replay::drop_learned_at_start_if_same(&dir).map_err(|e| EngineError::File {
+                what: "session",
+                path: dir.display().to_string(),
+                reason: e.to_string(),
+            })?;
         }
         Ok(())
     }

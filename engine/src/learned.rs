@@ -453,6 +453,39 @@ impl Learned {
 
     /// Write models, config and data sets to `dir` (see the module docs), then append there.
     pub fn save(&mut self, dir: &Path) -> Result<Vec<String>, EngineError> {
+        self.write_models(dir)?;
+        let data = dir.join("data");
+        let same = self
+            .data_dir
+            .as_ref()
+            .is_some_and(|d| d.canonicalize().ok() == data.canonicalize().ok() && data.exists());
+        if !same {
+            self.write_data(&data)?;
+        }
+        self.attach_data_dir(&data)
+    }
+
+    /// A copy of models, config and data sets in `dir`, the same files [`Learned::save`] writes, with
+    /// new samples still going where they went: a recording keeps what was learned before it started,
+    /// so a rerun starts from it.
+    pub fn save_copy(&self, dir: &Path) -> Result<(), EngineError> {
+        self.write_models(dir)?;
+        self.write_data(&dir.join("data"))
+    }
+
+    /// New samples stay in memory only (a replay's engine must not append to a session's data sets).
+    pub fn detach_data_dir(&mut self) {
+        self.modulation_writer = None;
+        self.ik_writer = None;
+        self.data_dir = None;
+    }
+
+    fn write_data(&self, data: &Path) -> Result<(), EngineError> {
+        dataset::write_all(&data.join(dataset::MODULATION_FILE), &self.modulation_data).map_err(data_err)?;
+        dataset::write_all(&data.join(dataset::IK_FILE), &self.ik_data).map_err(data_err)
+    }
+
+    fn write_models(&self, dir: &Path) -> Result<(), EngineError> {
         let models = dir.join("models");
         std::fs::create_dir_all(&models).map_err(|e| file_err("model folder", &models, e))?;
         if let Some(m) = &self.ik_net {
@@ -469,18 +502,7 @@ impl Learned {
         let text = serde_json::to_string_pretty(&self.config).map_err(|e| file_err("config", &p, e))?;
         let tmp = p.with_extension("json.partial");
         std::fs::write(&tmp, text).map_err(|e| file_err("config", &p, e))?;
-        std::fs::rename(&tmp, &p).map_err(|e| file_err("config", &p, e))?;
-        let data = dir.join("data");
-        let same = self
-            .data_dir
-            .as_ref()
-            .is_some_and(|d| d.canonicalize().ok() == data.canonicalize().ok() && data.exists());
-        if !same {
-            dataset::write_all(&data.join(dataset::MODULATION_FILE), &self.modulation_data)
-                .map_err(data_err)?;
-            dataset::write_all(&data.join(dataset::IK_FILE), &self.ik_data).map_err(data_err)?;
-        }
-        self.attach_data_dir(&data)
+        std::fs::rename(&tmp, &p).map_err(|e| file_err("config", &p, e))
     }
 
     /// Read models, config and data sets from `dir` and append new samples there.

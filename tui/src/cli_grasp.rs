@@ -131,9 +131,20 @@ fn print_events(engine: &mut Engine, json: bool, quiet: bool) -> Result<()> {
 pub fn run_grasp(devices: &DeviceArgs, args: &GraspArgs) -> Result<ExitCode> {
     let _ = layout(&args.layout)?;
     let learned = trained_models(devices, &args.models)?;
-    let mut engine = build_engine(devices, Pace::AsFastAsPossible)?;
+    // The recording (--record) starts once the models are in: the session keeps them as what was
+    // learned before it, and a rerun starts from them.
+    let unrecorded = DeviceArgs {
+        record: None,
+        ..devices.clone()
+    };
+    let mut engine = build_engine(&unrecorded, Pace::AsFastAsPossible)?;
     let _quit = crate::setup::watch_signals(engine.estop_handle())?;
     *engine.learned_mut() = learned;
+    if let Some(name) = &devices.record {
+        engine
+            .submit(Command::Record { name: name.clone() })
+            .with_context(|| format!("--record {name}"))?;
+    }
     let json = args.models.json;
     let grasp = Command::Grasp {
         target: args.target,

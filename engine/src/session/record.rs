@@ -20,8 +20,11 @@ pub const CHUNK_MESSAGES: usize = 20_000;
 /// without it are format 1. Format 2 (the size work of issue #5): the `cpg` stream holds the CPG's state
 /// only (no PF output, no Δθ, no target: see [`cpg_message`]) and only when it changes; tactile
 /// `normalised` is rounded to 4 decimals; arm readings are at 0.1 mrad (see
-/// [`super::tap::ENCODER_STEP`]). Readers accept both: no reader needs the fields format 2 dropped.
-pub const FORMAT_VERSION: u32 = 2;
+/// [`super::tap::ENCODER_STEP`]). Format 3: joint targets on that grid too (what the arm is sent while
+/// recording, [`super::tap::quantize_target`]) and camera poses at 10 µm / 10 µrad
+/// ([`super::tap::quantize_observation`]). Readers accept all: no reader needs the fields format 2
+/// dropped, and a rerun rounds as the session's format did ([`super::tap::Tap::set_format`]).
+pub const FORMAT_VERSION: u32 = 3;
 
 /// The format of a recording from its `softgrasp` metadata record (1 when it does not say).
 pub fn format_of(metadata: &BTreeMap<String, BTreeMap<String, String>>) -> u32 {

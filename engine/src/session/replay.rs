@@ -523,6 +523,70 @@ impl Recorder for CommandRecorder {
     }
 }
 
+/// Metadata key (in the `softgrasp` record) saying that models or data sets were learned before the
+/// recording started; its value is the folder (in the session folder) holding a copy of them.
+pub const LEARNED_AT_START_KEY: &str = "learned_at_start";
+/// Where the recorder keeps what was learned before the recording started.
+pub const LEARNED_AT_START_DIR: &str = "learned-at-start";
+
+/// Job events that end a job: a recorded command given after one of them waited for that job.
+const JOB_ENDS: [&str; 3] = ["job_finished", "job_cancelled", "job_failed"];
+
+/// The files under `dir` (relative paths), sorted; none when `dir` does not exist.
+fn files_under(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    let mut todo = vec![PathBuf::new()];
+    while let Some(rel) = todo.pop() {
+        let here = dir.join(&rel);
+        if !here.is_dir() {
+            continue;
+        }
+        for e in std::fs::read_dir(&here)? {
+            let e = e?;
+            let r = rel.join(e.file_name());
+            if e.file_type()?.is_dir() {
+                todo.push(r);
+            } else {
+                out.push(r);
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// After the models were saved into session folder `dir` at the end of a recording: when the copy
+/// taken at its start ([`LEARNED_AT_START_DIR`]) holds the same files with the same bytes (the run
+/// learned nothing), remove the copy; a rerun then starts from the session's own `models/` and
+/// `data/`. Returns whether it was removed.
+pub fn drop_learned_at_start_if_same(dir: &Path) -> std::io::Result<bool> {
+    let start = dir.join(LEARNED_AT_START_DIR);
+    if !start.is_dir() {
+        return Ok(false);
+    }
+    let files = files_under(&start)?;
+    let mut end: Vec<PathBuf> = files_under(&dir.join("models"))?
+        .into_iter()
+        .map(|f| Path::new("models").join(f))
+        .chain(
+            files_under(&dir.join("data"))?
+                .into_iter()
+                .map(|f| Path::new("data").join(f)),
+        )
+        .collect();
+    end.sort();
+    if files != end {
+        return Ok(false);
+    }
+    for f in &files {
+        if std::fs::read(start.join(f))? != std::fs::read(dir.join(f))? {
+            return Ok(false);
+        }
+    }
+    std::fs::remove_dir_all(&start)?;
+    Ok(true)
+}
+
 /// How the rerun's joint commands compare with the recorded ones.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Comparison {
@@ -540,6 +604,13 @@ impl Comparison {
     }
 }
 
+#[derive(Debug, Clone)]
+struct RecordedCommand {
+    time: f64,
+    line: String,
+    jobs_ended_before: usize,
+}
+
 /// A recording being replayed. See the module docs.
 pub struct ReplaySource {
     reader: Arc<SessionReader>,
@@ -553,8 +624,16 @@ pub struct ReplaySource {
     period: f64,
     name: String,
     dir: PathBuf,
-    commands: Vec<(f64, String)>,
+    /// The recorded operator commands: time, line, and how many jobs had ended before it was given
+    /// (a script line waits for the job before it, which may take no clock time: training).
+    commands: Vec<RecordedCommand>,
     next_command: usize,
+    /// Jobs the rerun's engine has ended so far.
+    jobs_ended: usize,
+    /// The rerun's events taken from the engine while it ran (to count job ends), for `advance_to`.
+    rerun_events: Vec<crate::event::Event>,
+    /// Folder of what was learned before the recording started (rerun), if the session says so.
+    learned_at_start: Option<PathBuf>,
     command_log: CommandLog,
     replayed_commands: Vec<Vec<u8>>,
     errors: Vec<String>,
@@ -583,29 +662,53 @@ impl ReplaySource {
                 .unwrap_or_else(|| path.display().to_string())
         });
         let mut commands = Vec::new();
-        // Only a rerun needs every command up front; watching decodes chunks as it plays.
+        // Only a rerun needs every command up front (and the job ends before each); watching decodes
+        // chunks as it plays.
         let wanted = if mode == ReplayMode::Rerun {
             reader.channel_id("operator_commands")
         } else {
             None
         };
         if let Some(id) = wanted {
+            let events = reader.channel_id("task_events");
+            let mut jobs_ended = 0;
             for (i, c) in reader.chunks().iter().enumerate() {
-                if !c.channels.contains(&id) {
+                let has_events = events.is_some_and(|e| c.channels.contains(&e));
+                if !c.channels.contains(&id) && !has_events {
                     continue;
                 }
+                // Log-time order, file order among equal times: a job's end comes before the command
+                // given after it at the same clock time.
                 for m in reader.read_chunk(i)? {
-                    if m.channel != id {
-                        continue;
-                    }
-                    if let Ok(v) = m.json() {
+                    let Ok(v) = m.json() else { continue };
+                    if Some(m.channel) == events {
+                        let ended = v
+                            .get("event")
+                            .and_then(|e| e.as_str())
+                            .is_some_and(|e| JOB_ENDS.contains(&e));
+                        jobs_ended += usize::from(ended);
+                    } else if m.channel == id {
                         if let Some(line) = v.get("line").and_then(|l| l.as_str()) {
-                            commands.push((message_time(&m, &v), line.to_string()));
+                            commands.push(RecordedCommand {
+                                time: message_time(&m, &v),
+                                line: line.to_string(),
+                                jobs_ended_before: jobs_ended,
+                            });
                         }
                     }
                 }
             }
         }
+        let learned_at_start = meta.get(LEARNED_AT_START_KEY).map(|d| {
+            let copy = dir.join(d);
+            // No copy: it was the same as the models saved at the end (see
+            // `drop_learned_at_start_if_same`), which are the session folder's own.
+            if copy.is_dir() {
+                copy
+            } else {
+                dir.clone()
+            }
+        });
         let start = to_seconds(start_ns);
         let core = Arc::new(Mutex::new(Core::new(reader.clone(), mode == ReplayMode::Watch)));
         Ok(ReplaySource {
@@ -622,6 +725,9 @@ impl ReplaySource {
             dir,
             commands,
             next_command: 0,
+            jobs_ended: 0,
+            rerun_events: Vec::new(),
+            learned_at_start,
             command_log: CommandLog::default(),
             replayed_commands: Vec::new(),
             errors: Vec::new(),
@@ -712,12 +818,14 @@ impl ReplaySource {
 
     /// An engine on the replayed devices, put together as `setup` puts a live one together (taps right
     /// around the devices, safety decorators around the arm). In rerun mode the engine's joint commands
-    /// are kept for [`ReplaySource::comparison`]; with `load_models` the session's models are loaded.
+    /// are kept for [`ReplaySource::comparison`] and what was learned before the recording started is
+    /// loaded (`learned_at_start` in the metadata); watching with `load_models`, the session's models.
     pub fn build_engine(&self, load_models: bool) -> Result<Engine, EngineError> {
         let clock: Arc<dyn Clock> = self.clock.clone();
         let tap = Tap::new(clock.clone());
-        // Sessions before format 2 hold full-precision encoder angles: a rerun hands them on unchanged.
-        tap.set_full_precision_readings(super::record::format_of(self.reader.metadata()) < 2);
+        // Older sessions rounded less (format 1 kept full-precision encoder angles, format 2 exact joint
+        // targets): a rerun rounds as the session did.
+        tap.set_format(super::record::format_of(self.reader.metadata()));
         let d = self.devices();
         let estop = EStop::new();
         let devices = Devices {
@@ -733,8 +841,16 @@ impl ReplaySource {
                 log: self.command_log.clone(),
             })));
         }
-        if load_models && self.dir.join("models").is_dir() {
-            engine.learned_mut().load(&self.dir)?;
+        // A rerun starts from what the run had learned before recording (a grasp needs its models);
+        // watching shows the models saved at the end.
+        let models = match self.mode {
+            ReplayMode::Rerun => self.learned_at_start.clone(),
+            ReplayMode::Watch => (load_models && self.dir.join("models").is_dir()).then(|| self.dir.clone()),
+        };
+        if let Some(dir) = models {
+            engine.learned_mut().load(&dir)?;
+            // New samples of the replay stay in memory: the session's data sets are not appended to.
+            engine.learned_mut().detach_data_dir();
         }
         Ok(engine)
     }
@@ -838,6 +954,8 @@ impl ReplaySource {
         *lock(&self.core) = Core::new(self.reader.clone(), self.mode == ReplayMode::Watch);
         self.clock.set(self.start);
         self.next_command = 0;
+        self.jobs_ended = 0;
+        self.rerun_events.clear();
         self.command_log.take();
         self.replayed_commands.clear();
         Ok(())
@@ -859,7 +977,9 @@ impl ReplaySource {
                 // The rerun's own events are what a front end shows; the recorded ones it replaces.
                 let mut core = lock(&self.core);
                 core.items_until(target);
-                for e in engine.drain_events() {
+                let mut events = std::mem::take(&mut self.rerun_events);
+                events.extend(engine.drain_events());
+                for e in events {
                     if let Ok(v) = serde_json::to_value(&e) {
                         let time = v.get("time").and_then(|t| t.as_f64()).unwrap_or(target);
                         items.push(ReplayItem {
@@ -875,12 +995,32 @@ impl ReplaySource {
         items
     }
 
+    /// Take the rerun engine's events so far, counting the jobs that ended.
+    fn collect_rerun_events(&mut self, engine: &mut Engine) {
+        for e in engine.drain_events() {
+            let ended = matches!(
+                e,
+                crate::event::Event::JobFinished { .. }
+                    | crate::event::Event::JobCancelled { .. }
+                    | crate::event::Event::JobFailed { .. }
+            );
+            self.jobs_ended += usize::from(ended);
+            self.rerun_events.push(e);
+        }
+    }
+
     fn rerun_to(&mut self, engine: &mut Engine, target: f64) {
         loop {
+            self.collect_rerun_events(engine);
             let now = self.clock.now();
-            if let Some((t, line)) = self.commands.get(self.next_command).cloned() {
-                if now >= t - SAME_TIME {
+            if let Some(c) = self.commands.get(self.next_command).cloned() {
+                // The run gave this command after a job ended that the rerun still runs (a script line
+                // waits for the job before it; training takes no clock time): that job goes first.
+                let job_first =
+                    self.jobs_ended < c.jobs_ended_before && engine.is_busy() && engine.can_progress();
+                if now >= c.time - SAME_TIME && !job_first {
                     self.next_command += 1;
+                    let (t, line) = (c.time, c.line);
                     match line.parse::<Command>() {
                         Ok(Command::Quit) => {}
                         // The rerun does not write a new session; its commands are compared instead.
@@ -893,6 +1033,14 @@ impl ReplaySource {
                         Err(e) => self
                             .errors
                             .push(format!("at {t:.3} s `{line}` does not parse: {e}")),
+                    }
+                    continue;
+                }
+                if now >= c.time - SAME_TIME {
+                    // job_first: tick it on, below.
+                    let before = self.clock.now();
+                    if let Err(e) = engine.tick() {
+                        self.errors.push(format!("at {before:.3} s: {e}"));
                     }
                     continue;
                 }
@@ -913,11 +1061,12 @@ impl ReplaySource {
             let next = self
                 .commands
                 .get(self.next_command)
-                .map(|(t, _)| *t)
+                .map(|c| c.time)
                 .unwrap_or(f64::INFINITY)
                 .min(target);
             self.clock.sleep_until(next);
         }
+        self.collect_rerun_events(engine);
     }
 
     /// The rerun's joint commands against the recorded ones, so far (rerun mode).

@@ -13,7 +13,7 @@ use crate::devices::{
 };
 use crate::joints::JointAngles;
 use serde_json::{json, Value};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// Streams that the taps feed. Events carrying the same data (`Event::Arm`, `Event::Detections` ...)
@@ -41,9 +41,12 @@ pub struct TapEntry {
 #[derive(Default)]
 struct TapShared {
     active: AtomicBool,
-    /// Hand on and record encoder angles as the arm gave them (a rerun of a format 1 session, whose
-    /// recorded angles are full f64 digits), instead of on the [`ENCODER_STEP`] grid.
-    full_precision: AtomicBool,
+    /// The session format whose rounding the taps apply (0 = the newest, see
+    /// [`super::record::FORMAT_VERSION`]): a rerun of an older session rounds as that session did, so
+    /// its reruns stay exact. Format 1 kept every value as the devices gave it; format 2 put encoder
+    /// angles on the [`ENCODER_STEP`] grid; format 3 also joint targets (on the same grid) and camera
+    /// poses (see [`quantize_observation`]).
+    format: AtomicU32,
     entries: Mutex<Vec<TapEntry>>,
 }
 
@@ -74,10 +77,17 @@ impl Tap {
         self.shared.active.load(Ordering::Relaxed)
     }
 
-    /// Keep encoder angles at full precision (see [`ENCODER_STEP`]): for rerunning sessions recorded
-    /// before format 2, so their reruns stay exact.
-    pub fn set_full_precision_readings(&self, on: bool) {
-        self.shared.full_precision.store(on, Ordering::Relaxed);
+    /// Round as session format `format` did (for rerunning an older session, so its rerun stays exact).
+    pub fn set_format(&self, format: u32) {
+        self.shared.format.store(format, Ordering::Relaxed);
+    }
+
+    /// True when the session format the taps write rounds as format `format` or a later one does.
+    fn rounds_as(&self, format: u32) -> bool {
+        match self.shared.format.load(Ordering::Relaxed) {
+            0 => true,
+            f => f >= format,
+        }
     }
 
     /// Everything tapped since the last drain, in call order.
@@ -211,6 +221,38 @@ pub fn quantize_angle(x: f64) -> f64 {
     }
 }
 
+/// Joint targets on the [`ENCODER_STEP`] grid (format 3): what the arm is sent while a session is
+/// recorded. A 0.05 mrad change is 30 times below what NAO's encoders resolve; the exact f64 targets
+/// of the CPG were, after the message index, the largest part of a session. The rerun rounds its own
+/// targets the same way (the same function on the same f64s), so it still compares bit for bit.
+pub fn quantize_target(mut t: JointAngles) -> JointAngles {
+    for v in t.0.iter_mut() {
+        *v = quantize_angle(*v);
+    }
+    t
+}
+
+/// Camera poses on a grid of 10 µm and 10 µrad and reprojection errors at 0.001 px (format 3): a
+/// marker pose from one image is good to about a millimetre; full f64 digits of its noise were most
+/// of the `detections` stream. While recording, the tapped camera hands the engine the observation as
+/// recorded, so reruns stay exact.
+pub fn quantize_observation(mut o: CameraObservation) -> CameraObservation {
+    fn round(x: f64, steps: f64) -> f64 {
+        if x.is_finite() {
+            (x * steps).round() / steps
+        } else {
+            x
+        }
+    }
+    for c in o.cubes.iter_mut() {
+        for v in c.pose.position.iter_mut().chain(c.pose.rotvec.iter_mut()) {
+            *v = round(*v, 1e5);
+        }
+        c.reprojection_px = round(c.reprojection_px, 1e3);
+    }
+    o
+}
+
 /// A reading with its encoder angles on the [`ENCODER_STEP`] grid (the last command and the stiffness
 /// are what the engine sent: kept exactly).
 pub fn quantize_reading(mut s: ArmState) -> ArmState {
@@ -225,7 +267,7 @@ impl Arm for TappedArm {
         let mut r = self.inner.read();
         if self.tap.is_active() {
             if let Ok(s) = &mut r {
-                if !self.tap.shared.full_precision.load(Ordering::Relaxed) {
+                if self.tap.rounds_as(2) {
                     *s = quantize_reading(*s);
                 }
             }
@@ -242,6 +284,13 @@ impl Arm for TappedArm {
         r
     }
     fn command(&mut self, target: &JointAngles) -> Result<(), DeviceError> {
+        let rounded;
+        let target = if self.tap.is_active() && self.tap.rounds_as(3) {
+            rounded = quantize_target(*target);
+            &rounded
+        } else {
+            target
+        };
         let r = self.inner.command(target);
         if self.tap.is_active() {
             let now = self.tap.now();
@@ -303,8 +352,11 @@ fn observation_json(now: f64, o: &CameraObservation) -> Value {
 
 impl TargetCamera for TappedCamera {
     fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
-        let r = self.inner.observe();
+        let mut r = self.inner.observe();
         if self.tap.is_active() {
+            if self.tap.rounds_as(3) {
+                r = r.map(quantize_observation);
+            }
             let now = self.tap.now();
             match &r {
                 Ok(o) => {

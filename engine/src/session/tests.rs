@@ -308,22 +308,37 @@ fn recording_refuses_to_overwrite_and_to_record_twice() {
 }
 
 #[test]
-fn format_2_records_encoder_angles_on_the_0_1_mrad_grid_and_says_its_format() {
+fn format_3_records_encoder_angles_and_joint_targets_on_the_0_1_mrad_grid_and_says_its_format() {
     let dir = tempfile::tempdir().unwrap();
     let path = record_moves(dir.path());
     let r = SessionReader::open(&path).unwrap();
-    assert_eq!(r.metadata()[super::METADATA_NAME]["format"], "2");
+    assert_eq!(r.metadata()[super::METADATA_NAME]["format"], "3");
     let readings = r.channel_id("joint_readings").unwrap();
+    let commands = r.channel_id("joint_commands").unwrap();
     let mut checked = 0;
+    let mut targets = 0;
     r.for_each_message(|_, m| {
-        if m.channel != readings {
+        if m.channel != readings && m.channel != commands {
             return Ok(());
         }
         let v = m.json().unwrap();
-        let Some(measured) = v["reading"]["measured"].as_array() else {
-            return Ok(());
+        // Readings: the encoder angles and the last command (what the arm was sent: on the grid too).
+        let angles: Vec<&serde_json::Value> = if m.channel == commands {
+            let Some(t) = v["target"].as_array() else {
+                return Ok(());
+            };
+            targets += 1;
+            t.iter().collect()
+        } else {
+            let (Some(measured), Some(commanded)) = (
+                v["reading"]["measured"].as_array(),
+                v["reading"]["commanded"].as_array(),
+            ) else {
+                return Ok(());
+            };
+            measured.iter().chain(commanded).collect()
         };
-        for x in measured {
+        for x in angles {
             let x = x.as_f64().unwrap();
             assert_eq!(
                 super::tap::quantize_angle(x).to_bits(),
@@ -339,7 +354,8 @@ fn format_2_records_encoder_angles_on_the_0_1_mrad_grid_and_says_its_format() {
         Ok(())
     })
     .unwrap();
-    assert!(checked > 100, "{checked} readings");
+    assert!(checked > 100, "{checked} readings and commands");
+    assert!(targets > 50, "{targets} joint targets");
 }
 
 #[test]
