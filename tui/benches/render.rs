@@ -28,6 +28,12 @@ mod replay;
 #[path = "../src/app/view.rs"]
 mod view;
 
+/// host.rs promotes its engine thread to real-time priority under --realtime (tui/src/setup.rs, which
+/// needs the whole binary); the bench starts no engine thread, so it has nothing to promote.
+mod setup {
+    pub fn promote_engine_thread() {}
+}
+
 use criterion::{criterion_group, criterion_main, Criterion};
 use keymap::KeyMap;
 use model::{Tab, UiModel};

@@ -147,6 +147,7 @@ impl CameraImage {
 
     /// An encoder for `p` with ratatui-image's default cell size (10x20 px), as when the terminal did
     /// not say: for tests and the render bench, which have no terminal to ask.
+    #[allow(dead_code)] // the app asks the terminal (`pick`)
     pub fn with_protocol(p: ProtocolType) -> CameraImage {
         let mut picker = Picker::halfblocks();
         picker.set_protocol_type(p);
@@ -158,6 +159,7 @@ impl CameraImage {
     }
 
     /// Drop the encoding: the next draw encodes the frame again (the bench's "new image").
+    #[allow(dead_code)] // the render bench only
     pub fn forget(&mut self) {
         self.cache = None;
     }
