@@ -560,10 +560,7 @@ impl Arm for NaoArm {
         let timeout = self.config.call_timeout;
         let now = self.clock.now();
         // A reading younger than the call timeout may stand in while the fresh one is late.
-        let stand_in = self
-            .last_state
-            .clone()
-            .filter(|s| now - s.time < timeout.as_secs_f64());
+        let stand_in = self.last_state.filter(|s| now - s.time < timeout.as_secs_f64());
         let until = reading.angles.sent
             + if stand_in.is_some() {
                 self.config.read_wait.min(timeout)
@@ -611,7 +608,7 @@ impl Arm for NaoArm {
             // The weakest joint: what the arm can be trusted to hold.
             stiffness: stiffness.iter().copied().fold(f64::INFINITY, f64::min),
         };
-        self.last_state = Some(state.clone());
+        self.last_state = Some(state);
         // Answers to earlier setAngles that came in while this read waited are heard now, not a period
         // later.
         self.collect_commands(&motion, MAX_COMMANDS_IN_FLIGHT)?;
