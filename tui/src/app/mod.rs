@@ -96,10 +96,12 @@ fn run_host(
     if let Some((stop, done)) = host.take_stopper() {
         spawn_hangup_watchdog(quit.clone(), stop, done);
     }
-    // Before the UI reads keys: the terminal's answer to the graphics query comes on stdin.
-    let (camera_image, image_note) = image::CameraImage::pick(app.image_protocol, over_ssh);
     let mut terminal = ratatui::init();
+    // At once: the engine thread already runs, and its panic must find our hook.
     install_panic_hook();
+    // Before the UI reads keys: the terminal's answer to the graphics query comes on stdin. Inside the
+    // alternate screen, so whatever a terminal echoes of the query is gone with the first frame.
+    let (camera_image, image_note) = image::CameraImage::pick(app.image_protocol, over_ssh);
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
     let key_release = push_key_release_reporting();
     let mut m = UiModel {
