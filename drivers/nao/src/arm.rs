@@ -10,8 +10,8 @@
 //! - `read` sends `getAngles(names, true)` (encoders) and `getStiffnesses(names)` together and waits for
 //!   both, one round trip, for at most [`NaoConfig::read_wait`]. If the replies are late, it returns the
 //!   last reading, stamped with the time it was asked for (so its age shows), and takes the late replies
-//!   at the next `read`; only when no reading is younger than the call timeout does it wait that long and
-//!   fail.
+//!   at the next `read`. A reading older than [`NaoConfig::stand_in_max_age`] (100 ms) does not stand
+//!   in: then `read` waits for the fresh one, up to the call timeout, and fails after it.
 //! - `set_stiffness` ramps with `stiffnessInterpolation`, never `setStiffnesses`: stiffness never jumps.
 //! - The link is watched by a supervisor thread: a dropped connection shows as `Lost` at once (the
 //!   reader thread sees the socket close), then `Reconnecting` with exponential backoff until the robot
@@ -60,6 +60,10 @@ pub struct NaoConfig {
     /// How long `read` waits for fresh angles before it returns the last reading (a fraction of the
     /// control period, so the period holds when one round trip is slow).
     pub read_wait: Duration,
+    /// The oldest reading `read` may return in place of a late one. Older than this, `read` waits for
+    /// the fresh one (up to the call timeout): the engine holds the arm where a reading says it is, so a
+    /// stale one would pull the arm back.
+    pub stand_in_max_age: Duration,
     /// Seconds a full 0 -> 1 stiffness ramp takes; smaller changes take proportionally less.
     pub stiffness_ramp_seconds: f64,
     pub connect: ConnectOptions,
@@ -78,6 +82,7 @@ impl NaoConfig {
             speed_fraction: 0.5,
             call_timeout: Duration::from_millis(500),
             read_wait: Duration::from_millis(4),
+            stand_in_max_age: Duration::from_millis(100),
             stiffness_ramp_seconds: 1.0,
             connect: ConnectOptions::default(),
             backoff_initial: Duration::from_millis(100),
@@ -559,8 +564,9 @@ impl Arm for NaoArm {
         };
         let timeout = self.config.call_timeout;
         let now = self.clock.now();
-        // A reading younger than the call timeout may stand in while the fresh one is late.
-        let stand_in = self.last_state.filter(|s| now - s.time < timeout.as_secs_f64());
+        // A recent reading may stand in while the fresh one is late.
+        let max_age = self.config.stand_in_max_age.min(timeout).as_secs_f64();
+        let stand_in = self.last_state.filter(|s| now - s.time < max_age);
         let until = reading.angles.sent
             + if stand_in.is_some() {
                 self.config.read_wait.min(timeout)

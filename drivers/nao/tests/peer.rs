@@ -213,10 +213,26 @@ fn commands_are_pipelined_and_a_stalled_robot_times_out_instead_of_piling_them_u
 }
 
 #[test]
+fn a_reading_too_old_to_stand_in_is_waited_for() {
+    let mut peer = Peer::start();
+    let mut cfg = test_config(&peer.url);
+    cfg.read_wait = Duration::from_millis(20);
+    cfg.stand_in_max_age = Duration::from_millis(200);
+    let mut arm = NaoArm::connect(cfg, Arc::new(WallClock::new())).unwrap();
+    let first = arm.read().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    // Late (0.5 s, past read_wait) while the last reading is 0.3 s old, past stand_in_max_age.
+    peer.control(json!({"op": "delay", "method": "getAngles", "seconds": 0.5}));
+    let fresh = arm.read().unwrap();
+    assert!(fresh.time > first.time, "a stale reading stood in: {fresh:?}");
+}
+
+#[test]
 fn a_late_reading_stands_in_with_its_own_time_and_the_fresh_one_is_taken_next() {
     let mut peer = Peer::start();
     let mut cfg = test_config(&peer.url);
     cfg.read_wait = Duration::from_millis(20);
+    cfg.stand_in_max_age = Duration::from_secs(2);
     let mut arm = NaoArm::connect(cfg, Arc::new(WallClock::new())).unwrap();
     let first = arm.read().unwrap();
     // getAngles now takes 0.6 s: longer than read_wait, shorter than the 3 s call timeout.
