@@ -167,18 +167,20 @@ def summary(times):
 
 
 def summary_ms(values):
+    """median, p90, mean and p10 (on a loaded machine the runs no other process interrupted)."""
     ms = sorted(values)
-    return statistics.median(ms), ms[int(0.9 * (len(ms) - 1))], statistics.mean(ms)
+    return statistics.median(ms), ms[int(0.9 * (len(ms) - 1))], statistics.mean(ms), ms[int(0.1 * (len(ms) - 1))]
 
 
 def bench(args):
     cargo_target = os.environ.get("CARGO_TARGET_DIR", os.path.join(REPO, "target"))
-    build = subprocess.run(
-        ["cargo", "build", "--release", "-q", "-p", "softgrasp-camera", "--example", "camera_bench"],
-        cwd=REPO,
-    )
-    if build.returncode != 0:
-        sys.exit("camera_compare.py: cargo build of the camera_bench example failed")
+    if not args.no_build:
+        build = subprocess.run(
+            ["cargo", "build", "--release", "-q", "-p", "softgrasp-camera", "--example", "camera_bench"],
+            cwd=REPO,
+        )
+        if build.returncode != 0:
+            sys.exit("camera_compare.py: cargo build of the camera_bench example failed")
     exe = os.path.join(cargo_target, "release", "examples", "camera_bench")
     with tempfile.TemporaryDirectory() as tmp:
         image = args.image
@@ -230,7 +232,8 @@ def bench(args):
             columns.append(("%s, %s" % (name, label), py_n[(which, p)]) + summary_ms(ms))
         ours = rs["params"]
         for k, prefix in (("plain", "plain_"), ("markers", "markers_"), ("full", "")):
-            rs[prefix + "median_ms"], rs[prefix + "p90_ms"], rs[prefix + "mean_ms"] = summary_ms(rust[k])
+            (rs[prefix + "median_ms"], rs[prefix + "p90_ms"], rs[prefix + "mean_ms"],
+             rs[prefix + "p10_ms"]) = summary_ms(rust[k])
         lat = None
         if not args.skip_latency:
             video = os.path.join(tmp, "scene.avi")
@@ -238,22 +241,26 @@ def bench(args):
                 subprocess.run([exe, "latency", video, str(min(args.runs, 100))], check=True, capture_output=True, text=True).stdout
             )
     goal = columns[0][2]
+    goal10 = columns[0][5]
     print("ArUco detection on a %dx%d grey frame, %d runs each in %d rounds taken in turn; softgrasp on OpenCV %s" % (
         img.shape[1], img.shape[0], rounds * per_round, rounds, rs.get("opencv_version", "?")))
-    print("softgrasp's parameters: %s; OpenCV threads: %s" % (json.dumps(ours), os.environ["SOFTGRASP_BENCH_THREADS"]))
-    print("| pipeline | markers | median ms | p90 ms | mean ms | median / pip default |")
-    print("|---|---|---|---|---|---|")
-    for label, n, med, p90, mean in columns:
-        print("| %s | %d | %.2f | %.2f | %.2f | %.2fx |" % (label, n, med, p90, mean, med / goal))
-    print("| OpenCV %s C++ detectMarkers alone, softgrasp's parameters (from Rust) | %d | %.2f | %.2f | %.2f | %.2fx |" % (
-        rs["opencv_version"], rs["plain_markers"], rs["plain_median_ms"], rs["plain_p90_ms"], rs["plain_mean_ms"],
-        rs["plain_median_ms"] / goal))
-    print("| softgrasp markers (detect_markers: OpenCV contour corners + edge-line refinement) | %d | %.2f | %.2f | %.2f | %.2fx |" % (
-        rs["markers"], rs["markers_median_ms"], rs["markers_p90_ms"], rs["markers_mean_ms"], rs["markers_median_ms"] / goal))
-    print("| softgrasp markers + cube poses (%d cubes) | %d | %.2f | %.2f | %.2f | %.2fx |" % (
-        rs["cubes"], rs["markers"], rs["median_ms"], rs["p90_ms"], rs["mean_ms"], rs["median_ms"] / goal))
-    print("goal: softgrasp markers within 1.2x of pip cv2 %s's ArucoDetector with its defaults (%.2f ms): %.2fx, %s" % (
-        cv2.__version__, goal, rs["markers_median_ms"] / goal, "met" if rs["markers_median_ms"] <= 1.2 * goal else "NOT met"))
+    print("softgrasp's parameters: %s; OpenCV threads: %s" % (json.dumps(rs["params"]), os.environ["SOFTGRASP_BENCH_THREADS"]))
+    print("| pipeline | markers | p10 ms | median ms | p90 ms | mean ms | p10 / pip default | median / pip default |")
+    print("|---|---|---|---|---|---|---|---|")
+    rows = list(columns)
+    rows.append(("OpenCV %s C++ detectMarkers alone, softgrasp's parameters (from Rust)" % rs["opencv_version"],
+                 rs["plain_markers"], rs["plain_median_ms"], rs["plain_p90_ms"], rs["plain_mean_ms"], rs["plain_p10_ms"]))
+    rows.append(("softgrasp markers (detect_markers: OpenCV contour corners + edge-line refinement)", rs["markers"],
+                 rs["markers_median_ms"], rs["markers_p90_ms"], rs["markers_mean_ms"], rs["markers_p10_ms"]))
+    rows.append(("softgrasp markers + cube poses (%d cubes)" % rs["cubes"], rs["markers"],
+                 rs["median_ms"], rs["p90_ms"], rs["mean_ms"], rs["p10_ms"]))
+    for label, n, med, p90, mean, p10 in rows:
+        print("| %s | %d | %.2f | %.2f | %.2f | %.2f | %.2fx | %.2fx |" % (
+            label, n, p10, med, p90, mean, p10 / goal10, med / goal))
+    ours10, ours = rs["markers_p10_ms"], rs["markers_median_ms"]
+    print("goal: softgrasp markers within 1.2x of pip cv2 %s's ArucoDetector with its defaults: p10 %.2fx (%s), median %.2fx (%s)" % (
+        cv2.__version__, ours10 / goal10, "met" if ours10 <= 1.2 * goal10 else "NOT met",
+        ours / goal, "met" if ours <= 1.2 * goal else "NOT met"))
     if lat is None:
         return
     print()
@@ -276,6 +283,7 @@ def main():
     b.add_argument("--dictionary", default="DICT_4X4_100")
     b.add_argument("--threads", type=int, default=1,
                    help="OpenCV threads for every pipeline (1: one core each, steady on a loaded machine; -1: OpenCV's default)")
+    b.add_argument("--no-build", action="store_true", help="use the camera_bench example as built")
     b.add_argument("--skip-latency", action="store_true", help="detection timing only")
     b.add_argument("--rounds", type=int, default=10, help="runs are split into this many rounds taken in turn")
     b.add_argument("--system-python", default="/usr/bin/python3",

@@ -333,13 +333,37 @@ const MAX_COMMAND_SECONDS: f64 = 24.0 * 3600.0;
 /// An engine on a fresh simulated world (simulated clock, safety decorators as always) and the world's
 /// ground truth.
 pub fn sim_engine(config: &SimConfig, seed: u64) -> (Engine, SimHandle) {
+    sim_engine_with_camera(config, seed, None)
+}
+
+/// Makes the camera of an evaluation's simulated world from its ground truth and the world's seed, in
+/// place of the simulator's ideal one: e.g. the world rendered as images and detected with OpenCV
+/// (`--camera sim-render`, drivers/camera). A camera that cannot be built fails its observations.
+#[derive(Clone)]
+pub struct CameraFactory(pub Arc<dyn Fn(SimHandle, u64) -> Box<dyn crate::TargetCamera> + Send + Sync>);
+
+impl std::fmt::Debug for CameraFactory {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("CameraFactory")
+    }
+}
+
+/// [`sim_engine`] with the camera `camera` makes (None: the simulator's ideal camera).
+pub fn sim_engine_with_camera(
+    config: &SimConfig,
+    seed: u64,
+    camera: Option<&CameraFactory>,
+) -> (Engine, SimHandle) {
     let clock: Arc<dyn Clock> = Arc::new(SimClock::new());
     let estop = EStop::new();
     let sim = Simulator::new(config.clone(), seed, clock.clone());
     let parts = sim.parts();
     let devices = Devices {
         arm: safe_arm(parts.arm, &SafetyConfig::default(), estop.clone()),
-        camera: parts.camera,
+        camera: match camera {
+            Some(make) => (make.0)(sim.handle(), seed),
+            None => parts.camera,
+        },
         tactile: parts.tactile,
         gripper: parts.gripper,
     };

@@ -146,6 +146,8 @@ pub struct GraspEval {
     pub max_seconds: f64,
     /// Fraction of each babbling range kept clear at both ends when placing cubes.
     pub inset: f64,
+    /// The camera of each trial's world (None: the simulator's ideal camera).
+    pub camera: Option<crate::eval::CameraFactory>,
 }
 
 impl GraspEval {
@@ -158,6 +160,7 @@ impl GraspEval {
             task: TaskConfig::default(),
             max_seconds: 60.0,
             inset: 0.15,
+            camera: None,
         }
     }
 }
@@ -192,7 +195,7 @@ pub fn grasp_trial(learned: &mut Learned, eval: &GraspEval, index: usize) -> Gra
     let seed = trial_seed(eval.seed, index);
     let mut sim = eval.sim.clone();
     sim.scene.cubes.clear();
-    let (mut engine, handle) = sim_engine(&sim, seed);
+    let (mut engine, handle) = crate::eval::sim_engine_with_camera(&sim, seed, eval.camera.as_ref());
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let q = visible_configuration(learned, &handle, &mut rng, eval.inset);
     let cube = cube_pose_at(&handle, &q);

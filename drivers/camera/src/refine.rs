@@ -29,13 +29,8 @@ fn sample(img: &[u8], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
 /// position error grows from 3 to 4 mm (the gradient of the bilinear profile is piecewise constant, so
 /// a coarse step biases the parabola fit).
 const FINE_STEP: f64 = 0.1;
-/// Step of the first, coarse pass that only finds where the edge is, pixels.
-const COARSE_STEP: f64 = 0.5;
-/// Half-width of the fine window around the coarse peak, pixels: the coarse peak is within half a coarse
-/// step of the fine one, and the parabola needs one more fine sample either side.
-const FINE_HALF_WINDOW: f64 = 0.5 * COARSE_STEP + 2.0 * FINE_STEP;
-/// Profile samples that fit on the stack: the coarse pass over [`MAX_REACH`] and the fine window both
-/// fit (the exhaustive reference search allocates beyond).
+/// Profile samples kept on the stack (a reach up to 3.15 px, a module up to 5 px; beyond, the profile
+/// is allocated).
 const MAX_PROFILE: usize = 64;
 /// The farthest an edge is searched from the contour's edge, pixels (0.6 of a 20-px module: a marker
 /// filling a third of the image).
@@ -77,16 +72,12 @@ impl<'a> Sampler<'a> {
     /// Refine the corners (TL, TR, BR, BL) of a marker with `cells` modules a side (bits + 2 border).
     /// Returns None when an edge cannot be located (then keep OpenCV's corners).
     pub fn refine(&self, corners: &[[f64; 2]; 4], cells: f64) -> Option<[[f64; 2]; 4]> {
-        self.refine_with(corners, cells, Search::CoarseToFine)
-    }
-
-    fn refine_with(&self, corners: &[[f64; 2]; 4], cells: f64, search: Search) -> Option<[[f64; 2]; 4]> {
         let mut c = *corners;
         // Twice: the second pass samples across the edges where the first put them (the contour's
         // corners can be a pixel off, which tilts the sampling lines of the first pass).
         let mut pts = Vec::with_capacity(60);
         for _ in 0..2 {
-            c = self.refine_once(&c, cells, search, &mut pts)?;
+            c = self.refine_once(&c, cells, &mut pts)?;
         }
         // A refinement that moves a corner by more than a module is not a refinement.
         let side = ((corners[0][0] - corners[2][0]).hypot(corners[0][1] - corners[2][1])) / 2f64.sqrt();
@@ -111,33 +102,25 @@ impl<'a> Sampler<'a> {
 
     /// Offset along the outward normal `n` of the strongest dark-to-bright step within `reach` of `p`
     /// (sub-sample by a parabola through the gradient peak), with its gradient; None if there is none.
-    fn edge_offset(&self, p: [f64; 2], n: [f64; 2], reach: f64, search: Search) -> Option<(f64, f64)> {
-        // The fine grid over the whole reach: offsets -reach + k * FINE_STEP, k = 0..=last.
+    /// The whole reach at the fine step: a coarse pass first, then the fine step only around its peak,
+    /// was tried and moves corners by 0.1-2 px (a blurred edge's fine gradient is a plateau about a
+    /// pixel wide, and which sample tops it decides the offset; over the many samples of an edge the
+    /// line fit averages that out only when every sample searches the same way).
+    fn edge_offset(&self, p: [f64; 2], n: [f64; 2], reach: f64) -> Option<(f64, f64)> {
         let last = (2.0 * reach / FINE_STEP) as usize;
-        let (first, count) = match search {
-            Search::Exhaustive => (0, last + 1),
-            Search::CoarseToFine => {
-                // Where the step is, to half a pixel; then the fine grid only around it. The window
-                // holds the exhaustive search's peak whenever the profile has one clear step (the
-                // black border inside, the white quiet zone outside), and its samples are the same
-                // grid points, so the result is the same.
-                let m = (2.0 * reach / COARSE_STEP).ceil() as usize;
-                let step = 2.0 * reach / m as f64;
-                let mut coarse = [0.0; MAX_PROFILE];
-                let prof = coarse.get_mut(..m + 1)?;
-                self.profile(p, n, -reach, step, prof)?;
-                let (k, _) = (1..m)
-                    .map(|k| (k, prof[k + 1] - prof[k - 1]))
-                    .fold((0, f64::MIN), |acc, (k, g)| if g > acc.1 { (k, g) } else { acc });
-                if k == 0 {
-                    return None;
-                }
-                let centre = k as f64 * step; // from -reach, in pixels
-                let lo = ((centre - FINE_HALF_WINDOW) / FINE_STEP).floor().max(0.0) as usize;
-                let hi = (((centre + FINE_HALF_WINDOW) / FINE_STEP).ceil() as usize).min(last);
-                (lo, hi.checked_sub(lo)? + 1)
-            }
-        };
+        self.fine_peak(p, n, reach, 0, last + 1)
+    }
+
+    /// The gradient peak over fine-grid samples `first..first + count` (offsets `-reach + k *
+    /// FINE_STEP`), parabola-refined: (offset, gradient); None if it is weak or at the window's end.
+    fn fine_peak(
+        &self,
+        p: [f64; 2],
+        n: [f64; 2],
+        reach: f64,
+        first: usize,
+        count: usize,
+    ) -> Option<(f64, f64)> {
         if count < 5 {
             return None;
         }
@@ -177,7 +160,6 @@ impl<'a> Sampler<'a> {
         &self,
         c: &[[f64; 2]; 4],
         cells: f64,
-        search: Search,
         pts: &mut Vec<([f64; 2], f64)>,
     ) -> Option<[[f64; 2]; 4]> {
         let centre = [
@@ -209,7 +191,7 @@ impl<'a> Sampler<'a> {
                 // The middle 70 % of the edge: corners are rounded by blur.
                 let t = 0.15 + 0.7 * (s as f64 + 0.5) / samples as f64;
                 let p = [a[0] + dx * t, a[1] + dy * t];
-                if let Some((off, g)) = self.edge_offset(p, n, reach, search) {
+                if let Some((off, g)) = self.edge_offset(p, n, reach) {
                     pts.push(([p[0] + n[0] * off, p[1] + n[1] * off], g));
                 }
             }
@@ -225,16 +207,6 @@ impl<'a> Sampler<'a> {
         }
         Some(out)
     }
-}
-
-/// How an edge is searched across: the whole reach at the fine step (the reference), or a coarse pass
-/// first and the fine step only around its peak (the same result for a fraction of the samples).
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Search {
-    // The reference the tests hold the fast search to.
-    #[cfg_attr(not(test), allow(dead_code))]
-    Exhaustive,
-    CoarseToFine,
 }
 
 /// Weighted total-least-squares line: (point, direction).
@@ -268,52 +240,6 @@ fn intersect(l1: ([f64; 2], [f64; 2]), l2: ([f64; 2], [f64; 2])) -> Option<[f64;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cube::CubeSet;
-    use crate::detect::{to_gray, Detector};
-    use crate::intrinsics::Intrinsics;
-    use crate::render::render_cubes;
-    use softgrasp_engine::Pose;
-
-    /// The coarse-to-fine search finds the same corners as searching the whole reach at the fine step,
-    /// on OpenCV-rendered markers (blur and noise) near and far.
-    #[test]
-    fn coarse_to_fine_matches_the_exhaustive_search() {
-        let intr = Intrinsics::pinhole(640, 480, 554.0);
-        let set = CubeSet::builtin();
-        let hand = set.get(0).expect("hand cube").clone();
-        let mut plain = Detector::new(&intr, &set).expect("detector");
-        plain.set_edge_refinement(false);
-        plain
-            .params_mut()
-            .set_corner_refinement_method(opencv::aruco::CORNER_REFINE_NONE);
-        let (mut compared, mut same) = (0, 0);
-        for (i, z) in [0.35, 0.6, 0.8, 1.1].into_iter().enumerate() {
-            let pose = Pose::new([0.02, -0.01, z], [0.5, 0.6, 0.1]);
-            let img = render_cubes(&intr, &[(hand.clone(), pose)], 640, 480, i as u64 + 1).expect("render");
-            let gray = to_gray(&img).expect("grey");
-            let sampler = Sampler::new(&gray).expect("sampler");
-            let markers = plain.detect_markers(&img).expect("detect");
-            assert!(markers.len() >= 4, "{} markers at {z} m", markers.len());
-            for m in &markers {
-                let fast = sampler.refine_with(&m.corners, 6.0, Search::CoarseToFine);
-                let full = sampler.refine_with(&m.corners, 6.0, Search::Exhaustive);
-                compared += 1;
-                if let (Some(a), Some(b)) = (fast, full) {
-                    let d = (0..4)
-                        .map(|k| (a[k][0] - b[k][0]).hypot(a[k][1] - b[k][1]))
-                        .fold(0.0, f64::max);
-                    assert!(d < 1e-9, "marker {} at {z} m: corners differ by {d} px", m.id);
-                    same += 1;
-                } else {
-                    assert_eq!(fast.is_some(), full.is_some(), "marker {} at {z} m", m.id);
-                }
-            }
-        }
-        assert!(
-            same * 10 >= compared * 9,
-            "only {same} of {compared} markers refined"
-        );
-    }
 
     #[test]
     fn a_non_grey_image_is_refused_with_its_type() {
