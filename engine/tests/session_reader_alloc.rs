@@ -113,3 +113,58 @@ fn a_chunk_claiming_1_5_gib_uncompressed_allocates_nothing_large() {
         file.len()
     );
 }
+
+/// What the bound prevents, measured on mcap 0.26 itself (no session::bounded in front): its record
+/// parser reserves a string's claimed length, and its chunk reader the claimed uncompressed size. If a
+/// newer mcap stops doing so, this test fails and the checks in session::bounded can be revisited.
+#[test]
+fn mcap_itself_allocates_what_the_length_fields_claim() {
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let mut header = string("");
+    header.extend(0xff00_0013u32.to_le_bytes());
+    header.extend(b"abc");
+    LARGEST.store(0, Ordering::Relaxed);
+    assert!(mcap::read::parse_record(0x01, &header).is_err());
+    let largest = LARGEST.load(Ordering::Relaxed);
+    assert!(largest >= 0xff00_0013, "mcap asked for {largest} bytes");
+
+    // A chunk claiming 64 MiB uncompressed from 16 bytes, read the way the session reader reads chunks.
+    let mut chunk = Vec::new();
+    chunk.extend(0u64.to_le_bytes());
+    chunk.extend(1u64.to_le_bytes());
+    chunk.extend((64u64 << 20).to_le_bytes());
+    chunk.extend(0xdead_beefu32.to_le_bytes());
+    chunk.extend(string("zstd"));
+    chunk.extend(16u64.to_le_bytes());
+    chunk.extend([0x28, 0xb5, 0x2f, 0xfd, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]);
+    let data = record(0x06, &chunk);
+    let mut lr = mcap::sans_io::LinearReader::new_with_options(
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(1 << 31),
+    );
+    LARGEST.store(0, Ordering::Relaxed);
+    let mut input: &[u8] = &data;
+    while let Some(ev) = lr.next_event() {
+        match ev {
+            Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(input.len());
+                if n == 0 {
+                    break;
+                }
+                lr.insert(n).copy_from_slice(&input[..n]);
+                lr.notify_read(n);
+                input = &input[n..];
+            }
+            Ok(mcap::sans_io::LinearReadEvent::Record { .. }) => {}
+            Err(_) => break,
+        }
+    }
+    let largest = LARGEST.load(Ordering::Relaxed);
+    assert!(
+        largest >= 64 << 20,
+        "mcap's chunk reader asked for {largest} bytes"
+    );
+}
