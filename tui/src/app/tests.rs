@@ -653,3 +653,24 @@ fn jog_keys_type_into_the_command_line_and_a_key_file_can_bind_a_joint() {
     let e = KeyMap::load(&p).unwrap_err();
     assert!(e.contains("\"J\"") && e.contains("expected + or -"), "{e}");
 }
+
+#[test]
+fn help_lists_every_key_at_80x24_with_the_jog_keys() {
+    let keys = KeyMap::default();
+    let mut m = live_model(&[]);
+    m.help = true;
+    let s = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
+    // The first and the last rows of both columns are on the screen, so every key between them is.
+    for want in [
+        "keys (? closes)",
+        "hold: jog joint +",
+        "hold: jog joint -",
+        "next jog joint",
+        "previous jog joint",
+        "123456",
+        "screens by number",
+        "estop operator pressed sp",
+    ] {
+        assert!(s.contains(want), "{want:?} missing:\n{s}");
+    }
+}
