@@ -101,6 +101,32 @@ fn render(c: &mut Criterion) {
     // ratatui-image's kitty and sixel encoders drawing a cached encoding (the frames between two camera
     // images, at most 5 a second) and encoding a new image (once per camera image).
     m.tab = Tab::Camera;
+    // The simulator's camera detects cubes but renders no pixels: a 640x480 frame (what a real camera
+    // gives) with a gradient and two cube-sized squares stands in for one.
+    let rgb: Vec<u8> = (0..640u32 * 480)
+        .flat_map(|i| {
+            let (x, y) = (i % 640, i / 640);
+            let cube = (300..340).contains(&x) && (200..240).contains(&y)
+                || (420..450).contains(&x) && (120..150).contains(&y);
+            if cube {
+                [240, 240, 240]
+            } else {
+                [(x / 3) as u8, (y / 2) as u8, 90]
+            }
+        })
+        .collect();
+    let mut state = m.state.clone().expect("bench model has a state");
+    let t = state.time + 1.0;
+    state.frame = Some((
+        t,
+        softgrasp_engine::devices::Frame {
+            width: 640,
+            height: 480,
+            rgb: std::sync::Arc::new(rgb),
+        },
+    ));
+    m.frame = None;
+    m.apply_state(state);
     assert!(m.frame.is_some(), "bench model has a camera frame");
     let mut term = Terminal::new(TestBackend::new(160, 48)).expect("test backend");
     c.bench_function("frame 160x48 Camera halfblocks", |b| {
