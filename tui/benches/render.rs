@@ -98,8 +98,10 @@ fn render(c: &mut Criterion) {
         }
     }
     // The camera screen with the simulator's 640x480 frame: halfblocks (what tmux and SSH get), then
-    // ratatui-image's kitty and sixel encoders drawing a cached encoding (the frames between two camera
-    // images, at most 5 a second) and encoding a new image (once per camera image).
+    // ratatui-image's kitty and sixel encoders: a frame drawn from the encoding kept since the last camera
+    // image (the frames between two images), a frame with a new image (at most 5 a second: the UI thread
+    // hands it to the encoder thread and draws the previous encoding, the encoder thread kept busy by a
+    // new image every frame), and a new image's encoding on the encoder thread until it is drawn.
     m.tab = Tab::Camera;
     // The simulator's camera detects cubes but renders no pixels: a 640x480 frame (what a real camera
     // gives) with a gradient and two cube-sized squares stands in for one.
@@ -138,21 +140,48 @@ fn render(c: &mut Criterion) {
         ratatui_image::picker::ProtocolType::Kitty,
         ratatui_image::picker::ProtocolType::Sixel,
     ] {
-        *m.camera_image.borrow_mut() = Some(image::CameraImage::with_protocol(p));
+        *m.camera_image.borrow_mut() = Some(image::CameraImage::with_protocol(p).expect("encoder thread"));
         let name = image::protocol_name(p);
+        let wait = std::time::Duration::from_secs(60);
+        // A first encoding to draw.
+        term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
+        let encoded = |m: &model::UiModel| {
+            m.camera_image
+                .borrow_mut()
+                .as_mut()
+                .is_some_and(|ci| ci.wait_encoded(wait))
+        };
+        assert!(encoded(&m), "{name} encoder thread");
         c.bench_function(&format!("frame 160x48 Camera {name} cached"), |b| {
             b.iter(|| {
                 term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
             })
         });
-        c.bench_function(&format!("frame 160x48 Camera {name} new image"), |b| {
-            b.iter(|| {
-                if let Some(ci) = m.camera_image.borrow_mut().as_mut() {
-                    ci.forget();
-                }
-                term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
-            })
-        });
+        c.bench_function(
+            &format!("frame 160x48 Camera {name} new image (UI thread)"),
+            |b| {
+                b.iter(|| {
+                    if let Some((_, t, _)) = m.frame.as_mut() {
+                        *t += 0.2;
+                    }
+                    term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
+                })
+            },
+        );
+        assert!(encoded(&m), "{name} encoder thread");
+        c.bench_function(
+            &format!("frame 160x48 Camera {name} new image until drawn (encoder thread)"),
+            |b| {
+                b.iter(|| {
+                    if let Some((_, t, _)) = m.frame.as_mut() {
+                        *t += 0.2;
+                    }
+                    term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
+                    assert!(encoded(&m), "{name} encoder thread");
+                    term.draw(|f| view::draw(f, &m, &keys)).expect("draw");
+                })
+            },
+        );
     }
     *m.camera_image.borrow_mut() = None;
     // The Replay screen of the shipped grasp session, paused at 3 s with its timeline marks, the other

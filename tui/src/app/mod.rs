@@ -436,6 +436,14 @@ fn ui_loop(
             m.engine_alive = false;
             dirty = true;
         }
+        // The camera image is encoded on a thread of its own: draw its encoding once it is back.
+        if m.camera_image
+            .borrow_mut()
+            .as_mut()
+            .is_some_and(|c| c.take_arrived())
+        {
+            dirty = true;
+        }
         // The cap is for engine snapshots; what the operator typed is drawn at once (keys come at human
         // rate, and key-to-screen latency is what makes the UI feel responsive).
         if dirty && (input || last_draw.elapsed() >= frame_time) {
