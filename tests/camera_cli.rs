@@ -243,13 +243,25 @@ fn camera_options_and_sources_are_checked() {
         e.contains("renders at the simulator camera's own intrinsics"),
         "{e}"
     );
+    // `eval` takes sim-render (see eval_reach_runs_on_detection_from_rendered_images), not a real camera,
+    // which cannot see its simulated worlds; `eval servo` stays on the ideal camera and says so.
     let o = bin()
-        .args(["--camera", "sim-render", "eval", "reach"])
+        .args(["eval", "reach", "--camera", video.to_str().expect("utf8")])
         .output()
         .expect("run");
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !o.status.success() && e.contains("`eval` runs on its own simulators"),
+        !o.status.success() && e.contains("a real camera cannot see"),
+        "{}",
+        text(&o)
+    );
+    let o = bin()
+        .args(["eval", "servo", "--camera", "sim-render"])
+        .output()
+        .expect("run");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("`eval servo` pokes the fingers on the simulator's ideal camera"),
         "{}",
         text(&o)
     );
@@ -266,6 +278,62 @@ fn camera_options_and_sources_are_checked() {
         bad_cubes.to_str().expect("utf8"),
     ]);
     assert!(e.contains("c.toml"), "{e}");
+}
+
+/// `eval reach --camera sim-render` (the option after the subcommand): the learner's view comes from
+/// rendered images detected with OpenCV. Every trial saw the hand cube, and what it saw agrees with the
+/// simulator's truth; with a cube file that lacks the hand cube the same trials see nothing, so the
+/// detections did come from the pictures.
+#[test]
+fn eval_reach_runs_on_detection_from_rendered_images() {
+    let session = trained_session();
+    let eval = |extra: &[&str]| -> serde_json::Value {
+        let o = bin()
+            .args([
+                "eval",
+                "reach",
+                "--trials",
+                "3",
+                "--json",
+                "--camera",
+                "sim-render",
+            ])
+            .arg("--session")
+            .arg(session)
+            .args(extra)
+            .output()
+            .expect("eval");
+        assert!(o.status.success(), "{}", text(&o));
+        serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", text(&o)))
+    };
+    let report = eval(&["--refine"]);
+    let trials = report["trials"].as_array().expect("trials");
+    assert_eq!(trials.len(), 3);
+    for t in trials {
+        let truth = t["error_cm"].as_f64().expect("error_cm");
+        let seen = t["observed_error_cm"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("trial {} saw no hand cube: {t}", t["trial"]));
+        println!("eval reach on sim-render: true error {truth:.2} cm, camera saw {seen:.2} cm");
+        assert!(truth < 3.0, "trial {}: {truth:.2} cm from the target", t["trial"]);
+        assert!(
+            (seen - truth).abs() < 1.0,
+            "trial {}: the camera saw {seen:.2} cm, the truth is {truth:.2} cm",
+            t["trial"]
+        );
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let targets_only = dir.path().join("targets.toml");
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../cubes/target.toml");
+    std::fs::copy(shipped, &targets_only).expect("copy");
+    // No --refine: a refinement needs the hand cube in view, and here it cannot be.
+    let blind = eval(&["--cubes", targets_only.to_str().expect("utf8")]);
+    for t in blind["trials"].as_array().expect("trials") {
+        assert!(
+            t["observed_error_cm"].is_null(),
+            "without the hand cube's file the camera still saw it: {t}"
+        );
+    }
 }
 
 #[test]

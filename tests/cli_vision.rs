@@ -156,3 +156,61 @@ fn vision_bad_input_is_a_clear_error() {
         "{err}"
     );
 }
+
+/// `--camera` and `--cubes` are global: before the subcommand as well as after it; `--intrinsics FILE`
+/// is the other spelling of the calibration; without either, a clear error.
+#[test]
+fn camera_options_go_before_or_after_the_subcommand() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let intr = Intrinsics::pinhole(640, 480, 554.0);
+    let cam = dir.path().join("cam.yml");
+    intr.save(&cam, &[]).expect("intrinsics");
+    let set = CubeSet::builtin();
+    let truth = Pose::new([0.02, 0.01, 0.75], [0.5, -0.6, 0.2]);
+    let img =
+        render_cubes(&intr, &[(set.get(0).expect("hand").clone(), truth)], 640, 480, 9).expect("render");
+    let png = dir.path().join("scene.png");
+    save_image(&png, &img).expect("png");
+    let hand_toml = concat!(env!("CARGO_MANIFEST_DIR"), "/../cubes/hand.toml");
+    let positions = |args: &[&std::ffi::OsStr]| -> serde_json::Value {
+        let out = softgrasp().args(args).output().expect("run");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).expect("json")
+    };
+    let (c, p, h) = (cam.as_os_str(), png.as_os_str(), std::ffi::OsStr::new(hand_toml));
+    let s = |t: &'static str| std::ffi::OsStr::new(t);
+    let before = positions(&[
+        s("--camera"),
+        c,
+        s("--cubes"),
+        h,
+        s("vision"),
+        s("detect"),
+        p,
+        s("--json"),
+    ]);
+    let after = positions(&[
+        s("vision"),
+        s("detect"),
+        p,
+        s("--json"),
+        s("--cubes"),
+        h,
+        s("--camera"),
+        c,
+    ]);
+    let other = positions(&[s("vision"), s("detect"), p, s("--intrinsics"), c, s("--json")]);
+    assert_eq!(before["cubes"], after["cubes"]);
+    assert_eq!(before["cubes"], other["cubes"]);
+    assert_eq!(before["cubes"][0]["id"], 0, "{before}");
+    let out = softgrasp()
+        .args(["vision", "detect"])
+        .arg(&png)
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("needs the camera's intrinsics: --camera FILE"),
+        "{err}"
+    );
+}

@@ -4,7 +4,7 @@ use anyhow::{bail, Context, Result};
 use softgrasp_camera::{Capture, CubeCamera, CubeSet, Detector, Intrinsics, Source};
 use softgrasp_engine::clock::Clock;
 use softgrasp_engine::sim::SimHandle;
-use softgrasp_engine::TargetCamera;
+use softgrasp_engine::{DeviceError, TargetCamera};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -98,6 +98,64 @@ pub fn build_camera(
                 .with_context(|| format!("--camera {}", source.describe()))?;
             Ok(Some(Box::new(CubeCamera::new(capture, detector, true))))
         }
+    }
+}
+
+/// The camera of the `eval` commands' simulated worlds (each trial builds its own): None for `--camera
+/// sim` (the simulator's ideal detector), rendered images detected with OpenCV for `sim-render`. A real
+/// capture source cannot see those worlds. The cube files are checked here, once, so a bad one is an
+/// error before any trial runs.
+pub fn eval_camera(
+    devices: &crate::setup::DeviceArgs,
+) -> Result<Option<softgrasp_engine::eval::CameraFactory>> {
+    let (intrinsics, cubes) = (devices.intrinsics.as_ref(), &devices.cubes[..]);
+    match CameraChoice::parse(&devices.camera)? {
+        CameraChoice::Sim => {
+            if intrinsics.is_some() || !cubes.is_empty() {
+                bail!("--intrinsics and --cubes need a camera that detects markers: --camera sim-render");
+            }
+            Ok(None)
+        }
+        CameraChoice::SimRender => {
+            if let Some(p) = intrinsics {
+                bail!(
+                    "--intrinsics {}: --camera sim-render renders at the simulator camera's own intrinsics",
+                    p.display()
+                );
+            }
+            let set = load_cubes(cubes)?;
+            // The cube set's dictionaries load (any intrinsics do for that).
+            Detector::new(&Intrinsics::pinhole(640, 480, 554.0), &set).context("--camera sim-render")?;
+            Ok(Some(softgrasp_engine::eval::CameraFactory(Arc::new(
+                move |handle: SimHandle, seed: u64| -> Box<dyn TargetCamera> {
+                    match softgrasp_camera::sim::sim_render_camera(handle, &set, seed) {
+                        Ok(cam) => Box::new(cam),
+                        Err(e) => Box::new(FailedCamera(format!("--camera sim-render: {e}"))),
+                    }
+                },
+            ))))
+        }
+        CameraChoice::Capture(source) => bail!(
+            "--camera {}: `eval` measures on simulated worlds, which a real camera cannot see; use --camera \
+             sim-render for real detection on rendered images",
+            source.describe()
+        ),
+    }
+}
+
+/// A camera that could not be built: every observation says why (the engine reports it as a device
+/// failure of the trial).
+struct FailedCamera(String);
+
+impl TargetCamera for FailedCamera {
+    fn observe(&mut self) -> std::result::Result<softgrasp_engine::devices::CameraObservation, DeviceError> {
+        Err(DeviceError::Failed {
+            device: "camera".into(),
+            reason: self.0.clone(),
+        })
+    }
+    fn describe(&self) -> String {
+        "camera (failed)".into()
     }
 }
 

@@ -107,7 +107,10 @@ fn progress_printer(json: bool) -> impl FnMut(&Event) {
 
 /// An engine on the simulator with its ground truth, models loaded or trained.
 pub(crate) fn prepared(devices: &DeviceArgs, models: &Models) -> Result<(Engine, SimHandle)> {
-    let (mut engine, handle) = eval::sim_engine(&sim_config(devices)?, devices.seed);
+    // `--camera sim-render`: the learner sees detections from rendered images, in training too.
+    let camera = crate::cli_camera::eval_camera(devices)?;
+    let (mut engine, handle) =
+        eval::sim_engine_with_camera(&sim_config(devices)?, devices.seed, camera.as_ref());
     let mut sink = progress_printer(models.json);
     match &models.session {
         Some(dir) => {

@@ -203,6 +203,7 @@ pub fn run_eval_grasp(devices: &DeviceArgs, args: &EvalGraspArgs) -> Result<Exit
     let mut learned = trained_models(devices, &args.models)?;
     let mut eval = GraspEval::new(args.trials, devices.seed);
     eval.layout = layout;
+    eval.camera = crate::cli_camera::eval_camera(devices)?;
     if let Some(p) = &devices.sim_config {
         eval.sim = softgrasp_engine::sim::SimConfig::load(p)
             .with_context(|| format!("--sim-config {}", p.display()))?;
@@ -261,6 +262,13 @@ fn print_grasp_report(r: &GraspReport, json: bool) -> Result<()> {
 pub fn run_eval_servo(devices: &DeviceArgs, args: &EvalServoArgs) -> Result<ExitCode> {
     if args.runs == 0 {
         bail!("--runs must be at least 1");
+    }
+    if crate::cli_camera::eval_camera(devices)?.is_some() {
+        bail!(
+            "--camera {}: `eval servo` pokes the fingers on the simulator's ideal camera only (its runs measure \
+             the tactile servo, not detection); `eval reach` and `eval grasp` take --camera sim-render",
+            devices.camera
+        );
     }
     let layout = layout(&args.layout)?;
     let mut learned = trained_models(devices, &args.models)?;

@@ -1,18 +1,17 @@
 //! `softgrasp vision ...`: ArUco markers and cube poses in one image, with OpenCV (drivers/camera).
 
-use anyhow::{Context, Result};
-use softgrasp_camera::{detect::read_image, ArucoDict, CubeSet, Detector, Intrinsics};
+use crate::setup::DeviceArgs;
+use anyhow::{bail, Context, Result};
+use softgrasp_camera::{detect::read_image, ArucoDict, Detector, Intrinsics};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(clap::Subcommand, Debug)]
 pub enum VisionCmd {
-    /// Single markers in IMAGE, each in OpenCV's standard marker frame.
+    /// Single markers in IMAGE, each in OpenCV's standard marker frame. The camera's intrinsics: `--camera
+    /// FILE` (or `--intrinsics FILE`), OpenCV FileStorage YAML/XML (camera_matrix, distortion_coefficients).
     Markers {
         image: PathBuf,
-        /// Camera intrinsics: OpenCV FileStorage YAML/XML (camera_matrix, distortion_coefficients, ...).
-        #[arg(long = "camera")]
-        intrinsics: PathBuf,
         /// Side of the markers' black square, metres.
         #[arg(long)]
         marker_length: f64,
@@ -22,25 +21,35 @@ pub enum VisionCmd {
         #[arg(long)]
         json: bool,
     },
-    /// Cube poses in IMAGE from all of each cube's visible markers.
+    /// Cube poses in IMAGE from all of each cube's visible markers. Intrinsics as for `markers`; cube files
+    /// with `--cubes FILE` (default: the shipped cubes/hand.toml and cubes/target.toml).
     Detect {
         image: PathBuf,
-        /// Camera intrinsics: OpenCV FileStorage YAML/XML.
-        #[arg(long = "camera")]
-        intrinsics: PathBuf,
-        /// Cube description files (TOML); default: the shipped cubes/hand.toml and cubes/target.toml.
-        #[arg(long)]
-        cubes: Vec<PathBuf>,
         #[arg(long)]
         json: bool,
     },
 }
 
-pub fn run(cmd: &VisionCmd) -> Result<ExitCode> {
+/// The intrinsics file of a `vision` command: `--intrinsics FILE`, or `--camera FILE` (the issue's
+/// spelling; here `--camera` names the camera's calibration, not a capture source).
+fn intrinsics_file(devices: &DeviceArgs) -> Result<PathBuf> {
+    if let Some(p) = &devices.intrinsics {
+        return Ok(p.clone());
+    }
+    match devices.camera.as_str() {
+        "sim" | "sim-render" | "" => bail!(
+            "vision: needs the camera's intrinsics: --camera FILE (OpenCV FileStorage YAML/XML, e.g. from \
+             `softgrasp camera calibrate`)"
+        ),
+        file => Ok(PathBuf::from(file)),
+    }
+}
+
+pub fn run(cmd: &VisionCmd, devices: &DeviceArgs) -> Result<ExitCode> {
+    let intrinsics = &intrinsics_file(devices)?;
     match cmd {
         VisionCmd::Markers {
             image,
-            intrinsics,
             marker_length,
             dict,
             json,
@@ -68,18 +77,9 @@ pub fn run(cmd: &VisionCmd) -> Result<ExitCode> {
                 }
             }
         }
-        VisionCmd::Detect {
-            image,
-            intrinsics,
-            cubes,
-            json,
-        } => {
+        VisionCmd::Detect { image, json } => {
             let intr = Intrinsics::load(intrinsics)?;
-            let set = if cubes.is_empty() {
-                CubeSet::builtin()
-            } else {
-                CubeSet::load_all(cubes)?
-            };
+            let set = crate::cli_camera::load_cubes(&devices.cubes)?;
             let img = read_image(image)?;
             let det = Detector::new(&intr, &set)?;
             let found = det.detect(&img)?;

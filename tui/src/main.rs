@@ -110,18 +110,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         None => app::run(&cli.devices, &cli.app).map(|_| ExitCode::SUCCESS),
         Some(Cmd::Run { script, json }) => headless::run_script(&cli.devices, &script, json),
-        Some(Cmd::Eval { what }) => {
-            // The evaluators build their own simulators (engine::eval) with its ideal camera; say so rather
-            // than ignore the option.
-            if cli_camera::CameraChoice::parse(&cli.devices.camera)? != cli_camera::CameraChoice::Sim {
-                anyhow::bail!(
-                    "--camera {}: `eval` runs on its own simulators with the ideal camera; use `run`, `grasp` or the \
-                     TUI with --camera",
-                    cli.devices.camera
-                );
-            }
-            cli_eval::run_eval(&cli.devices, &what)
-        }
+        // The evaluators build their own simulators; `--camera sim-render` gives each its rendered camera.
+        Some(Cmd::Eval { what }) => cli_eval::run_eval(&cli.devices, &what),
         Some(Cmd::Grasp(args)) => cli_grasp::run_grasp(&cli.devices, &args),
         Some(Cmd::Babble(args)) => cli_eval::run_babble(&cli.devices, &args),
         Some(Cmd::Train(args)) => cli_eval::run_train(&cli.devices, &args),
@@ -131,7 +121,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Cmd::Arm { command }) => cli_arm::run(&cli.devices, &command),
         Some(Cmd::Sessions { command }) => cli_sessions::run(&cli.devices.sessions_dir, &command),
         Some(Cmd::Replay(args)) => cli_sessions::replay(&cli.devices.sessions_dir, &args, &cli.app),
-        Some(Cmd::Vision { command }) => cli_vision::run(&command),
+        Some(Cmd::Vision { command }) => cli_vision::run(&command, &cli.devices),
         Some(Cmd::Camera { command }) => cli_camera::run(&command),
     }
 }

@@ -58,16 +58,16 @@ pub struct DeviceArgs {
     pub sessions_dir: PathBuf,
     /// The camera: `sim` (the simulator's ideal detector, default), `sim-render` (the simulator's scene
     /// rendered as images and detected with OpenCV), or a capture SOURCE: a device (/dev/videoN or N), a
-    /// video file, an image sequence (frames/%04d.png) or a stream URL. Give it before the subcommand
-    /// (`vision` has its own `--camera FILE`).
-    #[arg(long, value_name = "SOURCE", default_value = "sim")]
+    /// video file, an image sequence (frames/%04d.png) or a stream URL. For `vision`: the camera's
+    /// intrinsics FILE.
+    #[arg(long, global = true, value_name = "SOURCE", default_value = "sim")]
     pub camera: String,
     /// Intrinsics of the --camera SOURCE: OpenCV FileStorage YAML/XML (`softgrasp camera calibrate`).
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, global = true, value_name = "FILE")]
     pub intrinsics: Option<PathBuf>,
     /// Cube description files (TOML) the camera detects; default: the shipped cubes/hand.toml and
     /// cubes/target.toml.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, global = true, value_name = "FILE")]
     pub cubes: Vec<PathBuf>,
 }
 
