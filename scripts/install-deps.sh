@@ -9,8 +9,10 @@ cd "$(dirname "$0")/.."
 # g++, arduino-core-avr, arduino-builder and universal-ctags: the tactile board firmware is built for the
 # host and for an ATmega328P in drivers/tactile/tests/firmware.rs (drivers/firmware/build-avr.sh).
 # procps: the tests use pgrep and /usr/bin/kill (a minimal Debian image may lack them).
+# python3-opencv: bench/camera_compare.py times Debian's OpenCV 4.6 Python bindings (the OpenCV the Rust code
+# links) beside the pip wheel.
 APT_PACKAGES=(libopencv-dev libopencv-contrib-dev clang libclang-dev pkg-config socat tmux python3-venv
-  g++ arduino-core-avr arduino-builder universal-ctags procps)
+  g++ arduino-core-avr arduino-builder universal-ctags procps python3-opencv)
 PIP_PACKAGES=(qi==3.1.5 mcap "opencv-contrib-python-headless>=4.7,<5" numpy)
 
 missing=()
