@@ -2,7 +2,8 @@
 # Build every fuzz target once, then run them one after another, each for SECONDS (default 600) in one
 # process (one job: -jobs=1 without its fork-mode log files), and print libFuzzer's closing figures.
 # Usage (from anywhere): fuzz/run.sh [SECONDS] [TARGET ...]; SKIP_BUILD=1 runs the binaries as built;
-# FUZZ_FLAGS adds libFuzzer flags (e.g. -malloc_limit_mb=8192 for session_file, see docs/FUZZING.md).
+# FUZZ_FLAGS adds libFuzzer flags (none needed since the fixes in docs/FUZZING.md; the last round needed
+# -malloc_limit_mb=8192 for session_file).
 # The binaries run directly rather than through `cargo fuzz run`, so edits others make to the tree
 # mid-run do not rebuild (and delay) the later targets. The corpus of TARGET grows in
 # fuzz/corpus/TARGET (not committed); fuzz/seeds/TARGET seeds it; crashes land in fuzz/artifacts/TARGET.
