@@ -95,6 +95,7 @@ impl Generator {
                         rotvec: [0.01 + 1e-3 * n[3], 0.2 + 1e-3 * n[4], 1e-3 * n[5]],
                     },
                     reprojection_px: 0.3 + 0.05 * n[6],
+                    image_box: None,
                 }],
                 frame: None,
             });

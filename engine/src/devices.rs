@@ -88,6 +88,11 @@ pub struct CubeDetection {
     pub pose: Pose,
     /// RMS reprojection error of the corners used, pixels (0 for the simulator's ideal detector).
     pub reprojection_px: f64,
+    /// Where the cube's markers lie in the image it was found in: the box around their corners, pixels
+    /// `[x_min, y_min, x_max, y_max]`. None for a detector that sees no pixels (the simulator's ideal
+    /// camera). Only for display: the TUI outlines the cube on the camera frame with it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_box: Option<[f64; 4]>,
 }
 
 /// An RGB8 image, row-major, 3 bytes a pixel.

@@ -4,7 +4,7 @@
 
 use crate::capture::Capture;
 use crate::cube::CubeSet;
-use crate::detect::{CubePose, Detector};
+use crate::detect::{CubePose, DetectedMarker, Detector};
 use crate::error::{CvContext, Result};
 use crate::render::{RenderOptions, Renderer};
 use opencv::core::Mat;
@@ -30,11 +30,23 @@ pub fn to_frame(bgr: &Mat) -> Result<Frame> {
     })
 }
 
-fn detection(c: &CubePose) -> CubeDetection {
+/// The engine's detection of `c`, with the box around the corners of the markers its pose was fitted to.
+fn detection(c: &CubePose, markers: &[DetectedMarker]) -> CubeDetection {
+    let corners = markers
+        .iter()
+        .filter(|m| c.markers.contains(&m.id))
+        .flat_map(|m| m.corners.iter());
+    let image_box = corners.fold(None, |b: Option<[f64; 4]>, p| {
+        Some(match b {
+            None => [p[0], p[1], p[0], p[1]],
+            Some([x0, y0, x1, y1]) => [x0.min(p[0]), y0.min(p[1]), x1.max(p[0]), y1.max(p[1])],
+        })
+    });
     CubeDetection {
         id: c.id,
         pose: c.pose(),
         reprojection_px: c.reprojection_px,
+        image_box,
     }
 }
 
@@ -87,7 +99,7 @@ impl TargetCamera for CubeCamera {
         };
         Ok(CameraObservation {
             time,
-            cubes: det.cubes.iter().map(detection).collect(),
+            cubes: det.cubes.iter().map(|c| detection(c, &det.markers)).collect(),
             frame,
         })
     }
@@ -143,7 +155,7 @@ impl TargetCamera for RenderedCamera {
         let det = self.detector.detect(&img).map_err(|e| failed(&dev, e))?;
         Ok(CameraObservation {
             time: truth.time,
-            cubes: det.cubes.iter().map(detection).collect(),
+            cubes: det.cubes.iter().map(|c| detection(c, &det.markers)).collect(),
             frame: Some(to_frame(&img).map_err(|e| failed(&dev, e))?),
         })
     }

@@ -48,6 +48,7 @@ impl TargetCamera for SimTruthCamera {
                     id,
                     pose,
                     reprojection_px: 0.0,
+                    image_box: None,
                 });
             }
         }

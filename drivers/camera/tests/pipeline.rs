@@ -135,16 +135,19 @@ fn rendered_camera_detects_what_the_pose_source_reports() {
             id: 0,
             pose: hand,
             reprojection_px: 0.0,
+            image_box: None,
         },
         CubeDetection {
             id: 1,
             pose: target,
             reprojection_px: 0.0,
+            image_box: None,
         },
         CubeDetection {
             id: 99,
             pose: target,
             reprojection_px: 0.0,
+            image_box: None,
         },
     ]);
     let mut cam = RenderedCamera::new(
@@ -166,6 +169,26 @@ fn rendered_camera_detects_what_the_pose_source_reports() {
         assert!(
             c.pose.distance_to(&truth) < 0.01 && c.pose.angle_to(&truth) < 3f64.to_radians(),
             "cube {id}"
+        );
+        // Where its markers lie in the image, for the TUI's outline: inside the frame, and around the
+        // pinhole projection of the cube's centre.
+        let [x0, y0, x1, y1] = c
+            .image_box
+            .unwrap_or_else(|| panic!("cube {id} has no image box"));
+        assert!(
+            0.0 <= x0 && x0 < x1 && x1 < 640.0 && 0.0 <= y0 && y0 < y1 && y1 < 480.0,
+            "{:?}",
+            c.image_box
+        );
+        let k = &intr.camera_matrix;
+        let (fx, fy, cx, cy) = (k[0][0], k[1][1], k[0][2], k[1][2]);
+        let [x, y, z] = truth.position;
+        let (u, v) = (fx * x / z + cx, fy * y / z + cy);
+        let margin = 0.05 * fx / z; // 5 cm at the cube's distance
+        assert!(
+            x0 - margin < u && u < x1 + margin && y0 - margin < v && v < y1 + margin,
+            "cube {id}: centre at ({u:.0}, {v:.0}) px, box {:?}",
+            c.image_box
         );
     }
 }

@@ -59,7 +59,9 @@ pub fn schema_for(stream: &str) -> (String, Value) {
                 "time": time(),
                 "observation_time": {"type": "number", "description": "when the image was taken, s"},
                 "cubes": {"type": "array", "items": {"type": "object", "properties": {
-                    "id": {"type": "integer"}, "pose": pose(), "reprojection_px": {"type": "number"}}}},
+                    "id": {"type": "integer"}, "pose": pose(), "reprojection_px": {"type": "number"},
+                    "image_box": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4,
+                        "description": "box around the cube's markers in the image, px: x_min, y_min, x_max, y_max"}}}},
                 "has_frame": {"type": "boolean"},
                 "error": {"type": "string"}},
             "required": ["time"]}),

@@ -249,6 +249,12 @@ pub fn quantize_observation(mut o: CameraObservation) -> CameraObservation {
             *v = round(*v, 1e5);
         }
         c.reprojection_px = round(c.reprojection_px, 1e3);
+        // Display only: a tenth of a pixel is finer than a terminal cell.
+        if let Some(b) = c.image_box.as_mut() {
+            for v in b.iter_mut() {
+                *v = round(*v, 10.0);
+            }
+        }
     }
     o
 }

@@ -195,6 +195,7 @@ impl World {
                     id,
                     pose,
                     reprojection_px: 0.0,
+                    image_box: None,
                 });
             }
         }

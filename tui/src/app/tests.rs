@@ -674,3 +674,66 @@ fn help_lists_every_key_at_80x24_with_the_jog_keys() {
         assert!(s.contains(want), "{want:?} missing:\n{s}");
     }
 }
+
+#[test]
+fn detected_cubes_are_outlined_on_the_camera_image_in_their_colours() {
+    use softgrasp_engine::devices::{CubeDetection, Frame};
+    use softgrasp_engine::Pose;
+    let grey = Frame {
+        width: 64,
+        height: 48,
+        rgb: std::sync::Arc::new(vec![100; 64 * 48 * 3]),
+    };
+    let cube = |id, image_box| CubeDetection {
+        id,
+        pose: Pose::new([0.0, 0.0, 0.6], [0.0, 0.0, 0.0]),
+        reprojection_px: 0.2,
+        image_box,
+    };
+    let px = |f: &Frame, x: usize, y: usize| {
+        let i = (y * 64 + x) * 3;
+        [f.rgb[i], f.rgb[i + 1], f.rgb[i + 2]]
+    };
+    // Nothing placed in the image (the ideal camera): nothing to draw.
+    assert!(
+        super::view::outline_cubes(&grey, &[cube(0, None)], 64, |_| ratatui::style::Color::Cyan).is_none()
+    );
+    let colour = |id| {
+        if id == 0 {
+            ratatui::style::Color::Cyan
+        } else {
+            ratatui::style::Color::Yellow
+        }
+    };
+    let cubes = [
+        cube(0, Some([10.0, 10.0, 20.0, 20.0])),
+        cube(1, Some([40.0, 20.0, 50.0, 30.0])),
+    ];
+    let out = super::view::outline_cubes(&grey, &cubes, 64, colour).unwrap();
+    // The box runs a line width (2 px here) outside the markers: edge coloured, inside and outside not.
+    assert_eq!(px(&out, 8, 15), [0, 220, 255], "hand cube's left edge");
+    assert_eq!(px(&out, 15, 15), [100, 100, 100], "inside the hand cube's box");
+    assert_eq!(px(&out, 45, 18), [255, 220, 0], "target's top edge");
+    assert_eq!(px(&out, 30, 40), [100, 100, 100], "outside every box");
+    assert_eq!(
+        px(&grey, 8, 15),
+        [100, 100, 100],
+        "the camera's own frame is not drawn on"
+    );
+    // Through the real camera screen: the half blocks show the outline's colours.
+    let keys = KeyMap::default();
+    let mut m = live_model(&[]);
+    m.tab = Tab::Camera;
+    let mut state = m.state.clone().unwrap();
+    state.frame = Some((1.0, grey));
+    state.cubes = Some((1.0, cubes.to_vec()));
+    m.apply_state(state);
+    let buf = render_to_buffer(&m, &keys, 80, 24).unwrap();
+    let cyan = ratatui::style::Color::Rgb(0, 220, 255);
+    assert!(
+        buf.content()
+            .iter()
+            .any(|c| c.symbol() == "▀" && (c.fg == cyan || c.bg == cyan)),
+        "the hand cube's outline is not on the screen"
+    );
+}

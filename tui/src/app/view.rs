@@ -745,15 +745,7 @@ fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
                     continue;
                 }
                 let (u, v) = (x / z, -y / z);
-                let color = if Some(c.id) == selected {
-                    Color::Green
-                } else if Some(c.id) == target {
-                    Color::Yellow
-                } else if c.id == HAND_CUBE_ID {
-                    Color::Cyan
-                } else {
-                    Color::White
-                };
+                let color = cube_colour(c.id, selected, target);
                 let half = 0.02 / z;
                 ctx.draw(&ratatui::widgets::canvas::Rectangle {
                     x: u - half,
@@ -792,6 +784,9 @@ fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
             let b = block(&title);
             let inner = b.inner(image_area);
             f.render_widget(b, image_area);
+            // The cubes outlined on the image itself, where the detector said where their markers are.
+            let outlined = outline_cubes(frame, &cubes, inner.width, |id| cube_colour(id, selected, target));
+            let frame = outlined.as_ref().unwrap_or(frame);
             let drawn = encoder
                 .as_mut()
                 .is_some_and(|e| e.render(*t, frame, inner, f.buffer_mut()));
@@ -1412,6 +1407,70 @@ fn help(f: &mut Frame, area: Rect, keys: &KeyMap) {
 /// An RGB image in terminal cells: each cell shows two pixels stacked (`▀`, top in the foreground colour,
 /// bottom in the background), sampled nearest-neighbour to fit the area at the image's aspect ratio. Works
 /// on any true-colour terminal, SSH included; a frame of wrong size is skipped, not read past its end.
+/// One colour per cube on every camera view: the picked target, the highlighted one, the hand, others.
+fn cube_colour(id: u32, selected: Option<u32>, target: Option<u32>) -> Color {
+    if Some(id) == selected {
+        Color::Green
+    } else if Some(id) == target {
+        Color::Yellow
+    } else if id == HAND_CUBE_ID {
+        Color::Cyan
+    } else {
+        Color::White
+    }
+}
+
+/// A copy of `frame` with a box drawn around each cube whose markers the detector placed in it
+/// (`image_box`), or None when there is none to draw. The lines are as thick as one terminal column's
+/// worth of pixels at `columns` wide (at least 2), so half blocks, which sample one pixel a cell, keep them.
+pub(crate) fn outline_cubes(
+    frame: &softgrasp_engine::devices::Frame,
+    cubes: &[softgrasp_engine::devices::CubeDetection],
+    columns: u16,
+    colour: impl Fn(u32) -> Color,
+) -> Option<softgrasp_engine::devices::Frame> {
+    let (w, h) = (frame.width as i64, frame.height as i64);
+    let boxes: Vec<_> = cubes
+        .iter()
+        .filter_map(|c| c.image_box.map(|b| (c.id, b)))
+        .filter(|(_, b)| b.iter().all(|v| v.is_finite()))
+        .collect();
+    if boxes.is_empty() || w == 0 || h == 0 || frame.rgb.len() < (w * h * 3) as usize {
+        return None;
+    }
+    let thick = ((w as f64 / columns.max(1) as f64).ceil() as i64).max(2);
+    let mut rgb = frame.rgb.as_ref().clone();
+    for (id, [x0, y0, x1, y1]) in boxes {
+        let [r, g, b] = match colour(id) {
+            Color::Green => [0, 220, 0],
+            Color::Yellow => [255, 220, 0],
+            Color::Cyan => [0, 220, 255],
+            _ => [255, 255, 255],
+        };
+        // A margin of one line width around the markers, clipped to the image.
+        let clip = |v: f64, hi: i64| (v.round() as i64).clamp(0, hi - 1);
+        let (x0, y0) = (clip(x0 - thick as f64, w), clip(y0 - thick as f64, h));
+        let (x1, y1) = (clip(x1 + thick as f64, w), clip(y1 + thick as f64, h));
+        let mut put = |x: i64, y: i64| {
+            let i = ((y * w + x) * 3) as usize;
+            rgb[i..i + 3].copy_from_slice(&[r, g, b]);
+        };
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let edge = x - x0 < thick || x1 - x < thick || y - y0 < thick || y1 - y < thick;
+                if edge {
+                    put(x, y);
+                }
+            }
+        }
+    }
+    Some(softgrasp_engine::devices::Frame {
+        width: frame.width,
+        height: frame.height,
+        rgb: std::sync::Arc::new(rgb),
+    })
+}
+
 fn halfblocks(buf: &mut ratatui::buffer::Buffer, area: Rect, frame: &softgrasp_engine::devices::Frame) {
     let (w, h) = (frame.width as usize, frame.height as usize);
     if w == 0 || h == 0 || frame.rgb.len() < w * h * 3 || area.width == 0 || area.height == 0 {
