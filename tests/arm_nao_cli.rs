@@ -19,10 +19,14 @@ const JOINTS: [&str; 5] = [
 ];
 
 fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_softgrasp"));
     // A 3 s call timeout instead of 500 ms: the Python peer on a loaded machine may stall longer than
-    // that, which would count as a link loss and latch the e-stop. No test here measures the timeout.
-    c.args(["--nao-call-timeout", "3000"]);
+    // that, which would count as a link loss and latch the e-stop. Only the stall test measures it.
+    bin_with_call_timeout(3000)
+}
+
+fn bin_with_call_timeout(ms: u64) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_softgrasp"));
+    c.args(["--nao-call-timeout", &ms.to_string()]);
     c.env(
         "SOFTGRASP_LOG_DIR",
         std::env::temp_dir().join("softgrasp-arm-nao-cli-test-logs"),
@@ -276,10 +280,9 @@ fn wait_exit(child: &mut Child, limit: Duration) -> Output {
     out
 }
 
-#[test]
-fn losing_the_robot_mid_move_latches_the_estop_and_exits_with_the_reason() {
-    let mut peer = Peer::start();
-    let mut child = bin()
+/// A slow `arm move` on `peer`'s arm, returned once the robot has had 5 setAngles of it.
+fn start_slow_move(mut softgrasp: Command, peer: &mut Peer) -> Child {
+    let child = softgrasp
         .args([
             "arm",
             "move",
@@ -299,6 +302,13 @@ fn losing_the_robot_mid_move_latches_the_estop_and_exits_with_the_reason() {
         assert!(t0.elapsed() < Duration::from_secs(15), "the move never started");
         std::thread::sleep(Duration::from_millis(20));
     }
+    child
+}
+
+#[test]
+fn losing_the_robot_mid_move_latches_the_estop_and_exits_with_the_reason() {
+    let mut peer = Peer::start();
+    let mut child = start_slow_move(bin(), &mut peer);
     peer.kill();
     let o = wait_exit(&mut child, Duration::from_secs(10));
     let err = stderr(&o);
@@ -394,33 +404,8 @@ fn the_link_state_shows_lost_reconnecting_and_connected_again() {
 #[test]
 fn a_robot_that_stalls_mid_move_latches_the_estop_and_exits_with_the_reason() {
     let mut peer = Peer::start();
-    // Not `bin()`: this test wants a short call timeout (1 s), since the stall is what it measures.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_softgrasp"))
-        .args([
-            "--nao-call-timeout",
-            "1000",
-            "arm",
-            "move",
-            "--robot",
-            &peer.url,
-            "--joints",
-            "0.3,-0.4,0.5,0.8,-0.2",
-            "--speed",
-            "0.05",
-        ])
-        .env(
-            "SOFTGRASP_LOG_DIR",
-            std::env::temp_dir().join("softgrasp-arm-nao-cli-test-logs"),
-        )
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn softgrasp");
-    let t0 = Instant::now();
-    while peer.calls_of("setAngles").len() < 5 {
-        assert!(t0.elapsed() < Duration::from_secs(15), "the move never started");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    // A short call timeout (1 s): the stall is what this test measures.
+    let mut child = start_slow_move(bin_with_call_timeout(1000), &mut peer);
     // The robot stops answering but keeps the connection open (a hung NAOqi, a saturated link).
     peer.control(serde_json::json!({"op": "delay", "method": "setAngles", "seconds": 60.0}));
     peer.control(serde_json::json!({"op": "delay", "method": "getAngles", "seconds": 60.0}));

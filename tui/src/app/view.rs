@@ -128,19 +128,11 @@ fn header(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
                 None => "idle".into(),
             };
             // A held jog key moves the arm: say so where the e-stop is, in a colour that stands out.
-            let jogging = s.job.as_ref().filter(|j| j.name == "jog").map(|j| {
-                Span::styled(
-                    format!(
-                        " JOG {} {} ",
-                        j.detail["joint"].as_str().unwrap_or("?"),
-                        j.detail["direction"].as_str().unwrap_or("")
-                    ),
-                    Style::default()
-                        .fg(Color::Black)
-                        .bg(Color::Yellow)
-                        .add_modifier(Modifier::BOLD),
-                )
-            });
+            let jogging = s
+                .job
+                .as_ref()
+                .filter(|j| j.name == "jog")
+                .map(|j| Span::styled(format!(" JOG {} ", jog_what(j)), jog_style()));
             let rec = s
                 .recording
                 .clone()
@@ -411,17 +403,7 @@ fn jog_lines(m: &UiModel, keys: &KeyMap) -> Vec<Line<'static>> {
     let hint = Line::styled(super::jog::release_hint(m), Style::default().fg(Color::DarkGray));
     match jog {
         Some(j) => vec![
-            Line::styled(
-                format!(
-                    "JOGGING {} {}",
-                    j.detail["joint"].as_str().unwrap_or("?"),
-                    j.detail["direction"].as_str().unwrap_or("")
-                ),
-                Style::default()
-                    .fg(Color::Black)
-                    .bg(Color::Yellow)
-                    .add_modifier(Modifier::BOLD),
-            ),
+            Line::styled(format!("JOGGING {}", jog_what(j)), jog_style()),
             hint,
         ],
         None => vec![
@@ -1407,6 +1389,23 @@ fn help(f: &mut Frame, area: Rect, keys: &KeyMap) {
 /// An RGB image in terminal cells: each cell shows two pixels stacked (`▀`, top in the foreground colour,
 /// bottom in the background), sampled nearest-neighbour to fit the area at the image's aspect ratio. Works
 /// on any true-colour terminal, SSH included; a frame of wrong size is skipped, not read past its end.
+/// "JOINT DIRECTION" of a running jog job, from its snapshot.
+fn jog_what(j: &softgrasp_engine::engine::JobInfo) -> String {
+    format!(
+        "{} {}",
+        j.detail["joint"].as_str().unwrap_or("?"),
+        j.detail["direction"].as_str().unwrap_or("")
+    )
+}
+
+/// How a running jog shows, in the header and on the Babbling screen: it moves the arm, so it stands out.
+fn jog_style() -> Style {
+    Style::default()
+        .fg(Color::Black)
+        .bg(Color::Yellow)
+        .add_modifier(Modifier::BOLD)
+}
+
 /// One colour per cube on every camera view: the picked target, the highlighted one, the hand, others.
 fn cube_colour(id: u32, selected: Option<u32>, target: Option<u32>) -> Color {
     if Some(id) == selected {
