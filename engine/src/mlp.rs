@@ -16,6 +16,7 @@
 //!
 //! Data layout inside: one sample per matrix column, so a layer is `Z = W A + b 1ᵀ` with W (out × in).
 
+mod batched;
 pub mod synthetic;
 
 use nalgebra::{DMatrix, DVector};
@@ -327,6 +328,25 @@ impl Mlp {
         }
     }
 
+    /// Each layer's shape and place in the flat parameter vector of [`Mlp::params`].
+    fn layer_shapes(&self) -> Vec<batched::LayerShape> {
+        let mut offset = 0;
+        self.layers
+            .iter()
+            .enumerate()
+            .map(|(l, layer)| {
+                let shape = batched::LayerShape {
+                    inputs: layer.inputs(),
+                    outputs: layer.outputs(),
+                    offset,
+                    activation: self.activation_of(l),
+                };
+                offset += layer.weights.len() + layer.bias.len();
+                shape
+            })
+            .collect()
+    }
+
     /// Number of trainable parameters.
     pub fn num_params(&self) -> usize {
         self.layers.iter().map(|l| l.weights.len() + l.bias.len()).sum()
@@ -464,7 +484,9 @@ impl Mlp {
 
     /// Gradient of `0.5 Σ (o - d)² · scale` over the batch with respect to all parameters, in the layout
     /// of [`Mlp::params`], from the activations of [`Mlp::forward_batch`]. Returns the sum of squared
-    /// errors too.
+    /// errors too. The trainer uses the batched pass of `mlp::batched`; this one is the reference the
+    /// tests check it against.
+    #[cfg(test)]
     fn gradient(&self, acts: &[DMatrix<f64>], targets: &DMatrix<f64>, scale: f64, grad: &mut [f64]) -> f64 {
         let nl = self.layers.len();
         let out = &acts[nl];
@@ -1089,7 +1111,16 @@ pub struct Trainer {
     best_test: f64,
     best_epoch: usize,
     last: Option<EpochReport>,
+    /// Buffers of the batched passes (`mlp::batched`): one for Adam's minibatches, one for full-batch
+    /// losses, gradients and RMSEs, evaluated [`EVAL_CHUNK`] samples at a time.
+    train_ws: batched::Workspace,
+    eval_ws: batched::Workspace,
+    /// Minibatch targets, feature-major like the workspace's input.
+    batch_targets: Vec<f64>,
 }
+
+/// Samples per pass when a whole split is evaluated (small enough to stay in the L2 cache).
+const EVAL_CHUNK: usize = 256;
 
 fn to_matrix<S: AsRef<[f64]>>(
     rows: &[S],
@@ -1269,7 +1300,13 @@ impl Trainer {
                 stalled: false,
             },
         };
+        let bs = config.batch_size.min(x_train.ncols()).max(1);
+        let train_ws = batched::Workspace::new(mlp.layer_shapes(), bs);
+        let eval_ws = batched::Workspace::new(mlp.layer_shapes(), EVAL_CHUNK);
         let mut t = Trainer {
+            train_ws,
+            eval_ws,
+            batch_targets: vec![0.0; n_out * bs.max(EVAL_CHUNK)],
             best_params: mlp.params(),
             config,
             mlp,
@@ -1289,7 +1326,8 @@ impl Trainer {
             best_epoch: 0,
             last: None,
         };
-        t.best_test = t.rmse_of(&t.mlp, false);
+        let p0 = t.mlp.params();
+        t.best_test = t.rmse_params(&p0, false);
         Ok(t)
     }
 
@@ -1319,26 +1357,38 @@ impl Trainer {
         self.best_epoch
     }
 
-    /// RMSE in target units of `mlp` on the training (true) or test (false) split.
-    fn rmse_of(&self, mlp: &Mlp, train: bool) -> f64 {
+    /// RMSE in target units, on the training (true) or test (false) split, of the net with parameters
+    /// `params` (flat, [`Mlp::params`]), through the batched forward pass.
+    fn rmse_params(&mut self, params: &[f64], train: bool) -> f64 {
         let (x, y) = if train {
             (&self.x_train, &self.y_train)
         } else {
             (&self.x_test, &self.y_test)
         };
-        let out = mlp.predict_batch(x);
-        self.rmse_units(&out, y)
-    }
-
-    fn rmse_units(&self, out: &DMatrix<f64>, y: &DMatrix<f64>) -> f64 {
+        let ws = &mut self.eval_ws;
+        let (n_in, n_out, bs) = (x.nrows(), y.nrows(), ws.batch());
         let mut sse = 0.0;
-        for (c_out, c_y) in out.column_iter().zip(y.column_iter()) {
-            for (i, (o, d)) in c_out.iter().zip(c_y.iter()).enumerate() {
-                let e = (o - d) * self.unit[i];
-                sse += e * e;
+        let mut start = 0;
+        while start < x.ncols() {
+            let n = (x.ncols() - start).min(bs);
+            let input = ws.input_mut();
+            for c in 0..n {
+                for r in 0..n_in {
+                    input[r * bs + c] = x[(r, start + c)];
+                }
             }
+            ws.forward(params, n);
+            let out = ws.output();
+            for k in 0..n_out {
+                let unit = self.unit[k];
+                for c in 0..n {
+                    let e = (out[k * bs + c] - y[(k, start + c)]) * unit;
+                    sse += e * e;
+                }
+            }
+            start += n;
         }
-        (sse / out.len().max(1) as f64).sqrt()
+        (sse / y.len().max(1) as f64).sqrt()
     }
 
     /// True when max epochs, early stopping (patience), the target RMSE or a stalled full-batch
@@ -1369,13 +1419,14 @@ impl Trainer {
             Optimizer::LevenbergMarquardt => self.lm_iteration(),
         }
         self.epoch += 1;
-        let train_rmse = self.rmse_of(&self.mlp, true);
-        let test_rmse = self.rmse_of(&self.mlp, false);
+        let params = self.mlp.params();
+        let train_rmse = self.rmse_params(&params, true);
+        let test_rmse = self.rmse_params(&params, false);
         let improved = test_rmse < self.best_test;
         if improved {
             self.best_test = test_rmse;
             self.best_epoch = self.epoch;
-            self.best_params = self.mlp.params();
+            self.best_params = params;
         }
         let r = EpochReport {
             epoch: self.epoch,
@@ -1434,7 +1485,7 @@ impl Trainer {
 
     fn adam_epoch(&mut self) {
         let n = self.x_train.ncols();
-        let bs = self.config.batch_size.min(n);
+        let bs = self.train_ws.batch();
         let mut order: Vec<usize> = (0..n).collect();
         order.shuffle(&mut self.rng);
         let frac = self.epoch as f64 / self.config.max_epochs.max(1) as f64;
@@ -1444,42 +1495,60 @@ impl Trainer {
         let mut grad = vec![0.0; p];
         let mut params = self.mlp.params();
         let (n_in, n_out) = (self.x_train.nrows(), self.y_train.nrows());
-        let mut xb = DMatrix::zeros(n_in, bs);
-        let mut yb = DMatrix::zeros(n_out, bs);
         let OptState::Adam { m, v, t } = &mut self.state else {
             return;
         };
         for chunk in order.chunks(bs) {
-            if chunk.len() != xb.ncols() {
-                xb = DMatrix::zeros(n_in, chunk.len());
-                yb = DMatrix::zeros(n_out, chunk.len());
-            }
+            let input = self.train_ws.input_mut();
             for (c, &i) in chunk.iter().enumerate() {
-                xb.set_column(c, &self.x_train.column(i));
-                yb.set_column(c, &self.y_train.column(i));
+                for r in 0..n_in {
+                    input[r * bs + c] = self.x_train[(r, i)];
+                }
+                for k in 0..n_out {
+                    self.batch_targets[k * bs + c] = self.y_train[(k, i)];
+                }
             }
-            let acts = self.mlp.forward_batch(&xb);
             let scale = 1.0 / (chunk.len() * n_out) as f64;
-            self.mlp.gradient(&acts, &yb, scale, &mut grad);
+            grad.fill(0.0);
+            self.train_ws
+                .forward_backward(&params, &self.batch_targets, chunk.len(), scale, &mut grad);
             *t += 1;
             let bc1 = 1.0 - b1.powi(*t as i32);
             let bc2 = 1.0 - b2.powi(*t as i32);
-            for k in 0..p {
-                let g = grad[k];
-                m[k] = b1 * m[k] + (1.0 - b1) * g;
-                v[k] = b2 * v[k] + (1.0 - b2) * g * g;
-                params[k] -= lr * (m[k] / bc1) / ((v[k] / bc2).sqrt() + eps);
+            let (step, inv_bc2) = (lr / bc1, 1.0 / bc2);
+            for (((pk, mk), vk), &g) in params.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(&grad) {
+                *mk = b1 * *mk + (1.0 - b1) * g;
+                *vk = b2 * *vk + (1.0 - b2) * g * g;
+                *pk -= step * *mk / ((*vk * inv_bc2).sqrt() + eps);
             }
-            self.mlp.set_params(&params);
         }
+        self.mlp.set_params(&params);
     }
 
     /// Full-batch loss 0.5 · mean squared error (net units) and its gradient at `params`.
-    fn loss_grad(&self, mlp: &mut Mlp, params: &[f64], grad: &mut [f64]) -> f64 {
-        mlp.set_params(params);
-        let acts = mlp.forward_batch(&self.x_train);
-        let scale = 1.0 / self.y_train.len() as f64;
-        let sse = mlp.gradient(&acts, &self.y_train, scale, grad);
+    fn loss_grad(&mut self, params: &[f64], grad: &mut [f64]) -> f64 {
+        let x = &self.x_train;
+        let y = &self.y_train;
+        let ws = &mut self.eval_ws;
+        let (n_in, n_out, bs) = (x.nrows(), y.nrows(), ws.batch());
+        let scale = 1.0 / y.len() as f64;
+        grad.fill(0.0);
+        let mut sse = 0.0;
+        let mut start = 0;
+        while start < x.ncols() {
+            let n = (x.ncols() - start).min(bs);
+            let input = ws.input_mut();
+            for c in 0..n {
+                for r in 0..n_in {
+                    input[r * bs + c] = x[(r, start + c)];
+                }
+                for k in 0..n_out {
+                    self.batch_targets[k * bs + c] = y[(k, start + c)];
+                }
+            }
+            sse += ws.forward_backward(params, &self.batch_targets, n, scale, grad);
+            start += n;
+        }
         0.5 * sse * scale
     }
 
@@ -1492,7 +1561,6 @@ impl Trainer {
     fn lbfgs_iteration(&mut self) {
         let p = self.mlp.num_params();
         let memory = self.config.lbfgs_memory;
-        let mut mlp = self.mlp.clone();
         let x = self.mlp.params();
         let mut state = std::mem::replace(
             &mut self.state,
@@ -1512,7 +1580,7 @@ impl Trainer {
         {
             if grad.len() != p {
                 *grad = vec![0.0; p];
-                *loss = self.loss_grad(&mut mlp, &x, grad);
+                *loss = self.loss_grad(&x, grad);
             }
             // Two-loop recursion: d = -H g.
             let mut q = grad.clone();
@@ -1550,7 +1618,7 @@ impl Trainer {
             let mut accepted = None;
             for _ in 0..30 {
                 let xn: Vec<f64> = x.iter().zip(&d).map(|(a, b)| a + step * b).collect();
-                let ln = self.loss_grad(&mut mlp, &xn, &mut new_grad);
+                let ln = self.loss_grad(&xn, &mut new_grad);
                 if ln.is_finite() && ln <= *loss + 1e-4 * step * gd {
                     accepted = Some((xn, ln));
                     break;
@@ -1728,6 +1796,67 @@ mod tests {
                 m.set_params(&p);
                 let fd = (up - o(&m)) / 2e-6;
                 assert!((fd - jt[(i, 1)]).abs() < 1e-6 * (1.0 + fd.abs()), "J p{i}");
+            }
+        }
+    }
+
+    /// The batched trainer's pass (feature-major minibatch, vectorised exp) against the plain per-sample
+    /// forward and nalgebra gradient, on a batch that is not a multiple of the register block and a
+    /// workspace wider than the batch.
+    #[test]
+    fn batched_gradient_equals_the_per_sample_sum() {
+        for (hidden, output) in [
+            (Activation::Sigmoid, Activation::Sigmoid),
+            (Activation::Relu, Activation::Tanh),
+            (Activation::Tanh, Activation::Identity),
+        ] {
+            let mlp = Mlp::new(&[3, 7, 6, 2], hidden, output, 3);
+            let n = 37;
+            let xs = rows(n, 3, 4);
+            let ys = rows(n, 2, 5);
+            let params = mlp.params();
+            let p = params.len();
+            let mut ws = batched::Workspace::new(mlp.layer_shapes(), 40);
+            let bs = ws.batch();
+            let mut targets = vec![0.0; 2 * bs];
+            for s in 0..n {
+                for r in 0..3 {
+                    ws.input_mut()[r * bs + s] = xs[s][r];
+                }
+                for k in 0..2 {
+                    targets[k * bs + s] = 0.4 * ys[s][k];
+                }
+            }
+            let mut grad = vec![1.0; p];
+            let sse = ws.forward_backward(&params, &targets, n, 0.5, &mut grad);
+            grad.iter_mut().for_each(|g| *g -= 1.0); // it adds into the given gradient
+            let mut want = vec![0.0; p];
+            let mut want_sse = 0.0;
+            for s in 0..n {
+                let single = mlp.forward(&xs[s]);
+                for k in 0..2 {
+                    let got = ws.output()[k * bs + s];
+                    assert!(
+                        (got - single[k]).abs() < 1e-13,
+                        "{hidden:?} forward {got} vs {}",
+                        single[k]
+                    );
+                }
+                let x = DMatrix::from_column_slice(3, 1, &xs[s]);
+                let y = DMatrix::from_fn(2, 1, |k, _| 0.4 * ys[s][k]);
+                let mut g = vec![0.0; p];
+                want_sse += mlp.gradient(&mlp.forward_batch(&x), &y, 0.5, &mut g);
+                want.iter_mut().zip(&g).for_each(|(w, g)| *w += g);
+            }
+            assert!(
+                (sse - want_sse).abs() < 1e-12 * (1.0 + want_sse),
+                "{sse} vs {want_sse}"
+            );
+            for (i, (g, w)) in grad.iter().zip(&want).enumerate() {
+                assert!(
+                    (g - w).abs() < 1e-12 * (1.0 + w.abs()),
+                    "{hidden:?} p{i}: {g} vs {w}"
+                );
             }
         }
     }
