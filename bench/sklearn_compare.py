@@ -4,9 +4,14 @@
 Trains MLPRegressor with the same architecture as softgrasp's inverse model (6-25-25-4, logistic hidden
 units; sklearn's regression output is always identity) on OUTDIR/train.csv, with the inputs min-max
 normalised on the training split (eq. 8) like the Rust trainer, until the RMSE on OUTDIR/test.csv reaches
-TARGET (rad) or MAX_SECONDS of fitting pass. Prints one JSON line per solver. Only fit time is counted;
-the test evaluations between chunks are not.
-  usage: sklearn_compare.py OUTDIR TARGET [MAX_SECONDS] [SOLVERS=lbfgs,adam]
+TARGET (rad) or MAX_SECONDS of fitting pass. Prints one JSON line per solver.
+
+Each solver runs as ONE uninterrupted `fit` (sklearn's own epoch loop / scipy's L-BFGS, no restarts, no
+`partial_fit` overhead, sklearn's early stopping and tolerance switched off): a probe subclass measures
+the test RMSE after every epoch (Adam) or every loss evaluation (L-BFGS) and stops the fit once it
+reaches TARGET. The probe's own evaluation time is subtracted, so only fitting is counted.
+  usage: sklearn_compare.py OUTDIR TARGET [MAX_SECONDS] [SOLVERS=lbfgs,adam:64:0.003,adam:200:0.001,adam:64:0.01]
+A solver is `lbfgs` or `adam:BATCH:LEARNING_RATE`.
 """
 import json
 import sys
@@ -18,6 +23,40 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.neural_network import MLPRegressor
 
 
+class Stop(Exception):
+    pass
+
+
+class Probe(MLPRegressor):
+    """MLPRegressor that checks the test RMSE as it trains and stops at the target."""
+
+    def setup(self, xte, yte, target, max_seconds):
+        self.xte, self.yte, self.target, self.max_seconds = xte, yte, target, max_seconds
+        self.best, self.probe_time, self.evals, self.start = float("inf"), 0.0, 0, time.perf_counter()
+        return self
+
+    def _probe(self):
+        t0 = time.perf_counter()
+        rmse = float(np.sqrt(np.mean((self.predict(self.xte) - self.yte) ** 2)))
+        self.best = min(self.best, rmse)
+        self.evals += 1
+        self.probe_time += time.perf_counter() - t0
+        if self.best <= self.target or self.fit_seconds() >= self.max_seconds:
+            raise Stop()
+
+    def fit_seconds(self):
+        return time.perf_counter() - self.start - self.probe_time
+
+    def _update_no_improvement_count(self, early_stopping, X, y, sample_weight):
+        self._probe()
+        self._no_improvement_count = 0
+
+    def _loss_grad_lbfgs(self, packed, *args):
+        out = super()._loss_grad_lbfgs(packed, *args)  # unpacks `packed` into coefs_ first
+        self._probe()
+        return out
+
+
 def load(path):
     data = np.loadtxt(path, delimiter=",", skiprows=1)
     return data[:, :6], data[:, 6:]
@@ -26,40 +65,35 @@ def load(path):
 def main():
     outdir, target = sys.argv[1], float(sys.argv[2])
     max_seconds = float(sys.argv[3]) if len(sys.argv) > 3 else 120.0
-    solvers = (sys.argv[4] if len(sys.argv) > 4 else "lbfgs,adam").split(",")
+    solvers = (sys.argv[4] if len(sys.argv) > 4 else "lbfgs,adam:64:0.003,adam:200:0.001,adam:64:0.01")
     xtr, ytr = load(f"{outdir}/train.csv")
     xte, yte = load(f"{outdir}/test.csv")
     lo, hi = xtr.min(axis=0), xtr.max(axis=0)
     span = np.where(hi > lo, hi - lo, 1.0)
     xtr, xte = (xtr - lo) / span, (xte - lo) / span
     warnings.filterwarnings("ignore", category=ConvergenceWarning)
-    for solver in solvers:
-        fit_time, iters, best = 0.0, 0, float("inf")
-        if solver == "adam":
-            # partial_fit keeps Adam's moments across calls: one call = one epoch.
-            net = MLPRegressor(hidden_layer_sizes=(25, 25), activation="logistic", solver="adam",
-                               batch_size=64, learning_rate_init=0.003, random_state=1)
-            step = lambda: net.partial_fit(xtr, ytr)
-            per_call = 1
-        elif solver == "lbfgs":
-            # warm_start continues from the weights; each call runs 25 more L-BFGS iterations.
-            per_call = 25
-            net = MLPRegressor(hidden_layer_sizes=(25, 25), activation="logistic", solver="lbfgs",
-                               max_iter=per_call, max_fun=10**9, tol=0.0, warm_start=True, random_state=1)
-            step = lambda: net.fit(xtr, ytr)
+    common = dict(hidden_layer_sizes=(25, 25), activation="logistic", random_state=1, tol=0.0,
+                  max_iter=10**9, alpha=0.0)
+    for spec in solvers.split(","):
+        parts = spec.split(":")
+        if parts[0] == "adam" and len(parts) == 3:
+            net = Probe(solver="adam", batch_size=int(parts[1]), learning_rate_init=float(parts[2]),
+                        n_iter_no_change=10**9, shuffle=True, **common)
+            name = f"adam (bs {parts[1]}, lr {parts[2]})"
+        elif parts[0] == "lbfgs":
+            net = Probe(solver="lbfgs", max_fun=10**9, **common)
+            name = "lbfgs"
         else:
-            raise SystemExit(f"unknown solver {solver!r}")
-        while fit_time < max_seconds:
-            t0 = time.perf_counter()
-            step()
-            fit_time += time.perf_counter() - t0
-            iters += per_call
-            rmse = float(np.sqrt(np.mean((net.predict(xte) - yte) ** 2)))
-            best = min(best, rmse)
-            if best <= target:
-                break
-        print(json.dumps({"impl": "sklearn", "optimizer": solver, "seconds": round(fit_time, 3),
-                          "epochs": iters, "best_test_rmse": round(best, 6), "reached": best <= target}))
+            raise SystemExit(f"unknown solver {spec!r} (lbfgs or adam:BATCH:LR)")
+        net.setup(xte, yte, target, max_seconds)
+        try:
+            net.fit(xtr, ytr)
+        except Stop:
+            pass
+        seconds = net.fit_seconds()
+        print(json.dumps({"impl": "sklearn", "optimizer": name, "seconds": round(seconds, 3),
+                          "epochs": net.evals, "best_test_rmse": round(net.best, 6),
+                          "reached": net.best <= target}))
         sys.stdout.flush()
 
 

@@ -4,7 +4,7 @@
 //! evaluation included), epochs, best test RMSE. Used by `bench/run_train_bench.sh`.
 //!
 //! ```text
-//! cargo run --release -p softgrasp-engine --example train_to_target -- OUTDIR TARGET [MAX_SECONDS=120] [OPTIMIZERS=lbfgs,adam,lm]
+//! cargo run --release -p softgrasp-engine --example train_to_target -- OUTDIR TARGET [MAX_SECONDS=120] [OPTIMIZERS=lbfgs,adam,lm; adam:BATCH:LR]
 //! ```
 
 use softgrasp_engine::mlp::{ModelShape, Optimizer, TrainConfig, Trainer};
@@ -46,19 +46,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let which = args.get(4).cloned().unwrap_or_else(|| "lbfgs,adam".into());
     let (xtr, ytr) = read_csv(&dir.join("train.csv"))?;
     let (xte, yte) = read_csv(&dir.join("test.csv"))?;
-    for name in which.split(',') {
-        let optimizer = match name {
-            "adam" => Optimizer::Adam,
-            "lbfgs" => Optimizer::Lbfgs,
-            "lm" => Optimizer::LevenbergMarquardt,
-            other => return Err(format!("unknown optimiser {other:?} (adam, lbfgs, lm)").into()),
-        };
-        let config = TrainConfig {
-            optimizer,
+    for spec in which.split(',') {
+        // `adam:BATCH:LEARNING_RATE` sets Adam's minibatch and (constant) learning rate.
+        let mut parts = spec.split(':');
+        let mut config = TrainConfig {
             max_epochs: 1_000_000,
             patience: 1_000_000,
             target_test_rmse: Some(target),
             ..TrainConfig::default()
+        };
+        config.optimizer = match parts.next().unwrap_or_default() {
+            "adam" => Optimizer::Adam,
+            "lbfgs" => Optimizer::Lbfgs,
+            "lm" => Optimizer::LevenbergMarquardt,
+            other => return Err(format!("unknown optimiser {other:?} (adam[:BATCH:LR], lbfgs, lm)").into()),
+        };
+        if let Some(b) = parts.next() {
+            config.batch_size = b.parse()?;
+        }
+        if let Some(lr) = parts.next() {
+            config.learning_rate = lr.parse()?;
+        }
+        let name = match config.optimizer {
+            Optimizer::Adam => format!("adam (bs {}, lr {})", config.batch_size, config.learning_rate),
+            _ => spec.to_string(),
         };
         let start = Instant::now();
         let mut t = Trainer::with_split(&ModelShape::inverse_model(), (&xtr, &ytr), (&xte, &yte), config)?;

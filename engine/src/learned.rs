@@ -98,21 +98,25 @@ pub struct LearningConfig {
 
 impl Default for LearningConfig {
     fn default() -> Self {
-        // Measured on the simulator (examples/learn_bench.rs): on these 1-25-1 nets L-BFGS reached a
-        // 10x smaller Δθ error than LM (which stalled after a few dozen iterations) and 2x smaller than Adam.
+        // Measured on the simulator's babbled data (examples/modulation_probe.rs, docs/PERFORMANCE.md
+        // "Learning and reaching"): on the sigmoid-hidden 1-25-1 nets Levenberg-Marquardt reaches a
+        // 3x smaller Δθ error through the CPG than L-BFGS with 2000 iterations (0.00012 vs 0.00042 rad)
+        // in less time; it stalled only on the earlier ReLU-hidden nets. Early stopping ends most
+        // restarts well before 400 iterations.
         let modulation_training = TrainConfig {
-            optimizer: Optimizer::Lbfgs,
-            max_epochs: 2000,
-            patience: 400,
+            optimizer: Optimizer::LevenbergMarquardt,
+            max_epochs: 400,
+            patience: 80,
             ..TrainConfig::default()
         };
         // Measured on 10,000 simulator samples (docs/PERFORMANCE.md, "Learning and reaching"): Adam's
-        // test RMSE keeps falling for thousands of epochs (0.032 rad after 400, 0.016 after 3000); 1500
-        // epochs (about 35 s of one core) is what the 60 s babble + train + reach budget leaves.
+        // test RMSE keeps falling for thousands of epochs (0.022 rad after 1,500, 0.015 after 4,000,
+        // with the learning-rate decay spread over the run); with the batched trainer an epoch costs
+        // ~5 ms, so 4,000 epochs (~20 s of one core) fit the 60 s babble + train + reach budget.
         let ik_training = TrainConfig {
             optimizer: Optimizer::Adam,
-            max_epochs: 1500,
-            patience: 150,
+            max_epochs: 4000,
+            patience: 400,
             ..TrainConfig::default()
         };
         LearningConfig {
@@ -717,6 +721,56 @@ mod tests {
         // An empty data set has no spacing and falls back to the configured floor.
         let empty = WorkspaceIndex::build(&model, &[]);
         assert_eq!(empty.radius(&config), config.workspace_radius);
+    }
+
+    /// The default modulation training (optimiser, iterations, restarts) on data like the simulator's
+    /// babbling gives: α uniform in [-1, 1], Δθ from the CPG plus Gaussian noise of 0.0005 rad (the
+    /// difference of two 8-reading means of σ = 0.001 encoders; the simulator's babbled Δθ lie
+    /// 0.00046-0.00051 rad RMS off the CPG curve). The error that matters is the Δθ the CPG makes with the
+    /// net's α minus the wanted one, on a noise-free grid over the inner 90% of the babbled range.
+    #[test]
+    fn default_modulation_training_meets_the_goal_on_noisy_babbling_data() {
+        use crate::mlp::{ModelShape, Trainer};
+        use rand::{Rng, SeedableRng};
+        use rand_distr::{Distribution, Normal};
+        let config = LearningConfig::default();
+        let p = &config.cpg;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let noise = Normal::new(0.0, 0.0005).unwrap();
+        for joint in [0, 2] {
+            let alphas: Vec<f64> = (0..350).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let xs: Vec<[f64; 1]> = alphas
+                .iter()
+                .map(|&a| [plateau_delta_joint(a, joint, p) + noise.sample(&mut rng)])
+                .collect();
+            let ys: Vec<[f64; 1]> = alphas.iter().map(|&a| [a]).collect();
+            let best = (0..config.modulation_restarts)
+                .map(|r| {
+                    let tc = TrainConfig {
+                        init_seed: Some(config.modulation_training.seed + 1 + r as u64),
+                        ..config.modulation_training.clone()
+                    };
+                    let mut t = Trainer::new(&ModelShape::modulation(), &xs, &ys, tc).unwrap();
+                    t.run();
+                    t
+                })
+                .min_by(|a, b| a.best_test_rmse().total_cmp(&b.best_test_rmse()))
+                .unwrap();
+            let model = best.best_model();
+            let (lo, hi) = (
+                plateau_delta_joint(-0.9, joint, p),
+                plateau_delta_joint(0.9, joint, p),
+            );
+            let errors: Vec<f64> = (0..=400)
+                .map(|k| {
+                    let wanted = lo + (hi - lo) * k as f64 / 400.0;
+                    let a = model.predict(&[wanted])[0].clamp(-ALPHA_RANGE, ALPHA_RANGE);
+                    (plateau_delta_joint(a, joint, p) - wanted).abs()
+                })
+                .collect();
+            let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+            assert!(mean <= 0.0003, "joint {joint}: mean modulation error {mean} rad");
+        }
     }
 
     #[test]
