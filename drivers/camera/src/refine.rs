@@ -1,9 +1,20 @@
-//! Sub-pixel marker corners from the marker's four outer edges. OpenCV 4.6's contour corners sit about
-//! 0.7 px inside the true square on small markers, and `cornerSubPix` with its fixed window is pulled
-//! by the neighbouring bits and the face edge (its window is wider than a module at 80 cm). That inward
-//! bias shrinks every marker and pushes the cube ~2 cm too far. Here each edge is located along
-//! perpendicular intensity profiles (the gradient peak of the black-to-white step, parabola-fitted),
-//! a line is fitted to each edge, and the corners are the lines' intersections.
+//! Sub-pixel marker corners from the marker's four outer edges, in two stages.
+//!
+//! 1. Lines: each edge is located along perpendicular intensity profiles (the gradient peak of the
+//!    black-to-white step, parabola-fitted), a line is fitted to each edge, and the corners are the
+//!    lines' intersections. OpenCV 4.6's contour corners sit about 0.7 px inside the true square on small
+//!    markers, and `cornerSubPix` with its fixed window is pulled by the neighbouring bits and the face
+//!    edge (its window is wider than a module at 80 cm); that inward bias shrinks every marker and pushes
+//!    the cube ~2 cm too far.
+//! 2. Offsets: a gradient peak is itself pulled inward when another edge lies close outside the marker.
+//!    On the shipped cubes the white margin between a marker and the face's edge is 0.6 of a module
+//!    (1.7 px at 80 cm), so with the ~0.9 px blur of the optics the face edge's opposite step shifts the
+//!    peak by 0.1-0.2 px, the more so the more the face is turned away. Each edge's profiles, averaged
+//!    along the edge line of stage 1, are fitted with a model of three blurred steps (the border's inner
+//!    edge, the marker edge and the next edge outside) that share one blur, and the line is moved to
+//!    the fitted marker edge. On the accuracy test's 50 rendered poses this took the corners' mean inward
+//!    bias from 0.093 to 0.060 px and the cube position's median error from 3.0 mm (two stage-1
+//!    passes, the code before) to 1.85 mm; on two other sets of 50 poses, 2.4 and 1.8 mm.
 
 use crate::error::{CvContext, Result};
 use opencv::core::{self, Mat};
@@ -14,7 +25,9 @@ fn sample(img: &[u8], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
     if x < 0.0 || y < 0.0 || x >= (w - 1) as f64 || y >= (h - 1) as f64 {
         return None;
     }
-    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    // Truncation is floor here (both are non-negative), and unlike `f64::floor` it is one instruction
+    // without SSE4.1 (floor is a libm call on the baseline x86-64 target, a tenth of this function's time).
+    let (x0, y0) = (x as usize, y as usize);
     let (fx, fy) = (x - x0 as f64, y - y0 as f64);
     let p = |xx: usize, yy: usize| img[yy * w + xx] as f64;
     Some(
@@ -35,6 +48,20 @@ const MAX_PROFILE: usize = 64;
 /// The farthest an edge is searched from the contour's edge, pixels (0.6 of a 20-px module: a marker
 /// filling a third of the image).
 const MAX_REACH: f64 = 12.0;
+
+/// Profile step of the edge model's mean profile, pixels (about: a whole number of steps spans the
+/// window). The mean over an edge's samples is a smooth edge spread
+/// function (each sample sees the edge at another sub-pixel phase); 0.4 px resolves it as well as 0.25 px
+/// did on the accuracy test (median position error within 0.1 mm), at 16 points for a 2.9 px module.
+const MODEL_STEP: f64 = 0.4;
+/// The model's window, in modules of the marker: inside far enough to hold the border's inner edge (one
+/// module in), outside far enough to hold the next edge of a narrow margin, and no farther: the bits
+/// and an adjacent face beyond are not modelled.
+const MODEL_INSIDE_MODULES: f64 = 1.3;
+const MODEL_OUTSIDE_MODULES: f64 = 0.9;
+/// Points of the model's mean profile, at least and at most.
+const MIN_MODEL_PROFILE: usize = 10;
+const MAX_MODEL_PROFILE: usize = 24;
 
 /// A borrowed 8-bit grey image for sampling: bilinear samples straight from its bytes, no copy and no
 /// float image.
@@ -73,11 +100,14 @@ impl<'a> Sampler<'a> {
     /// Returns None when an edge cannot be located (then keep OpenCV's corners).
     pub fn refine(&self, corners: &[[f64; 2]; 4], cells: f64) -> Option<[[f64; 2]; 4]> {
         let mut c = *corners;
-        // Twice: the second pass samples across the edges where the first put them (the contour's
-        // corners can be a pixel off, which tilts the sampling lines of the first pass).
+        // Stage 1 once: stage 2 samples across the edges where stage 1 put them, so a contour corner a
+        // pixel off (which tilts stage 1's sampling lines) does not reach the result. (A second stage-1
+        // pass, as before stage 2 existed, changed the test poses' median error by under 0.2 mm either way.)
         let mut pts = Vec::with_capacity(60);
-        for _ in 0..2 {
-            c = self.refine_once(&c, cells, &mut pts)?;
+        c = self.refine_once(&c, cells, &mut pts)?;
+        // Stage 2 keeps stage 1's line where the model does not fit (see `fit_marker_edge`).
+        if let Some(moved) = self.refine_offsets(&c, cells) {
+            c = moved;
         }
         // A refinement that moves a corner by more than a module is not a refinement.
         let side = ((corners[0][0] - corners[2][0]).hypot(corners[0][1] - corners[2][1])) / 2f64.sqrt();
@@ -93,9 +123,28 @@ impl<'a> Sampler<'a> {
     /// The intensity profile along `n` through `p` at offsets `from + k * step` (k = 0..count) into
     /// `prof`; None if it leaves the image.
     fn profile(&self, p: [f64; 2], n: [f64; 2], from: f64, step: f64, prof: &mut [f64]) -> Option<()> {
+        let last = from + prof.len().saturating_sub(1) as f64 * step;
+        // The samples lie on a segment: when both ends are inside, so is every sample, and the loop
+        // below needs no bounds test of its own.
+        self.at(p[0] + n[0] * from, p[1] + n[1] * from)?;
+        self.at(p[0] + n[0] * last, p[1] + n[1] * last)?;
+        let (w, data) = (self.w, self.data);
         for (k, v) in prof.iter_mut().enumerate() {
             let off = from + k as f64 * step;
-            *v = self.at(p[0] + n[0] * off, p[1] + n[1] * off)?;
+            let (x, y) = (p[0] + n[0] * off, p[1] + n[1] * off);
+            // Non-negative and inside the image (the ends were checked): truncation is floor.
+            let (x0, y0) = (x as usize, y as usize);
+            let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+            let i = y0 * w + x0;
+            let (a, b, c, d) = (
+                data[i] as f64,
+                data[i + 1] as f64,
+                data[i + w] as f64,
+                data[i + w + 1] as f64,
+            );
+            let top = a + (b - a) * fx;
+            let bottom = c + (d - c) * fx;
+            *v = top + (bottom - top) * fy;
         }
         Some(())
     }
@@ -156,31 +205,73 @@ impl<'a> Sampler<'a> {
         Some((from + (kmax as f64 + 1.0 + frac) * FINE_STEP, gmax))
     }
 
+    /// Stage 2: move each of the lines through `c` (corners TL, TR, BR, BL) to the marker edge that
+    /// the blurred-step model fits to the edge's mean profile. None if an edge's profile leaves the
+    /// image or its model does not fit.
+    fn refine_offsets(&self, c: &[[f64; 2]; 4], cells: f64) -> Option<[[f64; 2]; 4]> {
+        let mut lines = [([0.0; 2], [0.0; 2]); 4];
+        let mut one = [0.0; MAX_MODEL_PROFILE];
+        let mut mean = [0.0; MAX_MODEL_PROFILE];
+        for (i, line) in lines.iter_mut().enumerate() {
+            let Edge {
+                a,
+                dx,
+                dy,
+                len,
+                d,
+                n,
+                mid,
+            } = Edge::of(c, i)?;
+            let module = len / cells;
+            let from = -MODEL_INSIDE_MODULES * module;
+            let window = (MODEL_INSIDE_MODULES + MODEL_OUTSIDE_MODULES) * module;
+            let count = (window / MODEL_STEP) as usize + 1;
+            // Too few points to hold three steps: a marker this small keeps stage 1's lines. Past
+            // MAX_MODEL_PROFILE (a module over 4.2 px) the margin is over 2.5 px, and the pull of the
+            // next edge on stage 1's peak is under 0.03 px: stage 1's lines are the answer.
+            if !(MIN_MODEL_PROFILE..=MAX_MODEL_PROFILE).contains(&count) {
+                return None;
+            }
+            let step = window / (count - 1) as f64;
+            let (one, mean) = (&mut one[..count], &mut mean[..count]);
+            mean.fill(0.0);
+            let samples = (len.ceil() as usize).clamp(6, 60);
+            let mut used = 0usize;
+            for s in 0..samples {
+                // The middle 70 % of the edge, as in stage 1: corners are rounded by blur.
+                let t = 0.15 + 0.7 * (s as f64 + 0.5) / samples as f64;
+                let p = [a[0] + dx * t, a[1] + dy * t];
+                if self.profile(p, n, from, step, one).is_some() {
+                    mean.iter_mut().zip(one.iter()).for_each(|(m, v)| *m += v);
+                    used += 1;
+                }
+            }
+            if used < 4 {
+                return None;
+            }
+            mean.iter_mut().for_each(|m| *m /= used as f64);
+            // An edge the model does not fit keeps its stage-1 line.
+            let offset = fit_marker_edge(from, step, mean, module).unwrap_or(0.0);
+            *line = ([mid[0] + n[0] * offset, mid[1] + n[1] * offset], d);
+        }
+        let mut out = [[0.0; 2]; 4];
+        for k in 0..4 {
+            out[k] = intersect(lines[(k + 3) % 4], lines[k])?;
+        }
+        Some(out)
+    }
+
     fn refine_once(
         &self,
         c: &[[f64; 2]; 4],
         cells: f64,
         pts: &mut Vec<([f64; 2], f64)>,
     ) -> Option<[[f64; 2]; 4]> {
-        let centre = [
-            (c[0][0] + c[1][0] + c[2][0] + c[3][0]) / 4.0,
-            (c[0][1] + c[1][1] + c[2][1] + c[3][1]) / 4.0,
-        ];
         let mut lines = [([0.0; 2], [0.0; 2]); 4];
-        for i in 0..4 {
-            let a = c[i];
-            let b = c[(i + 1) % 4];
-            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-            let len = dx.hypot(dy);
-            if len < 4.0 {
-                return None;
-            }
-            let d = [dx / len, dy / len];
-            let mut n = [-d[1], d[0]];
-            let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
-            if (mid[0] - centre[0]) * n[0] + (mid[1] - centre[1]) * n[1] < 0.0 {
-                n = [-n[0], -n[1]];
-            }
+        for (i, line) in lines.iter_mut().enumerate() {
+            let Edge {
+                a, dx, dy, len, n, ..
+            } = Edge::of(c, i)?;
             let module = len / cells;
             // Search within about half a module either side: inside is the black border (one module),
             // outside the white quiet zone.
@@ -198,7 +289,7 @@ impl<'a> Sampler<'a> {
             if pts.len() < 4 {
                 return None;
             }
-            lines[i] = fit_line(pts)?;
+            *line = fit_line(pts)?;
         }
         let mut out = [[0.0; 2]; 4];
         // Corner k joins edge k-1 (into it) and edge k (out of it).
@@ -206,6 +297,205 @@ impl<'a> Sampler<'a> {
             out[k] = intersect(lines[(k + 3) % 4], lines[k])?;
         }
         Some(out)
+    }
+}
+
+/// exp(-z²/2) and Φ(z), the standard normal CDF, from one exponential (Abramowitz & Stegun 7.1.26 erf,
+/// |error| < 1.5e-7; the profile is 8-bit, so this is exact for the fit).
+fn gauss_and_cdf(z: f64) -> (f64, f64) {
+    let g = (-0.5 * z * z).exp();
+    let t = 1.0 / (1.0 + 0.3275911 * z.abs() * std::f64::consts::FRAC_1_SQRT_2);
+    let poly =
+        t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))));
+    let erf = 1.0 - poly * g;
+    (
+        g,
+        if z >= 0.0 {
+            0.5 * (1.0 + erf)
+        } else {
+            0.5 * (1.0 - erf)
+        },
+    )
+}
+
+/// The edge model of a mean profile: intensity at offset x = c + Σ_j a_j Φ((x - e_j) / blur) for three
+/// steps j: the border's inner edge (e_in, about a module inside; a_in < 0 where bits are white), the
+/// marker edge (e_edge; a_edge > 0, black border to white margin) and the next edge outside (e_out: the
+/// face's edge or a neighbouring marker; a_out ~ 0 when there is none in the window). The levels c and
+/// a_j enter linearly, so for given positions and blur they are solved exactly (variable projection),
+/// and Gauss-Newton moves the positions and blur.
+struct EdgeModel<'a> {
+    from: f64,
+    step: f64,
+    ys: &'a [f64],
+}
+
+/// Positions and blur of the edge model: [e_in, e_edge, e_out, ln blur].
+type Shape = nalgebra::Vector4<f64>;
+
+impl EdgeModel<'_> {
+    /// For `shape`: the best levels, the sum of squared residuals, and the Gauss-Newton normal
+    /// equations for the shape (levels held at their best: the residuals' gradient w.r.t. the shape is
+    /// exact there, and JᵀJ is the usual approximation).
+    fn solve(&self, shape: &Shape) -> Option<(f64, nalgebra::Matrix4<f64>, Shape)> {
+        let blur = shape[3].exp();
+        let n = self.ys.len();
+        // Φ and the density per point and step, kept for the second sweep.
+        let mut cdf = [[0.0; 3]; MAX_MODEL_PROFILE];
+        let mut pdf = [[0.0; 3]; MAX_MODEL_PROFILE];
+        let mut z = [[0.0; 3]; MAX_MODEL_PROFILE];
+        let mut ata = nalgebra::Matrix4::<f64>::zeros();
+        let mut atb = nalgebra::Vector4::<f64>::zeros();
+        for k in 0..n {
+            let x = self.from + k as f64 * self.step;
+            for j in 0..3 {
+                let zz = (x - shape[j]) / blur;
+                let (g, c) = gauss_and_cdf(zz);
+                z[k][j] = zz;
+                cdf[k][j] = c;
+                // d/dz Φ = exp(-z²/2) / √(2π).
+                pdf[k][j] = g * 0.398_942_280_401_432_7;
+            }
+            let row = nalgebra::Vector4::new(1.0, cdf[k][0], cdf[k][1], cdf[k][2]);
+            ata += row * row.transpose();
+            atb += row * self.ys[k];
+        }
+        // A little ridge: a step with next to no support in the window gets a small level, not a wild one.
+        for j in 1..4 {
+            ata[(j, j)] += 1e-6 * n as f64;
+        }
+        let chol = ata.cholesky()?;
+        let lv = chol.solve(&atb);
+        // The residuals' derivatives w.r.t. the shape, levels held: D (n x 4). Variable projection's
+        // Jacobian (Kaufman's form) is D with its part in the span of the basis A removed,
+        // D - A (AᵀA)⁻¹ AᵀD: a shift of an edge that a change of levels could imitate is no shift.
+        let mut rows = [Shape::zeros(); MAX_MODEL_PROFILE];
+        let mut atd = nalgebra::Matrix4::<f64>::zeros();
+        let mut sse = 0.0;
+        let mut jtr = Shape::zeros();
+        for k in 0..n {
+            let basis = nalgebra::Vector4::new(1.0, cdf[k][0], cdf[k][1], cdf[k][2]);
+            let f = lv.dot(&basis);
+            let r = f - self.ys[k];
+            sse += r * r;
+            let row = &mut rows[k];
+            for j in 0..3 {
+                row[j] = -lv[1 + j] * pdf[k][j] / blur;
+                row[3] -= lv[1 + j] * pdf[k][j] * z[k][j];
+            }
+            atd += basis * row.transpose();
+            // The residuals are orthogonal to the basis at the best levels, so Jᵀr needs no projection.
+            jtr += *row * r;
+        }
+        let coef = chol.solve(&atd);
+        let mut jtj = nalgebra::Matrix4::<f64>::zeros();
+        for k in 0..n {
+            let basis = nalgebra::Vector4::new(1.0, cdf[k][0], cdf[k][1], cdf[k][2]);
+            let projected = rows[k] - coef.transpose() * basis;
+            jtj += projected * projected.transpose();
+        }
+        // The marker edge's level must be the dominant dark-to-bright step, or this is not the edge.
+        let edge = lv[2];
+        let strongest = edge > 0.0 && edge > lv[1].abs() && edge > lv[3].abs();
+        Some((if strongest { sse } else { f64::INFINITY }, jtj, jtr))
+    }
+}
+
+/// The marker edge's offset in a mean edge profile (offsets `from + k * step`, dark inside at negative
+/// offsets; offset 0 is the stage-1 line), by the three-step model; None when it finds no dark-to-bright
+/// edge within `0.6 * module` of the line that is stronger than the steps beside it.
+fn fit_marker_edge(from: f64, step: f64, ys: &[f64], module: f64) -> Option<f64> {
+    let last = from + (ys.len() - 1) as f64 * step;
+    let model = EdgeModel { from, step, ys };
+    // Keep the steps in order and apart (0.3 module), the marker edge near the line, the outer step
+    // inside the window, the blur physical.
+    let project = |s: &mut Shape| {
+        s[1] = s[1].clamp(-0.6 * module, 0.6 * module);
+        s[0] = s[0].clamp(from - module, s[1] - 0.3 * module);
+        s[2] = s[2].clamp(s[1] + 0.3 * module, last + 2.0 * module);
+        s[3] = s[3].clamp(0.25f64.ln(), 3.0f64.ln());
+    };
+    // Start: the inner edge a module in, the marker edge on the line, an outer edge a module out, 0.8 px.
+    // (Starting the other two where the profile falls most steeply changed nothing: 3.3 iterations on
+    // average either way.)
+    let mut shape = Shape::new(-module, 0.0, module.min(last), 0.8f64.ln());
+    let (mut sse, mut jtj, mut jtr) = model.solve(&shape)?;
+    let mut lambda = 1e-3;
+    for _ in 0..MODEL_ITERATIONS {
+        let mut next = None;
+        for _ in 0..4 {
+            let mut m = jtj;
+            for j in 0..4 {
+                // Marquardt's scaling, with a floor for a position the profile does not constrain.
+                m[(j, j)] += lambda * jtj[(j, j)].max(1e-9) + 1e-12;
+            }
+            if let Some(ch) = m.cholesky() {
+                let mut t = shape - ch.solve(&jtr);
+                project(&mut t);
+                if let Some(sol) = model.solve(&t).filter(|sol| sol.0 < sse) {
+                    next = Some((t, sol));
+                    break;
+                }
+            }
+            lambda *= 10.0;
+        }
+        let Some((t, (s2, j2, r2))) = next else { break };
+        let moved = (t[1] - shape[1]).abs();
+        (shape, sse, jtj, jtr) = (t, s2, j2, r2);
+        lambda = (lambda * 0.1).max(1e-9);
+        if moved < MODEL_TOLERANCE_PX {
+            break;
+        }
+    }
+    (sse.is_finite() && shape[1].abs() < 0.6 * module).then_some(shape[1])
+}
+
+/// Gauss-Newton iterations of the edge model at most, and the marker edge's move that ends them: it
+/// starts a few tenths of a pixel from the answer (the stage-1 line).
+const MODEL_ITERATIONS: usize = 5;
+const MODEL_TOLERANCE_PX: f64 = 2e-3;
+
+/// Edge `i` of a marker with corners `c` (TL, TR, BR, BL): from corner i to corner i + 1.
+struct Edge {
+    a: [f64; 2],
+    dx: f64,
+    dy: f64,
+    len: f64,
+    /// Unit direction, and the unit normal pointing out of the marker.
+    d: [f64; 2],
+    n: [f64; 2],
+    mid: [f64; 2],
+}
+
+impl Edge {
+    /// None for an edge under 4 px: too short to refine.
+    fn of(c: &[[f64; 2]; 4], i: usize) -> Option<Edge> {
+        let centre = [
+            (c[0][0] + c[1][0] + c[2][0] + c[3][0]) / 4.0,
+            (c[0][1] + c[1][1] + c[2][1] + c[3][1]) / 4.0,
+        ];
+        let a = c[i];
+        let b = c[(i + 1) % 4];
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len = dx.hypot(dy);
+        if len < 4.0 {
+            return None;
+        }
+        let d = [dx / len, dy / len];
+        let mut n = [-d[1], d[0]];
+        let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+        if (mid[0] - centre[0]) * n[0] + (mid[1] - centre[1]) * n[1] < 0.0 {
+            n = [-n[0], -n[1]];
+        }
+        Some(Edge {
+            a,
+            dx,
+            dy,
+            len,
+            d,
+            n,
+            mid,
+        })
     }
 }
 

@@ -160,3 +160,49 @@ fn fifty_rendered_poses_beat_opencv_reference() {
         "worse than the reference in orientation"
     );
 }
+
+/// The marker corners themselves against their true projections, over the same 50 poses: the edge
+/// model's job is to remove the inward bias that a close edge outside the marker (the face's edge,
+/// 0.6 module away on the shipped cubes) gives a plain gradient-peak edge: 0.096 px on average without
+/// it, 0.06 px with it. The bounds sit between the two, and well under OpenCV's own corners.
+#[test]
+fn corners_are_not_pulled_inward() {
+    let intr = common::camera();
+    let set = common::cubes();
+    let hand = set.get(0).expect("hand cube").clone();
+    let placements = hand.placements();
+    let det = Detector::new(&intr, &set).expect("detector");
+    let (mut inward, mut squared, mut n) = (0.0, 0.0, 0.0);
+    for (i, pose) in common::random_poses(50, 7).iter().enumerate() {
+        let img = render_cubes(&intr, &[(hand.clone(), *pose)], 640, 480, i as u64 + 1).expect("render");
+        let iso = pose.to_isometry();
+        for m in det.detect_markers(&img).expect("detect") {
+            let Some(pl) = placements.iter().find(|p| p.id == m.id) else {
+                continue;
+            };
+            let truth = pl.corners.map(|c| {
+                let q = iso * c;
+                intr.project_pinhole([q.x, q.y, q.z])
+            });
+            let centre = [
+                truth.iter().map(|t| t[0]).sum::<f64>() / 4.0,
+                truth.iter().map(|t| t[1]).sum::<f64>() / 4.0,
+            ];
+            for (found, t) in m.corners.iter().zip(&truth) {
+                let (ex, ey) = (found[0] - t[0], found[1] - t[1]);
+                let (rx, ry) = (t[0] - centre[0], t[1] - centre[1]);
+                inward -= (ex * rx + ey * ry) / rx.hypot(ry);
+                squared += ex * ex + ey * ey;
+                n += 1.0;
+            }
+        }
+    }
+    assert!(n > 600.0, "only {n} corners found");
+    let (inward, rms) = (inward / n, (squared / n).sqrt());
+    println!("{n} corners: mean inward error {inward:.4} px, rms error {rms:.4} px");
+    assert!(
+        inward.abs() < 0.08,
+        "corners lie {inward:.3} px inside their true place on average"
+    );
+    assert!(rms < 0.34, "corner rms error {rms:.3} px");
+}
