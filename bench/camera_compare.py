@@ -244,7 +244,9 @@ def bench(args):
     goal10 = columns[0][5]
     print("ArUco detection on a %dx%d grey frame, %d runs each in %d rounds taken in turn; softgrasp on OpenCV %s" % (
         img.shape[1], img.shape[0], rounds * per_round, rounds, rs.get("opencv_version", "?")))
-    print("softgrasp's parameters: %s; OpenCV threads: %s" % (json.dumps(rs["params"]), os.environ["SOFTGRASP_BENCH_THREADS"]))
+    print("softgrasp's parameters: %s; OpenCV threads: %s; softgrasp's C heap: %s" % (
+        json.dumps(rs["params"]), os.environ["SOFTGRASP_BENCH_THREADS"],
+        "kept for reuse, as the binary sets it (softgrasp_camera::heap)" if rs.get("heap_tuned") else "glibc defaults"))
     print("| pipeline | markers | p10 ms | median ms | p90 ms | mean ms | p10 / pip default | median / pip default |")
     print("|---|---|---|---|---|---|---|---|")
     rows = list(columns)

@@ -90,8 +90,12 @@ pub enum Cmd {
 }
 
 fn main() -> ExitCode {
+    // Before any thread allocates: OpenCV's per-frame temporaries then stay in the heap instead of being
+    // page-faulted in again every frame (softgrasp_camera::heap has the measurement).
+    let heap_tuned = softgrasp_camera::heap::keep_freed_memory_for_reuse();
     let cli = Cli::parse();
     let _log_guard = setup::init_logging();
+    tracing::debug!(heap_tuned, "C heap thresholds for per-frame image work");
     match run(cli) {
         Ok(code) => code,
         Err(e) => {

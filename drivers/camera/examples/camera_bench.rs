@@ -75,6 +75,10 @@ fn run(args: &[String]) -> Result<(), String> {
             .map_err(|_| format!("SOFTGRASP_BENCH_THREADS={t}: not a number"))?;
         opencv::core::set_num_threads(n).map_err(|e| e.to_string())?;
     }
+    // As the softgrasp binary does at start (softgrasp_camera::heap); SOFTGRASP_BENCH_DEFAULT_HEAP=1
+    // times glibc's defaults instead.
+    let heap_tuned = std::env::var_os("SOFTGRASP_BENCH_DEFAULT_HEAP").is_none()
+        && softgrasp_camera::heap::keep_freed_memory_for_reuse();
     let set = CubeSet::builtin();
     let intr = camera();
     match args.first().map(String::as_str) {
@@ -142,7 +146,7 @@ fn run(args: &[String]) -> Result<(), String> {
                 serde_json::json!({
                     "opencv_version": format!("{}.{}.{}", opencv::core::CV_VERSION_MAJOR, opencv::core::CV_VERSION_MINOR,
                         opencv::core::CV_VERSION_REVISION),
-                    "runs": runs, "markers": markers, "cubes": cubes, "params": params,
+                    "runs": runs, "markers": markers, "cubes": cubes, "params": params, "heap_tuned": heap_tuned,
                     "plain_markers": plain_markers, "samples_ms": samples,
                     "markers_median_ms": m_med, "markers_p90_ms": m_p90, "markers_mean_ms": m_mean,
                     "plain_median_ms": p_med, "plain_p90_ms": p_p90, "plain_mean_ms": p_mean,

@@ -10,6 +10,7 @@ pub mod cube;
 pub mod detect;
 pub mod dictionary;
 pub mod error;
+pub mod heap;
 pub mod intrinsics;
 pub mod refine;
 pub mod render;
