@@ -172,8 +172,8 @@ fn single_face_ambiguity_is_resolved_or_reported() {
 /// The detector's parameters (fewer threshold windows than OpenCV's default, a smallest marker fitted to
 /// the cubes) still find the cube from 30 cm (markers ~50 px) to 1 m (~14 px), in several
 /// orientations, within 2.5 % of the distance (a single face 1 m away is ~1 cm off in depth; at 80 cm
-/// the accuracy test's median is 3 mm). NOT covered: at 1.15 m one view (35 deg about [0.3, 1, 0.1])
-/// came out 84 mm off; not yet investigated whether OpenCV's default windows do better there.
+/// the accuracy test's median is 2 mm). NOT covered: at 1.15 m one view (35 deg about [0.3, 1, 0.1])
+/// comes out 86 mm off, from the only 2 markers decoded; OpenCV's default windows decode the same 2.
 #[test]
 fn cubes_are_found_across_the_workspace_distances() {
     let (intr, cube, det) = setup();
