@@ -110,7 +110,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "reach open loop: mean {:.3} cm, median {:.3} cm, max {:.3} cm",
         s.mean_cm, s.median_cm, s.max_cm
     );
-    if let Some(w) = open.trials.iter().max_by(|a, b| a.error_cm.total_cmp(&b.error_cm)) {
+    if let Some(w) = open
+        .trials
+        .iter()
+        .max_by(|a, b| a.error_cm.total_cmp(&b.error_cm))
+    {
         println!(
             "  worst open-loop trial {}: {:.3} cm, nearest sample {:.3}, refused {:?}",
             w.trial, w.error_cm, w.nearest_sample, w.refused

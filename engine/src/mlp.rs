@@ -1819,12 +1819,12 @@ mod tests {
             let mut ws = batched::Workspace::new(mlp.layer_shapes(), 40);
             let bs = ws.batch();
             let mut targets = vec![0.0; 2 * bs];
-            for s in 0..n {
-                for r in 0..3 {
-                    ws.input_mut()[r * bs + s] = xs[s][r];
+            for (s, (x, y)) in xs.iter().zip(&ys).enumerate() {
+                for (r, v) in x.iter().enumerate() {
+                    ws.input_mut()[r * bs + s] = *v;
                 }
-                for k in 0..2 {
-                    targets[k * bs + s] = 0.4 * ys[s][k];
+                for (k, v) in y.iter().enumerate() {
+                    targets[k * bs + s] = 0.4 * v;
                 }
             }
             let mut grad = vec![1.0; p];
@@ -1834,12 +1834,11 @@ mod tests {
             let mut want_sse = 0.0;
             for s in 0..n {
                 let single = mlp.forward(&xs[s]);
-                for k in 0..2 {
+                for (k, want_out) in single.iter().enumerate() {
                     let got = ws.output()[k * bs + s];
                     assert!(
-                        (got - single[k]).abs() < 1e-13,
-                        "{hidden:?} forward {got} vs {}",
-                        single[k]
+                        (got - want_out).abs() < 1e-13,
+                        "{hidden:?} forward {got} vs {want_out}"
                     );
                 }
                 let x = DMatrix::from_column_slice(3, 1, &xs[s]);

@@ -15,7 +15,7 @@
 use crate::babble::{clamp_command, CpgMotion};
 use crate::command::ReachTarget;
 use crate::dataset::IkSample;
-use crate::devices::HAND_CUBE_ID;
+use crate::devices::{DeviceError, HAND_CUBE_ID};
 use crate::engine::{EngineError, Job, JobCtx, JobStatus};
 use crate::event::Event;
 use crate::joints::{Joint, JointAngles, LEARNED_JOINTS};
@@ -201,6 +201,9 @@ pub fn mean_pose(poses: &[Pose]) -> Option<Pose> {
 enum Phase {
     Start,
     Moving(Box<CpgMotion>),
+    /// A move the arm's safety refused (its one-plateau path would cut through the body): first one
+    /// plateau to the middle of the babbling ranges, then the same goal again from there.
+    Detour(Box<CpgMotion>),
     Observing {
         frames: Vec<Pose>,
         tries: usize,
@@ -220,6 +223,8 @@ pub struct ReachJob {
     last_error: Option<f64>,
     warnings: Vec<String>,
     elapsed: f64,
+    /// Whether this reach has made its one detour (see [`Phase::Detour`]).
+    detoured: bool,
 }
 
 impl ReachJob {
@@ -242,7 +247,31 @@ impl ReachJob {
             last_error: None,
             warnings: Vec::new(),
             elapsed: 0.0,
+            detoured: false,
         })
+    }
+
+    /// The refused move's way round: one CPG plateau (α from the modulation nets, so no kinematics) from
+    /// where the arm stands to the middle of the babbling ranges, which lies in front of the body.
+    fn start_detour(&mut self, ctx: &mut JobCtx<'_>, why: &str) -> Result<(), EngineError> {
+        self.detoured = true;
+        let state = ctx.devices.arm.read()?;
+        let mut start = state.commanded;
+        start[Joint::RWristYaw] = ctx.learned.config.wrist_yaw;
+        let mut alpha = [0.0; 4];
+        for (i, j) in LEARNED_JOINTS.iter().enumerate() {
+            let (lo, hi) = ctx.learned.config.ranges[i];
+            alpha[i] = ctx.learned.alpha_for(i, 0.5 * (lo + hi) - start[*j]);
+        }
+        let msg = format!("reach: move refused ({why}); going round through the middle of the workspace");
+        let time = ctx.now();
+        ctx.emit(Event::Warning {
+            time,
+            message: msg.clone(),
+        });
+        self.warnings.push(msg);
+        self.phase = Phase::Detour(Box::new(CpgMotion::new(start, alpha, &ctx.learned.config.cpg)));
+        Ok(())
     }
 
     fn start_move(&mut self, ctx: &mut JobCtx<'_>, goal: Pose) -> Result<(), EngineError> {
@@ -309,7 +338,7 @@ impl Job for ReachJob {
     }
     fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
         match &self.phase {
-            Phase::Moving(m) => Some(m.cpg_state()),
+            Phase::Moving(m) | Phase::Detour(m) => Some(m.cpg_state()),
             _ => None,
         }
     }
@@ -344,12 +373,29 @@ impl Job for ReachJob {
             }
             Phase::Moving(motion) => {
                 let config = ctx.learned.config.clone();
-                if let Some(settled) = motion.step(&mut *ctx.devices.arm, &config)? {
-                    self.phase = Phase::Observing {
-                        frames: Vec::new(),
-                        tries: 0,
-                        measured: settled.measured,
+                match motion.step(&mut *ctx.devices.arm, &config) {
+                    Ok(Some(settled)) => {
+                        self.phase = Phase::Observing {
+                            frames: Vec::new(),
+                            tries: 0,
+                            measured: settled.measured,
+                        };
+                    }
+                    Ok(None) => {}
+                    Err(DeviceError::Refused { reason, .. }) if !self.detoured => {
+                        self.start_detour(ctx, &reason)?;
+                    }
+                    Err(e) => return Err(e.into()),
+                }
+                Ok(JobStatus::Running)
+            }
+            Phase::Detour(motion) => {
+                let config = ctx.learned.config.clone();
+                if motion.step(&mut *ctx.devices.arm, &config)?.is_some() {
+                    let Some(goal) = self.goal else {
+                        return Err(EngineError::Invalid("reach: lost its goal".into()));
                     };
+                    self.start_move(ctx, goal)?;
                 }
                 Ok(JobStatus::Running)
             }

@@ -169,8 +169,9 @@ fn madd<const FMA: bool>(a: f64, b: f64, acc: f64) -> f64 {
 #[inline(always)]
 pub(crate) fn exp<const FMA: bool>(x: f64) -> f64 {
     const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 · 2⁵²
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+                                                // ln 2 split in two (fdlibm's constants): the high part has trailing zero bits, so n · LN2_HI is exact.
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
     let x = x.clamp(-700.0, 700.0);
     let t = madd::<FMA>(x, std::f64::consts::LOG2_E, MAGIC);
     let n = t - MAGIC;
