@@ -10,7 +10,7 @@ Each solver runs as ONE uninterrupted `fit` (sklearn's own epoch loop / scipy's 
 `partial_fit` overhead, sklearn's early stopping and tolerance switched off): a probe subclass measures
 the test RMSE after every epoch (Adam) or every loss evaluation (L-BFGS) and stops the fit once it
 reaches TARGET. The probe's own evaluation time is subtracted, so only fitting is counted.
-  usage: sklearn_compare.py OUTDIR TARGET [MAX_SECONDS] [SOLVERS=lbfgs,adam:64:0.003,adam:200:0.001,adam:64:0.01]
+  usage: sklearn_compare.py OUTDIR TARGET [MAX_SECONDS] [SOLVERS=lbfgs,adam:64:0.003,adam:64:0.01,adam:64:0.03,adam:200:0.001]
 A solver is `lbfgs` or `adam:BATCH:LEARNING_RATE`.
 """
 import json
@@ -65,7 +65,7 @@ def load(path):
 def main():
     outdir, target = sys.argv[1], float(sys.argv[2])
     max_seconds = float(sys.argv[3]) if len(sys.argv) > 3 else 120.0
-    solvers = (sys.argv[4] if len(sys.argv) > 4 else "lbfgs,adam:64:0.003,adam:200:0.001,adam:64:0.01")
+    solvers = (sys.argv[4] if len(sys.argv) > 4 else "lbfgs,adam:64:0.003,adam:64:0.01,adam:64:0.03,adam:200:0.001")
     xtr, ytr = load(f"{outdir}/train.csv")
     xte, yte = load(f"{outdir}/test.csv")
     lo, hi = xtr.min(axis=0), xtr.max(axis=0)

@@ -28,6 +28,9 @@ use rand_chacha::ChaCha8Rng;
 /// the decorator never has to clamp a CPG target.
 const COMMAND_MARGIN: f64 = 0.035;
 
+/// Share of modulation-babbling moves (per joint) that go to the far end of the babbling range.
+const FAR_MOVE_SHARE: f64 = 0.25;
+
 /// Keep a command inside the published limits less the decorator's margin. Returns whether it clamped.
 pub fn clamp_command(q: &mut JointAngles) -> bool {
     let mut clamped = false;
@@ -278,6 +281,21 @@ impl Job for ModulationBabble {
             for (i, j) in LEARNED_JOINTS.iter().enumerate() {
                 let (lo, hi) = config.ranges[i];
                 let theta = start[*j];
+                // Some moves go to the far end of the range (the last tenth of it): a reach may ask for a
+                // move across the whole range, which uniform α from a random start almost never
+                // babbles, and a net asked for a Δθ beyond its data extrapolates badly (measured: the
+                // few eval moves past the babbled Δθ had 20x the mean error). α for it from the CPG's
+                // own settled curve, which is all the babbler knows before the nets exist.
+                if (lo..=hi).contains(&theta) && self.rng.random_bool(FAR_MOVE_SHARE) {
+                    let inset = self.rng.random_range(0.0..0.1) * (hi - lo);
+                    let target = if theta - lo > hi - theta {
+                        lo + inset
+                    } else {
+                        hi - inset
+                    };
+                    alpha[i] = crate::learned::invert_plateau(target - theta, i, &config.cpg);
+                    continue;
+                }
                 // Random α, redrawn until the plateau's target stays inside the babbling range; α = 0
                 // (no motion) always fits, so the last resort never leaves the range.
                 alpha[i] = 0.0;

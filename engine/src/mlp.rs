@@ -1061,6 +1061,8 @@ impl TrainConfig {
 pub struct EpochReport {
     /// 1 for the first epoch.
     pub epoch: usize,
+    /// Adam: the mean over the epoch's minibatches, each measured just before its step; L-BFGS and LM:
+    /// the whole training split after the iteration.
     pub train_rmse: f64,
     pub test_rmse: f64,
     /// Best test RMSE so far (the weights [`Trainer::best_model`] returns).
@@ -1413,14 +1415,23 @@ impl Trainer {
 
     /// Run one epoch (Adam) or one iteration (L-BFGS, LM) and report the losses.
     pub fn epoch(&mut self) -> EpochReport {
-        match self.config.optimizer {
+        let running_train_rmse = match self.config.optimizer {
             Optimizer::Adam => self.adam_epoch(),
-            Optimizer::Lbfgs => self.lbfgs_iteration(),
-            Optimizer::LevenbergMarquardt => self.lm_iteration(),
-        }
+            Optimizer::Lbfgs => {
+                self.lbfgs_iteration();
+                None
+            }
+            Optimizer::LevenbergMarquardt => {
+                self.lm_iteration();
+                None
+            }
+        };
         self.epoch += 1;
         let params = self.mlp.params();
-        let train_rmse = self.rmse_params(&params, true);
+        let train_rmse = match running_train_rmse {
+            Some(r) => r,
+            None => self.rmse_params(&params, true),
+        };
         let test_rmse = self.rmse_params(&params, false);
         let improved = test_rmse < self.best_test;
         if improved {
@@ -1483,7 +1494,10 @@ impl Trainer {
             .collect()
     }
 
-    fn adam_epoch(&mut self) {
+    /// One Adam epoch; returns the training RMSE as the mean over the epoch's minibatches, each
+    /// measured just before its step (as scikit-learn's `loss_curve_` and Keras report it), which
+    /// spares a second pass over the training split every epoch.
+    fn adam_epoch(&mut self) -> Option<f64> {
         let n = self.x_train.ncols();
         let bs = self.train_ws.batch();
         let mut order: Vec<usize> = (0..n).collect();
@@ -1496,8 +1510,10 @@ impl Trainer {
         let mut params = self.mlp.params();
         let (n_in, n_out) = (self.x_train.nrows(), self.y_train.nrows());
         let OptState::Adam { m, v, t } = &mut self.state else {
-            return;
+            return None;
         };
+        // Squared errors of every minibatch before its step, target units: the epoch's training RMSE.
+        let mut sse_units = 0.0;
         for chunk in order.chunks(bs) {
             let input = self.train_ws.input_mut();
             for (c, &i) in chunk.iter().enumerate() {
@@ -1512,6 +1528,14 @@ impl Trainer {
             grad.fill(0.0);
             self.train_ws
                 .forward_backward(&params, &self.batch_targets, chunk.len(), scale, &mut grad);
+            let out = self.train_ws.output();
+            for (k, unit) in self.unit.iter().enumerate() {
+                let rows = k * bs..k * bs + chunk.len();
+                for (o, y) in out[rows.clone()].iter().zip(&self.batch_targets[rows]) {
+                    let e = (o - y) * unit;
+                    sse_units += e * e;
+                }
+            }
             *t += 1;
             let bc1 = 1.0 - b1.powi(*t as i32);
             let bc2 = 1.0 - b2.powi(*t as i32);
@@ -1523,6 +1547,7 @@ impl Trainer {
             }
         }
         self.mlp.set_params(&params);
+        Some((sse_units / (n * n_out).max(1) as f64).sqrt())
     }
 
     /// Full-batch loss 0.5 · mean squared error (net units) and its gradient at `params`.
