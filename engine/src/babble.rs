@@ -28,8 +28,11 @@ use rand_chacha::ChaCha8Rng;
 /// the decorator never has to clamp a CPG target.
 const COMMAND_MARGIN: f64 = 0.035;
 
-/// Share of modulation-babbling moves (per joint) that go to the far end of the babbling range.
-const FAR_MOVE_SHARE: f64 = 0.25;
+/// Share of modulation-babbling moves (per joint) that go to the far end of the babbling range. A
+/// quarter covered the range as well but made more moves collide, and the few hundred actions of a
+/// quick session then trained worse nets (tests/camera_cli.rs's reach test failed with it); a tenth
+/// keeps both (measured, docs/PERFORMANCE.md "Learning and reaching, round 3").
+const FAR_MOVE_SHARE: f64 = 0.1;
 
 /// Keep a command inside the published limits less the decorator's margin. Returns whether it clamped.
 pub fn clamp_command(q: &mut JointAngles) -> bool {
@@ -283,9 +286,10 @@ impl Job for ModulationBabble {
                 let theta = start[*j];
                 // Some moves go to the far end of the range (the last tenth of it): a reach may ask for a
                 // move across the whole range, which uniform α from a random start almost never
-                // babbles, and a net asked for a Δθ beyond its data extrapolates badly (measured: the
-                // few eval moves past the babbled Δθ had 20x the mean error). α for it from the CPG's
-                // own settled curve, which is all the babbler knows before the nets exist.
+                // babbles, and a net asked for a Δθ beyond its data extrapolates badly (measured: with
+                // uniform α RShoulderPitch was babbled only up to +1.50 of its 1.8 rad span, and 2 of 100
+                // eval moves were 0.02 rad off, 4x its mean error over the others). α for it from the
+                // CPG's own settled curve, which is all the babbler knows before the nets exist.
                 if (lo..=hi).contains(&theta) && self.rng.random_bool(FAR_MOVE_SHARE) {
                     let inset = self.rng.random_range(0.0..0.1) * (hi - lo);
                     let target = if theta - lo > hi - theta {
