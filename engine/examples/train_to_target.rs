@@ -1,7 +1,9 @@
 //! Trains the 6-25-25-4 sigmoid inverse-model net on `OUTDIR/train.csv` (written by
 //! `export_bench_data`) until its RMSE on `OUTDIR/test.csv` reaches `TARGET` rad, or `MAX_SECONDS` pass,
 //! and prints one line of JSON per optimiser: seconds to target (training only, the per-epoch RMSE
-//! evaluation included), epochs, best test RMSE. Used by `bench/run_train_bench.sh`.
+//! evaluation included), epochs, best test RMSE. Used by `bench/run_train_bench.sh`. `adam:BATCH:LR:identity`
+//! trains the net with an identity output layer instead, which is exactly scikit-learn's MLPRegressor
+//! architecture (logistic hidden layers, identity output).
 //!
 //! ```text
 //! cargo run --release -p softgrasp-engine --example train_to_target -- OUTDIR TARGET [MAX_SECONDS=120] [OPTIMIZERS=lbfgs,adam,lm; adam:BATCH:LR]
@@ -67,12 +69,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if let Some(lr) = parts.next() {
             config.learning_rate = lr.parse()?;
         }
-        let name = match config.optimizer {
+        let mut shape = ModelShape::inverse_model();
+        let mut name = match config.optimizer {
             Optimizer::Adam => format!("adam (bs {}, lr {})", config.batch_size, config.learning_rate),
             _ => spec.to_string(),
         };
+        if parts.next() == Some("identity") {
+            shape.output = softgrasp_engine::mlp::Activation::Identity;
+            name.push_str(" id. out");
+        }
         let start = Instant::now();
-        let mut t = Trainer::with_split(&ModelShape::inverse_model(), (&xtr, &ytr), (&xte, &yte), config)?;
+        let mut t = Trainer::with_split(&shape, (&xtr, &ytr), (&xte, &yte), config)?;
         while !t.is_done() && start.elapsed().as_secs_f64() < max_seconds {
             t.epoch();
         }
