@@ -14,16 +14,28 @@ fn grasp_session() -> String {
     format!("{}/../sessions/grasp", env!("CARGO_MANIFEST_DIR"))
 }
 
-/// The replay time the header shows (`⏸ paused 2.50/8.29 s ...`).
-fn shown_time(screen: &str) -> f64 {
+/// The replay time and the recording's length the header shows (`⏸ paused 2.50/8.29 s ...`): both as
+/// printed. The length is read off the screen so that a regenerated session keeps the test true.
+fn shown_times(screen: &str) -> (String, String) {
     let line = screen
         .lines()
-        .find(|l| l.contains("/8.29 s"))
+        .find(|l| l.contains("paused") && l.contains(" s "))
         .unwrap_or_else(|| panic!("no replay time on screen:\n{screen}"));
-    let before = &line[..line.find("/8.29 s").unwrap()];
-    let word = before.rsplit(' ').next().unwrap();
-    word.parse()
-        .unwrap_or_else(|e| panic!("{word:?} in {line:?}: {e}"))
+    let slash = line
+        .find('/')
+        .unwrap_or_else(|| panic!("no time/length in {line:?}"));
+    let now = line[..slash].rsplit(' ').next().unwrap_or_default().to_string();
+    let length = line[slash + 1..]
+        .split(' ')
+        .next()
+        .unwrap_or_default()
+        .to_string();
+    (now, length)
+}
+
+fn shown_time(screen: &str) -> f64 {
+    let (now, _) = shown_times(screen);
+    now.parse().unwrap_or_else(|e| panic!("{now:?}: {e}\n{screen}"))
 }
 
 #[test]
@@ -49,6 +61,14 @@ fn replay_grasp_session_timeline_pause_seek_step_speed_task_quit() {
     t.keys(&["P"]);
     let s = t.wait_for("paused", T);
     let paused_at = shown_time(&s);
+    let (_, len) = shown_times(&s);
+    let length: f64 = len
+        .parse()
+        .unwrap_or_else(|e| panic!("recording length {len:?}: {e}"));
+    assert!(
+        length > 3.6,
+        "the seeks below need a recording over 3.6 s, this one is {len} s"
+    );
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(
         shown_time(&t.settled()),
@@ -58,18 +78,21 @@ fn replay_grasp_session_timeline_pause_seek_step_speed_task_quit() {
 
     // Seek with the command line, step one control period, seek by keys.
     t.command("seek 2.5");
-    t.wait_for("⏸ paused 2.50/8.29 s", T);
+    t.wait_for(&format!("⏸ paused 2.50/{len} s"), T);
     t.keys(&["."]);
-    t.wait_for("⏸ paused 2.51/8.29 s", T);
+    t.wait_for(&format!("⏸ paused 2.51/{len} s"), T);
     t.keys(&["Right"]);
-    t.wait_for("⏸ paused 3.51/8.29 s", T);
+    t.wait_for(&format!("⏸ paused 3.51/{len} s"), T);
     t.keys(&["Left", "Left"]);
-    t.wait_for("⏸ paused 1.51/8.29 s", T);
+    t.wait_for(&format!("⏸ paused 1.51/{len} s"), T);
     t.keys(&[">"]);
-    t.wait_for("■ end (paused) 8.29/8.29 s", T);
+    t.wait_for(&format!("■ end (paused) {len}/{len} s"), T);
     t.keys(&["Home"]);
     // Back at the start the events recorded at 0 s are shown again (the history was replayed).
-    t.wait_for_all(&["⏸ paused 0.00/8.29 s", "job grasp", "grasp started"], T);
+    t.wait_for_all(
+        &[&format!("⏸ paused 0.00/{len} s"), "job grasp", "grasp started"],
+        T,
+    );
     // A time outside the recording is refused with the reason.
     t.command("seek 99");
     t.wait_for("seek 99: outside the recording", T);
@@ -92,7 +115,7 @@ fn replay_grasp_session_timeline_pause_seek_step_speed_task_quit() {
     t.command("speed 16");
     t.wait_for("speed 16x", T);
     t.keys(&["P"]);
-    t.wait_for("■ end 8.29/8.29 s", T);
+    t.wait_for(&format!("■ end {len}/{len} s"), T);
     t.keys(&["5"]);
     t.wait_for_all(
         &["phases reach → servo → grasp → holding", "task finished: holding"],

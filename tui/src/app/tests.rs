@@ -325,15 +325,12 @@ fn replay_screen_of_the_grasp_session_at_80x24_and_160x48() {
     let keys = KeyMap::default();
     let (mut m, _driver, _engine) = replay_model(3.0);
     m.tab = Tab::Replay;
+    // The shipped session's length (it changes when scripts/make-example-sessions.sh regenerates it).
+    let r = m.replay.clone().unwrap();
+    let at = format!("3.00 s / {:.2} s", r.end - r.start);
     for (w, h) in [(80, 24), (160, 48)] {
         let s = text(&render_to_buffer(&m, &keys, w, h).unwrap());
-        for want in [
-            "REPLAY grasp",
-            "⏸ paused",
-            "3.00 s / 8.29 s",
-            "▸| ",
-            "phase servo",
-        ] {
+        for want in ["REPLAY grasp", "⏸ paused", at.as_str(), "▸| ", "phase servo"] {
             assert!(s.contains(want), "{w}x{h} lacks {want:?}:\n{s}");
         }
         // The big screen has room for every recorded event, the small one for those around now.
