@@ -252,7 +252,7 @@ def bench(args):
     rows = list(columns)
     rows.append(("OpenCV %s C++ detectMarkers alone, softgrasp's parameters (from Rust)" % rs["opencv_version"],
                  rs["plain_markers"], rs["plain_median_ms"], rs["plain_p90_ms"], rs["plain_mean_ms"], rs["plain_p10_ms"]))
-    rows.append(("softgrasp markers (detect_markers: OpenCV contour corners + edge-line refinement)", rs["markers"],
+    rows.append(("softgrasp markers (detect_markers: OpenCV contour corners, edge lines, edge model)", rs["markers"],
                  rs["markers_median_ms"], rs["markers_p90_ms"], rs["markers_mean_ms"], rs["markers_p10_ms"]))
     rows.append(("softgrasp markers + cube poses (%d cubes)" % rs["cubes"], rs["markers"],
                  rs["median_ms"], rs["p90_ms"], rs["mean_ms"], rs["p10_ms"]))
