@@ -1368,17 +1368,12 @@ impl Trainer {
             (&self.x_test, &self.y_test)
         };
         let ws = &mut self.eval_ws;
-        let (n_in, n_out, bs) = (x.nrows(), y.nrows(), ws.batch());
+        let (n_out, bs) = (y.nrows(), ws.batch());
         let mut sse = 0.0;
         let mut start = 0;
         while start < x.ncols() {
             let n = (x.ncols() - start).min(bs);
-            let input = ws.input_mut();
-            for c in 0..n {
-                for r in 0..n_in {
-                    input[r * bs + c] = x[(r, start + c)];
-                }
-            }
+            gather_feature_major(x, start..start + n, bs, ws.input_mut());
             ws.forward(params, n);
             let out = ws.output();
             for k in 0..n_out {
@@ -1508,22 +1503,20 @@ impl Trainer {
         let p = self.mlp.num_params();
         let mut grad = vec![0.0; p];
         let mut params = self.mlp.params();
-        let (n_in, n_out) = (self.x_train.nrows(), self.y_train.nrows());
+        let n_out = self.y_train.nrows();
         let OptState::Adam { m, v, t } = &mut self.state else {
             return None;
         };
         // Squared errors of every minibatch before its step, target units: the epoch's training RMSE.
         let mut sse_units = 0.0;
         for chunk in order.chunks(bs) {
-            let input = self.train_ws.input_mut();
-            for (c, &i) in chunk.iter().enumerate() {
-                for r in 0..n_in {
-                    input[r * bs + c] = self.x_train[(r, i)];
-                }
-                for k in 0..n_out {
-                    self.batch_targets[k * bs + c] = self.y_train[(k, i)];
-                }
-            }
+            gather_feature_major(
+                &self.x_train,
+                chunk.iter().copied(),
+                bs,
+                self.train_ws.input_mut(),
+            );
+            gather_feature_major(&self.y_train, chunk.iter().copied(), bs, &mut self.batch_targets);
             let scale = 1.0 / (chunk.len() * n_out) as f64;
             grad.fill(0.0);
             self.train_ws
@@ -1555,22 +1548,15 @@ impl Trainer {
         let x = &self.x_train;
         let y = &self.y_train;
         let ws = &mut self.eval_ws;
-        let (n_in, n_out, bs) = (x.nrows(), y.nrows(), ws.batch());
+        let bs = ws.batch();
         let scale = 1.0 / y.len() as f64;
         grad.fill(0.0);
         let mut sse = 0.0;
         let mut start = 0;
         while start < x.ncols() {
             let n = (x.ncols() - start).min(bs);
-            let input = ws.input_mut();
-            for c in 0..n {
-                for r in 0..n_in {
-                    input[r * bs + c] = x[(r, start + c)];
-                }
-                for k in 0..n_out {
-                    self.batch_targets[k * bs + c] = y[(k, start + c)];
-                }
-            }
+            gather_feature_major(x, start..start + n, bs, ws.input_mut());
+            gather_feature_major(y, start..start + n, bs, &mut self.batch_targets);
             sse += ws.forward_backward(params, &self.batch_targets, n, scale, grad);
             start += n;
         }
@@ -1752,6 +1738,21 @@ fn norm(a: &[f64]) -> f64 {
 fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
     for (yi, xi) in y.iter_mut().zip(x) {
         *yi += alpha * xi;
+    }
+}
+
+/// Copies the samples `cols` (columns of `m`, one sample per column) into `dst` feature-major, the
+/// layout of [`batched::Workspace`]: feature `r` of the `c`-th sample goes to `dst[r * batch + c]`.
+fn gather_feature_major(
+    m: &DMatrix<f64>,
+    cols: impl IntoIterator<Item = usize>,
+    batch: usize,
+    dst: &mut [f64],
+) {
+    for (c, col) in cols.into_iter().enumerate() {
+        for (r, v) in m.column(col).iter().enumerate() {
+            dst[r * batch + c] = *v;
+        }
     }
 }
 
