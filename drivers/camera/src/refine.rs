@@ -20,24 +20,6 @@ use crate::error::{CvContext, Result};
 use opencv::core::{self, Mat};
 use opencv::prelude::*;
 
-/// Bilinear sample of an 8-bit grey image; None outside.
-fn sample(img: &[u8], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
-    if x < 0.0 || y < 0.0 || x >= (w - 1) as f64 || y >= (h - 1) as f64 {
-        return None;
-    }
-    // Truncation is floor here (both are non-negative), and unlike `f64::floor` it is one instruction
-    // without SSE4.1 (floor is a libm call on the baseline x86-64 target, a tenth of this function's time).
-    let (x0, y0) = (x as usize, y as usize);
-    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-    let p = |xx: usize, yy: usize| img[yy * w + xx] as f64;
-    Some(
-        p(x0, y0) * (1.0 - fx) * (1.0 - fy)
-            + p(x0 + 1, y0) * fx * (1.0 - fy)
-            + p(x0, y0 + 1) * (1.0 - fx) * fy
-            + p(x0 + 1, y0 + 1) * fx * fy,
-    )
-}
-
 /// Profile step of the final edge search, pixels. A tenth of a pixel: at a fifth the median cube
 /// position error grows from 3 to 4 mm (the gradient of the bilinear profile is piecewise constant, so
 /// a coarse step biases the parabola fit).
@@ -92,8 +74,9 @@ impl<'a> Sampler<'a> {
         })
     }
 
-    fn at(&self, x: f64, y: f64) -> Option<f64> {
-        sample(self.data, self.w, self.h, x, y)
+    /// Whether a bilinear sample at (x, y) has all four of its pixels in the image.
+    fn inside(&self, x: f64, y: f64) -> bool {
+        x >= 0.0 && y >= 0.0 && x < (self.w - 1) as f64 && y < (self.h - 1) as f64
     }
 
     /// Refine the corners (TL, TR, BR, BL) of a marker with `cells` modules a side (bits + 2 border).
@@ -126,13 +109,18 @@ impl<'a> Sampler<'a> {
         let last = from + prof.len().saturating_sub(1) as f64 * step;
         // The samples lie on a segment: when both ends are inside, so is every sample, and the loop
         // below needs no bounds test of its own.
-        self.at(p[0] + n[0] * from, p[1] + n[1] * from)?;
-        self.at(p[0] + n[0] * last, p[1] + n[1] * last)?;
+        if !(self.inside(p[0] + n[0] * from, p[1] + n[1] * from)
+            && self.inside(p[0] + n[0] * last, p[1] + n[1] * last))
+        {
+            return None;
+        }
         let (w, data) = (self.w, self.data);
         for (k, v) in prof.iter_mut().enumerate() {
             let off = from + k as f64 * step;
             let (x, y) = (p[0] + n[0] * off, p[1] + n[1] * off);
-            // Non-negative and inside the image (the ends were checked): truncation is floor.
+            // Non-negative and inside the image (the ends were checked): truncation is floor, and unlike
+            // `f64::floor` one instruction without SSE4.1 (floor is a libm call on the baseline x86-64
+            // target).
             let (x0, y0) = (x as usize, y as usize);
             let (fx, fy) = (x - x0 as f64, y - y0 as f64);
             let i = y0 * w + x0;
@@ -213,15 +201,8 @@ impl<'a> Sampler<'a> {
         let mut one = [0.0; MAX_MODEL_PROFILE];
         let mut mean = [0.0; MAX_MODEL_PROFILE];
         for (i, line) in lines.iter_mut().enumerate() {
-            let Edge {
-                a,
-                dx,
-                dy,
-                len,
-                d,
-                n,
-                mid,
-            } = Edge::of(c, i)?;
+            let edge = Edge::of(c, i)?;
+            let Edge { len, d, n, mid, .. } = edge;
             let module = len / cells;
             let from = -MODEL_INSIDE_MODULES * module;
             let window = (MODEL_INSIDE_MODULES + MODEL_OUTSIDE_MODULES) * module;
@@ -235,12 +216,8 @@ impl<'a> Sampler<'a> {
             let step = window / (count - 1) as f64;
             let (one, mean) = (&mut one[..count], &mut mean[..count]);
             mean.fill(0.0);
-            let samples = (len.ceil() as usize).clamp(6, 60);
             let mut used = 0usize;
-            for s in 0..samples {
-                // The middle 70 % of the edge, as in stage 1: corners are rounded by blur.
-                let t = 0.15 + 0.7 * (s as f64 + 0.5) / samples as f64;
-                let p = [a[0] + dx * t, a[1] + dy * t];
+            for p in edge.sample_points() {
                 if self.profile(p, n, from, step, one).is_some() {
                     mean.iter_mut().zip(one.iter()).for_each(|(m, v)| *m += v);
                     used += 1;
@@ -254,11 +231,7 @@ impl<'a> Sampler<'a> {
             let offset = fit_marker_edge(from, step, mean, module).unwrap_or(0.0);
             *line = ([mid[0] + n[0] * offset, mid[1] + n[1] * offset], d);
         }
-        let mut out = [[0.0; 2]; 4];
-        for k in 0..4 {
-            out[k] = intersect(lines[(k + 3) % 4], lines[k])?;
-        }
-        Some(out)
+        corners_of(&lines)
     }
 
     fn refine_once(
@@ -269,19 +242,14 @@ impl<'a> Sampler<'a> {
     ) -> Option<[[f64; 2]; 4]> {
         let mut lines = [([0.0; 2], [0.0; 2]); 4];
         for (i, line) in lines.iter_mut().enumerate() {
-            let Edge {
-                a, dx, dy, len, n, ..
-            } = Edge::of(c, i)?;
+            let edge = Edge::of(c, i)?;
+            let Edge { len, n, .. } = edge;
             let module = len / cells;
             // Search within about half a module either side: inside is the black border (one module),
             // outside the white quiet zone.
             let reach = (0.6 * module).clamp(1.0, MAX_REACH);
-            let samples = (len.ceil() as usize).clamp(6, 60);
             pts.clear();
-            for s in 0..samples {
-                // The middle 70 % of the edge: corners are rounded by blur.
-                let t = 0.15 + 0.7 * (s as f64 + 0.5) / samples as f64;
-                let p = [a[0] + dx * t, a[1] + dy * t];
+            for p in edge.sample_points() {
                 if let Some((off, g)) = self.edge_offset(p, n, reach) {
                     pts.push(([p[0] + n[0] * off, p[1] + n[1] * off], g));
                 }
@@ -291,12 +259,7 @@ impl<'a> Sampler<'a> {
             }
             *line = fit_line(pts)?;
         }
-        let mut out = [[0.0; 2]; 4];
-        // Corner k joins edge k-1 (into it) and edge k (out of it).
-        for k in 0..4 {
-            out[k] = intersect(lines[(k + 3) % 4], lines[k])?;
-        }
-        Some(out)
+        corners_of(&lines)
     }
 }
 
@@ -497,6 +460,16 @@ impl Edge {
             mid,
         })
     }
+
+    /// Where the perpendicular profiles cross the edge: about one a pixel (6 to 60) over its middle
+    /// 70 %, since blur rounds the corners.
+    fn sample_points(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
+        let samples = (self.len.ceil() as usize).clamp(6, 60);
+        (0..samples).map(move |s| {
+            let t = 0.15 + 0.7 * (s as f64 + 0.5) / samples as f64;
+            [self.a[0] + self.dx * t, self.a[1] + self.dy * t]
+        })
+    }
 }
 
 /// Weighted total-least-squares line: (point, direction).
@@ -514,6 +487,16 @@ fn fit_line(pts: &[([f64; 2], f64)]) -> Option<([f64; 2], [f64; 2])> {
     let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
     let d = [angle.cos(), angle.sin()];
     (mx.is_finite() && my.is_finite()).then_some(([mx, my], d))
+}
+
+/// The corners (TL, TR, BR, BL) where the four edge lines (point, direction) meet: corner k joins edge
+/// k-1 (into it) and edge k (out of it). None if two neighbouring lines are parallel.
+fn corners_of(lines: &[([f64; 2], [f64; 2]); 4]) -> Option<[[f64; 2]; 4]> {
+    let mut out = [[0.0; 2]; 4];
+    for (k, corner) in out.iter_mut().enumerate() {
+        *corner = intersect(lines[(k + 3) % 4], lines[k])?;
+    }
+    Some(out)
 }
 
 fn intersect(l1: ([f64; 2], [f64; 2]), l2: ([f64; 2], [f64; 2])) -> Option<[f64; 2]> {
