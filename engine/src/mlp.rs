@@ -1115,10 +1115,13 @@ pub struct Trainer {
     last: Option<EpochReport>,
     /// Buffers of the batched passes (`mlp::batched`): one for Adam's minibatches, one for full-batch
     /// losses, gradients and RMSEs, evaluated [`EVAL_CHUNK`] samples at a time.
-    train_ws: batched::Workspace,
-    eval_ws: batched::Workspace,
-    /// Minibatch targets, feature-major like the workspace's input.
-    batch_targets: Vec<f64>,
+    /// Adam's minibatches run in f32 (see the `Real` impl for f32 in `mlp::batched` for why), the full
+    /// passes in f64.
+    train_ws: batched::Workspace<f32>,
+    eval_ws: batched::Workspace<f64>,
+    /// Targets of one minibatch / one evaluation chunk, feature-major like the workspaces' inputs.
+    batch_targets: Vec<f32>,
+    eval_targets: Vec<f64>,
 }
 
 /// Samples per pass when a whole split is evaluated (small enough to stay in the L2 cache).
@@ -1308,7 +1311,8 @@ impl Trainer {
         let mut t = Trainer {
             train_ws,
             eval_ws,
-            batch_targets: vec![0.0; n_out * bs.max(EVAL_CHUNK)],
+            batch_targets: vec![0.0; n_out * bs],
+            eval_targets: vec![0.0; n_out * EVAL_CHUNK],
             best_params: mlp.params(),
             config,
             mlp,
@@ -1525,7 +1529,7 @@ impl Trainer {
             for (k, unit) in self.unit.iter().enumerate() {
                 let rows = k * bs..k * bs + chunk.len();
                 for (o, y) in out[rows.clone()].iter().zip(&self.batch_targets[rows]) {
-                    let e = (o - y) * unit;
+                    let e = (o - y) as f64 * unit;
                     sse_units += e * e;
                 }
             }
@@ -1556,8 +1560,8 @@ impl Trainer {
         while start < x.ncols() {
             let n = (x.ncols() - start).min(bs);
             gather_feature_major(x, start..start + n, bs, ws.input_mut());
-            gather_feature_major(y, start..start + n, bs, &mut self.batch_targets);
-            sse += ws.forward_backward(params, &self.batch_targets, n, scale, grad);
+            gather_feature_major(y, start..start + n, bs, &mut self.eval_targets);
+            sse += ws.forward_backward(params, &self.eval_targets, n, scale, grad);
             start += n;
         }
         0.5 * sse * scale
@@ -1743,15 +1747,15 @@ fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
 
 /// Copies the samples `cols` (columns of `m`, one sample per column) into `dst` feature-major, the
 /// layout of [`batched::Workspace`]: feature `r` of the `c`-th sample goes to `dst[r * batch + c]`.
-fn gather_feature_major(
+fn gather_feature_major<F: batched::Real>(
     m: &DMatrix<f64>,
     cols: impl IntoIterator<Item = usize>,
     batch: usize,
-    dst: &mut [f64],
+    dst: &mut [F],
 ) {
     for (c, col) in cols.into_iter().enumerate() {
         for (r, v) in m.column(col).iter().enumerate() {
-            dst[r * batch + c] = *v;
+            dst[r * batch + c] = F::from_f64(*v);
         }
     }
 }
@@ -1826,64 +1830,86 @@ mod tests {
         }
     }
 
-    /// The batched trainer's pass (feature-major minibatch, vectorised exp) against the plain per-sample
-    /// forward and nalgebra gradient, on a batch that is not a multiple of the register block and a
-    /// workspace wider than the batch.
+    /// The batched trainer's pass (feature-major minibatch, vectorised exp), in f64 and in f32 (Adam's
+    /// minibatches), each in the build this CPU picks and in the portable build, against the plain
+    /// per-sample f64 forward and nalgebra gradient: on batches that fill whole register blocks, half
+    /// blocks and single samples, in workspaces wider than the batch.
     #[test]
     fn batched_gradient_equals_the_per_sample_sum() {
+        // f64 to rounding; f32 within 2e-6 of the output and 1e-5 (relative) of each gradient value, far
+        // below the minibatch noise Adam averages.
+        let mut worst_f32 = 0.0f64;
+        for kernel in [batched::Kernel::Best, batched::Kernel::Portable] {
+            check_batched::<f64>(kernel, 1e-13, 1e-12);
+            worst_f32 = worst_f32.max(check_batched::<f32>(kernel, 2e-6, 1e-5));
+        }
+        eprintln!("f32 gradient: worst relative error {worst_f32:e}");
+    }
+
+    /// [`batched_gradient_equals_the_per_sample_sum`] for one element type and build; returns the worst
+    /// relative gradient error.
+    fn check_batched<F: batched::Real>(kernel: batched::Kernel, tol_out: f64, tol_grad: f64) -> f64 {
+        let mut worst = 0.0f64;
         for (hidden, output) in [
             (Activation::Sigmoid, Activation::Sigmoid),
             (Activation::Relu, Activation::Tanh),
             (Activation::Tanh, Activation::Identity),
         ] {
-            let mlp = Mlp::new(&[3, 7, 6, 2], hidden, output, 3);
-            let n = 37;
-            let xs = rows(n, 3, 4);
-            let ys = rows(n, 2, 5);
-            let params = mlp.params();
-            let p = params.len();
-            let mut ws = batched::Workspace::new(mlp.layer_shapes(), 40);
-            let bs = ws.batch();
-            let mut targets = vec![0.0; 2 * bs];
-            for (s, (x, y)) in xs.iter().zip(&ys).enumerate() {
-                for (r, v) in x.iter().enumerate() {
-                    ws.input_mut()[r * bs + s] = *v;
+            for (n, width) in [(37, 40), (27, 27)] {
+                let mlp = Mlp::new(&[3, 7, 6, 2], hidden, output, 3);
+                let xs = rows(n, 3, 4);
+                let ys = rows(n, 2, 5);
+                let params = mlp.params();
+                let p = params.len();
+                let mut ws = batched::Workspace::<F>::new(mlp.layer_shapes(), width).with_kernel(kernel);
+                let bs = ws.batch();
+                let mut targets = vec![F::ZERO; 2 * bs];
+                for (s, (x, y)) in xs.iter().zip(&ys).enumerate() {
+                    for (r, v) in x.iter().enumerate() {
+                        ws.input_mut()[r * bs + s] = F::from_f64(*v);
+                    }
+                    for (k, v) in y.iter().enumerate() {
+                        targets[k * bs + s] = F::from_f64(0.4 * v);
+                    }
                 }
-                for (k, v) in y.iter().enumerate() {
-                    targets[k * bs + s] = 0.4 * v;
-                }
-            }
-            let mut grad = vec![1.0; p];
-            let sse = ws.forward_backward(&params, &targets, n, 0.5, &mut grad);
-            grad.iter_mut().for_each(|g| *g -= 1.0); // it adds into the given gradient
-            let mut want = vec![0.0; p];
-            let mut want_sse = 0.0;
-            for s in 0..n {
-                let single = mlp.forward(&xs[s]);
-                for (k, want_out) in single.iter().enumerate() {
-                    let got = ws.output()[k * bs + s];
-                    assert!(
-                        (got - want_out).abs() < 1e-13,
-                        "{hidden:?} forward {got} vs {want_out}"
-                    );
-                }
-                let x = DMatrix::from_column_slice(3, 1, &xs[s]);
-                let y = DMatrix::from_fn(2, 1, |k, _| 0.4 * ys[s][k]);
-                let mut g = vec![0.0; p];
-                want_sse += mlp.gradient(&mlp.forward_batch(&x), &y, 0.5, &mut g);
-                want.iter_mut().zip(&g).for_each(|(w, g)| *w += g);
-            }
-            assert!(
-                (sse - want_sse).abs() < 1e-12 * (1.0 + want_sse),
-                "{sse} vs {want_sse}"
-            );
-            for (i, (g, w)) in grad.iter().zip(&want).enumerate() {
-                assert!(
-                    (g - w).abs() < 1e-12 * (1.0 + w.abs()),
-                    "{hidden:?} p{i}: {g} vs {w}"
+                let mut grad = vec![1.0; p];
+                let sse = ws.forward_backward(&params, &targets, n, 0.5, &mut grad);
+                grad.iter_mut().for_each(|g| *g -= 1.0); // it adds into the given gradient
+                let mut want = vec![0.0; p];
+                let mut want_sse = 0.0;
+                let what = format!(
+                    "{kernel:?} {} {hidden:?}/{output:?} n {n}",
+                    std::any::type_name::<F>()
                 );
+                for s in 0..n {
+                    // The per-sample reference sees the same (rounded) inputs and targets.
+                    let x: Vec<f64> = xs[s].iter().map(|&v| F::from_f64(v).to_f64()).collect();
+                    let single = mlp.forward(&x);
+                    for (k, want_out) in single.iter().enumerate() {
+                        let got = ws.output()[k * bs + s].to_f64();
+                        assert!(
+                            (got - want_out).abs() < tol_out,
+                            "{what}: forward {got} vs {want_out}"
+                        );
+                    }
+                    let x = DMatrix::from_column_slice(3, 1, &x);
+                    let y = DMatrix::from_fn(2, 1, |k, _| F::from_f64(0.4 * ys[s][k]).to_f64());
+                    let mut g = vec![0.0; p];
+                    want_sse += mlp.gradient(&mlp.forward_batch(&x), &y, 0.5, &mut g);
+                    want.iter_mut().zip(&g).for_each(|(w, g)| *w += g);
+                }
+                assert!(
+                    (sse - want_sse).abs() < tol_grad * (1.0 + want_sse),
+                    "{what}: sse {sse} vs {want_sse}"
+                );
+                for (i, (g, w)) in grad.iter().zip(&want).enumerate() {
+                    let rel = (g - w).abs() / (1.0 + w.abs());
+                    worst = worst.max(rel);
+                    assert!(rel < tol_grad, "{what}: p{i}: {g} vs {w}");
+                }
             }
         }
+        worst
     }
 
     #[test]
