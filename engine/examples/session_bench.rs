@@ -96,6 +96,7 @@ impl Generator {
                     },
                     reprojection_px: 0.3 + 0.05 * n[6],
                     image_box: None,
+                    alternative: None,
                 }],
                 frame: None,
             });

@@ -93,6 +93,24 @@ pub struct CubeDetection {
     /// camera). Only for display: the TUI outlines the cube on the camera frame with it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub image_box: Option<[f64; 4]>,
+    /// When the pose is ambiguous (one face seen, and the mirror solution of the planar pose problem fits
+    /// the image almost as well): that other pose. Its orientation is typically tens of degrees from
+    /// `pose`, and which of the two is right can flip from one frame to the next, so a consumer that
+    /// knows roughly where the cube should be picks with [`CubeDetection::pose_nearest`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alternative: Option<Pose>,
+}
+
+impl CubeDetection {
+    /// `pose`, or its ambiguous [`alternative`](Self::alternative) when that one's orientation is nearer
+    /// `expected`'s (e.g. the goal the arm was just sent to: a reach misses by a few degrees, the mirror
+    /// solution by tens).
+    pub fn pose_nearest(&self, expected: &Pose) -> Pose {
+        match self.alternative.filter(|a| a.is_finite()) {
+            Some(a) if a.angle_to(expected) < self.pose.angle_to(expected) => a,
+            _ => self.pose,
+        }
+    }
 }
 
 /// An RGB8 image, row-major, 3 bytes a pixel.

@@ -410,7 +410,9 @@ impl Job for ReachJob {
                 let settled_by = ctx.now() - ctx.devices.arm.control_period();
                 let obs = ctx.observe_fresh(Some(settled_by))?;
                 if let Some(c) = obs.cube(HAND_CUBE_ID).filter(|c| c.pose.is_finite()) {
-                    frames.push(c.pose);
+                    // An ambiguous view's two poses can swap between frames; the arm was sent to the
+                    // goal, so the one nearer it is the hand's (averaging both would be neither).
+                    frames.push(self.goal.map_or(c.pose, |g| c.pose_nearest(&g)));
                 }
                 if frames.len() < RESULT_FRAMES && *tries < 2 * RESULT_FRAMES {
                     return Ok(JobStatus::Running);

@@ -11,7 +11,7 @@ use opencv::core::Mat;
 use opencv::imgproc;
 use opencv::prelude::*;
 use softgrasp_engine::devices::{CameraObservation, CubeDetection, Frame};
-use softgrasp_engine::{DeviceError, TargetCamera};
+use softgrasp_engine::{DeviceError, Pose, TargetCamera};
 use std::sync::Arc;
 
 /// A BGR Mat as the engine's RGB8 frame.
@@ -47,6 +47,11 @@ fn detection(c: &CubePose, markers: &[DetectedMarker]) -> CubeDetection {
         pose: c.pose(),
         reprojection_px: c.reprojection_px,
         image_box,
+        alternative: c
+            .alternative
+            .as_ref()
+            .filter(|_| c.ambiguous)
+            .map(|a| Pose::new(a.position, a.rotvec)),
     }
 }
 

@@ -49,6 +49,7 @@ impl TargetCamera for SimTruthCamera {
                     pose,
                     reprojection_px: 0.0,
                     image_box: None,
+                    alternative: None,
                 });
             }
         }

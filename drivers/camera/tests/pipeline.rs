@@ -136,18 +136,21 @@ fn rendered_camera_detects_what_the_pose_source_reports() {
             pose: hand,
             reprojection_px: 0.0,
             image_box: None,
+            alternative: None,
         },
         CubeDetection {
             id: 1,
             pose: target,
             reprojection_px: 0.0,
             image_box: None,
+            alternative: None,
         },
         CubeDetection {
             id: 99,
             pose: target,
             reprojection_px: 0.0,
             image_box: None,
+            alternative: None,
         },
     ]);
     let mut cam = RenderedCamera::new(

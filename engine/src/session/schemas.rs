@@ -61,7 +61,8 @@ pub fn schema_for(stream: &str) -> (String, Value) {
                 "cubes": {"type": "array", "items": {"type": "object", "properties": {
                     "id": {"type": "integer"}, "pose": pose(), "reprojection_px": {"type": "number"},
                     "image_box": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4,
-                        "description": "box around the cube's markers in the image, px: x_min, y_min, x_max, y_max"}}}},
+                        "description": "box around the cube's markers in the image, px: x_min, y_min, x_max, y_max"},
+                    "alternative": pose()}}},
                 "has_frame": {"type": "boolean"},
                 "error": {"type": "string"}},
             "required": ["time"]}),

@@ -245,8 +245,10 @@ pub fn quantize_observation(mut o: CameraObservation) -> CameraObservation {
         }
     }
     for c in o.cubes.iter_mut() {
-        for v in c.pose.position.iter_mut().chain(c.pose.rotvec.iter_mut()) {
-            *v = round(*v, 1e5);
+        for p in std::iter::once(&mut c.pose).chain(c.alternative.as_mut()) {
+            for v in p.position.iter_mut().chain(p.rotvec.iter_mut()) {
+                *v = round(*v, 1e5);
+            }
         }
         c.reprojection_px = round(c.reprojection_px, 1e3);
         // Display only: a tenth of a pixel is finer than a terminal cell.

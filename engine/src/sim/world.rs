@@ -196,6 +196,7 @@ impl World {
                     pose,
                     reprojection_px: 0.0,
                     image_box: None,
+                    alternative: None,
                 });
             }
         }

@@ -686,6 +686,7 @@ fn detected_cubes_are_outlined_on_the_camera_image_in_their_colours() {
         pose: Pose::new([0.0, 0.0, 0.6], [0.0, 0.0, 0.0]),
         reprojection_px: 0.2,
         image_box,
+        alternative: None,
     };
     let px = |f: &Frame, x: usize, y: usize| {
         let i = (y * 64 + x) * 3;
