@@ -545,7 +545,11 @@ pub fn eval_reach(
         // A move the safety decorators refuse (self-collision on the way) is a failed trial, measured
         // where the arm stopped; anything else ends the evaluation.
         let (summary, refused) = match result {
-            Ok(s) => (s, None),
+            // A reach the safety stopped short of its goal after the detour ends there, not in an error.
+            Ok(s) => {
+                let stopped = s["stopped_short"].as_str().map(str::to_string);
+                (s, stopped)
+            }
             Err(EngineError::JobFailed { reason, .. }) if reason.contains("refused") => {
                 (serde_json::Value::Null, Some(reason))
             }
@@ -645,7 +649,8 @@ pub fn trajectory_run_on(
                 _ => Pose::new(position, orientation),
             };
             // A move the safety decorators refuse (self-collision on the way) is a failed point,
-            // measured where the arm stopped, as in `eval reach`; anything else ends the run.
+            // measured where the arm stopped (the reach stops short after its detour, or fails), as in
+            // `eval reach`; anything else ends the run.
             let (summary, refused) = match run_command(
                 engine,
                 Command::Reach {
@@ -654,7 +659,10 @@ pub fn trajectory_run_on(
                 },
                 sink,
             ) {
-                Ok(s) => (s, None),
+                Ok(s) => {
+                    let stopped = s["stopped_short"].as_str().map(str::to_string);
+                    (s, stopped)
+                }
                 Err(EngineError::JobFailed { reason, .. }) if reason.contains("refused") => {
                     (serde_json::Value::Null, Some(reason))
                 }

@@ -8,6 +8,10 @@
 //! (position; the orientation is corrected the same way by composing rotations), for up to
 //! `refine_iterations` more moves. No kinematics, no ground truth: only the camera and the nets.
 //!
+//! A move the arm's safety refuses (its path would bring an arm link into the body) goes round once
+//! through the middle of the babbling ranges and is retried from there (`Phase::Detour`); a refusal
+//! of the retry ends the reach at the last command the safety accepted (`ReachJob::stop_short`).
+//!
 //! A target far from every training sample (distance in the IK net's normalised input space above
 //! the radius `WorkspaceIndex::radius` gives) is outside the trained workspace: refused with an error naming the distance, or
 //! reached with a warning, as [`crate::learned::OutOfWorkspace`] says.
@@ -204,6 +208,13 @@ enum Phase {
     /// A move the arm's safety refused (its one-plateau path would cut through the body): first one
     /// plateau to the middle of the babbling ranges, then the same goal again from there.
     Detour(Box<CpgMotion>),
+    /// The move from the middle was refused too: hold the last command the safety accepted until the
+    /// encoders settle on it, then observe the result there (see [`ReachJob::stop_short`]).
+    StoppedShort {
+        hold: JointAngles,
+        since: f64,
+        readings: Vec<JointAngles>,
+    },
     Observing {
         frames: Vec<Pose>,
         tries: usize,
@@ -225,6 +236,8 @@ pub struct ReachJob {
     elapsed: f64,
     /// Whether this reach has made its one detour (see [`Phase::Detour`]).
     detoured: bool,
+    /// Why the safety stopped the move after the detour, when it did.
+    stopped_short: Option<String>,
 }
 
 impl ReachJob {
@@ -248,6 +261,7 @@ impl ReachJob {
             warnings: Vec::new(),
             elapsed: 0.0,
             detoured: false,
+            stopped_short: None,
         })
     }
 
@@ -271,6 +285,34 @@ impl ReachJob {
         });
         self.warnings.push(msg);
         self.phase = Phase::Detour(Box::new(CpgMotion::new(start, alpha, &ctx.learned.config.cpg)));
+        Ok(())
+    }
+
+    /// A refusal after the detour. Typically the goal itself is what the safety refuses: a target at the
+    /// body model's surface, which the nets' millimetres of error put just inside it (seed 3's worst
+    /// eval trial, docs/PERFORMANCE.md). Going round again would meet the same refusal, so the arm stays
+    /// at the last command the safety accepted, as far along the move as it let the arm go, and the
+    /// reach ends there with a warning and the refusal in its summary (`stopped_short`); the camera's
+    /// view of the result is reported as after any move. Before, the reach failed and the engine held
+    /// the arm where its encoders were when the refusal came, which lag the command by up to a tenth of
+    /// a radian mid-move (2.0 cm from the target on that trial, 0.89 cm now). No kinematics: the hold is
+    /// a command the arm already took. A refusal while holding fails the reach.
+    fn stop_short(&mut self, ctx: &mut JobCtx<'_>, why: &str) -> Result<(), EngineError> {
+        let state = ctx.devices.arm.read()?;
+        let msg =
+            format!("reach: move refused again ({why}); stopping at the last position the safety accepted");
+        let time = ctx.now();
+        ctx.emit(Event::Warning {
+            time,
+            message: msg.clone(),
+        });
+        self.warnings.push(msg);
+        self.stopped_short = Some(why.to_string());
+        self.phase = Phase::StoppedShort {
+            hold: state.commanded,
+            since: self.elapsed,
+            readings: Vec::new(),
+        };
         Ok(())
     }
 
@@ -325,6 +367,7 @@ impl ReachJob {
             "measured": measured,
             "seconds": self.elapsed,
             "warnings": self.warnings,
+            "stopped_short": self.stopped_short,
         })
     }
 }
@@ -385,6 +428,9 @@ impl Job for ReachJob {
                     Err(DeviceError::Refused { reason, .. }) if !self.detoured => {
                         self.start_detour(ctx, &reason)?;
                     }
+                    Err(DeviceError::Refused { reason, .. }) if self.stopped_short.is_none() => {
+                        self.stop_short(ctx, &reason)?;
+                    }
                     Err(e) => return Err(e.into()),
                 }
                 Ok(JobStatus::Running)
@@ -396,6 +442,43 @@ impl Job for ReachJob {
                         return Err(EngineError::Invalid("reach: lost its goal".into()));
                     };
                     self.start_move(ctx, goal)?;
+                }
+                Ok(JobStatus::Running)
+            }
+            Phase::StoppedShort {
+                hold,
+                since,
+                readings,
+            } => {
+                // As a CPG motion settles (babble::CpgMotion::step): keep commanding the hold, average
+                // `settle_readings` encoder readings once every joint is within tolerance of it.
+                let config = &ctx.learned.config;
+                ctx.devices.arm.command(hold)?;
+                let state = ctx.devices.arm.read()?;
+                let close = (0..5).all(|i| (state.measured.0[i] - hold.0[i]).abs() < config.settle_tolerance);
+                if close {
+                    readings.push(state.measured);
+                } else {
+                    readings.clear();
+                }
+                let timed_out = self.elapsed - *since > config.settle_timeout;
+                if readings.len() >= config.settle_readings || timed_out {
+                    let measured = if readings.is_empty() {
+                        state.measured
+                    } else {
+                        let mut m = JointAngles::ZERO;
+                        for r in readings.iter() {
+                            for i in 0..5 {
+                                m.0[i] += r.0[i] / readings.len() as f64;
+                            }
+                        }
+                        m
+                    };
+                    self.phase = Phase::Observing {
+                        frames: Vec::new(),
+                        tries: 0,
+                        measured,
+                    };
                 }
                 Ok(JobStatus::Running)
             }
@@ -444,7 +527,10 @@ impl Job for ReachJob {
                     })?;
                 }
                 let config = &ctx.learned.config;
+                // Stopped short, the safety has refused the goal's neighbourhood: a correction would
+                // only push into it again.
                 let more = self.refine
+                    && self.stopped_short.is_none()
                     && self.iteration < config.refine_iterations
                     && self.last_error.is_some_and(|e| e > config.refine_tolerance);
                 match (more, observed, self.goal) {

@@ -1,6 +1,7 @@
 //! The reach's detour (`reach::Phase::Detour`): a reach whose one-plateau move the arm's self-collision
 //! check refuses goes once through the middle of the babbling ranges and retries the goal from there; a
-//! second refusal ends the reach instead of detouring again.
+//! second refusal ends the reach instead of detouring again: the arm stays at the last command the safety
+//! accepted and the reach reports it stopped short.
 //!
 //! Real parts throughout: the simulator behind the same safety decorators every arm gets (`safe_arm`),
 //! models babbled and trained on it by the engine's own commands (small sample counts, shared by the
@@ -18,6 +19,8 @@ use std::sync::OnceLock;
 const SEED: u64 = 3;
 /// The warning the detour emits (reach.rs `start_detour`).
 const DETOUR_WARNING: &str = "going round through the middle of the workspace";
+/// The warning a refusal after the detour emits (reach.rs `stop_short`).
+const STOP_WARNING: &str = "stopping at the last position the safety accepted";
 /// Clock time any one command here may take, s: a reach is a few seconds; a detour loop would not end.
 const COMMAND_LIMIT_S: f64 = 120.0;
 
@@ -85,11 +88,21 @@ struct ReachRun {
 }
 
 impl ReachRun {
-    fn detour_warnings(&self) -> usize {
+    fn warnings(&self, text: &str) -> usize {
         self.events
             .iter()
-            .filter(|e| matches!(e, Event::Warning { message, .. } if message.contains(DETOUR_WARNING)))
+            .filter(|e| matches!(e, Event::Warning { message, .. } if message.contains(text)))
             .count()
+    }
+    fn detour_warnings(&self) -> usize {
+        self.warnings(DETOUR_WARNING)
+    }
+    /// The summary of the finished reach.
+    fn summary(&self) -> Option<&serde_json::Value> {
+        self.events.iter().find_map(|e| match e {
+            Event::JobFinished { job, detail, .. } if job == "reach" => Some(detail),
+            _ => None,
+        })
     }
     /// θ_init (= θ_desired - Δθ) of every planned move.
     fn plan_starts(&self) -> Vec<[f64; 4]> {
@@ -172,9 +185,10 @@ fn a_refused_move_goes_round_through_the_middle_and_still_reaches_the_goal() {
         let target = eval::hand_cube_at(&handle, &goal);
         let run = reach(&mut engine, &handle, target);
         let detours = run.detour_warnings();
+        let stopped = run.warnings(STOP_WARNING) > 0;
         assert!(
-            !(run.refused() && detours == 0),
-            "the reach from {:?} to {:?} was refused and failed without going round: {:?}",
+            !((run.refused() || stopped) && detours == 0),
+            "the reach from {:?} to {:?} was refused and ended without going round: {:?}",
             start.0,
             goal.0,
             run.result
@@ -192,6 +206,7 @@ fn a_refused_move_goes_round_through_the_middle_and_still_reaches_the_goal() {
             continue;
         }
         assert_eq!(detours, 1, "one detour per reach");
+        assert!(!stopped, "the retry from the middle was refused too");
         // It went through the middle: the arm came within 0.03 rad (every joint) of the middle of the
         // babbling ranges, and the retry was planned from there.
         let closest = run
@@ -255,7 +270,7 @@ fn a_refused_move_goes_round_through_the_middle_and_still_reaches_the_goal() {
 }
 
 #[test]
-fn a_second_refusal_ends_the_reach_instead_of_detouring_again() {
+fn a_second_refusal_stops_the_reach_short_instead_of_detouring_again() {
     let (mut engine, handle) = trained_engine();
     let centre = eval::workspace_centre(engine.learned());
     // A goal a centimetre inside the body model (forearm into the torso: elbow bent, shoulder rolled
@@ -268,15 +283,37 @@ fn a_second_refusal_ends_the_reach_instead_of_detouring_again() {
     move_to(&mut engine, start);
     let target = eval::hand_cube_at(&handle, &goal);
     let run = reach(&mut engine, &handle, target);
+    // One detour, the retry from the middle, refused again: no second detour, the reach ends.
     assert_eq!(run.detour_warnings(), 1, "{:?}", run.result);
     let starts = run.plan_starts();
     assert_eq!(starts.len(), 2, "a first plan and one retry: {starts:?}");
     assert!(max_abs_diff(&starts[1], &centre.0[..4]) < 0.02, "{starts:?}");
+    assert_eq!(run.warnings(STOP_WARNING), 1, "{:?}", run.result);
     assert!(
-        run.refused(),
-        "the second refusal must fail the reach: {:?}",
+        run.result.is_ok(),
+        "stopping short is not a failure: {:?}",
         run.result
     );
+    let summary = run.summary().expect("the reach's summary");
+    let why = summary["stopped_short"].as_str().unwrap_or_default();
+    assert!(why.contains("would hit"), "{summary}");
+    // The arm stays on the last command the safety accepted (clear of the body) and sits on it ...
+    let state = engine.devices_mut().arm.read().unwrap();
+    assert!(clearance(&state.commanded).0 >= 0.0, "{:?}", state.commanded.0);
+    let off = max_abs_diff(&handle.joints().0, &state.commanded.0);
+    assert!(off < 0.01, "the arm is {off:.3} rad off its last command");
+    // ... which is on the way to the goal, not back in the middle: the hand got closer to the target
+    // than it was there.
+    let error = handle.hand_cube_in_camera().distance_to(&target);
+    let from_middle = eval::hand_cube_at(&handle, &centre).distance_to(&target);
+    assert!(
+        error < 0.5 * from_middle,
+        "the hand ended {:.2} cm from the target, the middle is {:.2} cm from it",
+        error * 100.0,
+        from_middle * 100.0
+    );
+    // The camera's view of where it stopped is in the summary too.
+    assert!(summary["error_cm"].as_f64().is_some(), "{summary}");
     for q in &run.path {
         assert!(clearance(q).0 > -0.002, "the arm entered the body at {:?}", q.0);
     }
