@@ -198,3 +198,37 @@ pub struct Devices {
     pub tactile: Box<dyn Tactile>,
     pub gripper: Box<dyn Gripper>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_ambiguous_detection_gives_the_pose_nearer_the_expected_one() {
+        let seen = Pose::new([0.0, 0.0, 0.7], [0.0, 0.0, 0.0]);
+        let mirror = Pose::new([0.0, 0.0, 0.7], [0.7, 0.0, 0.0]);
+        let mut c = CubeDetection {
+            id: HAND_CUBE_ID,
+            pose: seen,
+            reprojection_px: 0.4,
+            image_box: None,
+            alternative: Some(mirror),
+        };
+        assert_eq!(
+            c.pose_nearest(&Pose::new([0.0, 0.0, 0.7], [0.6, 0.05, 0.0])),
+            mirror
+        );
+        assert_eq!(c.pose_nearest(&Pose::new([0.0, 0.0, 0.7], [0.1, 0.0, 0.0])), seen);
+        // No alternative, or a broken one: the pose as detected.
+        c.alternative = Some(Pose::new([f64::NAN; 3], [0.7, 0.0, 0.0]));
+        assert_eq!(c.pose_nearest(&mirror), seen);
+        c.alternative = None;
+        assert_eq!(c.pose_nearest(&mirror), seen);
+        // Old recordings have no `alternative` key.
+        let old: CubeDetection = serde_json::from_str(
+            r#"{"id":0,"pose":{"position":[0,0,0.7],"rotvec":[0,0,0]},"reprojection_px":0.4}"#,
+        )
+        .expect("old detection");
+        assert_eq!(old.alternative, None);
+    }
+}

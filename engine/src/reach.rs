@@ -185,6 +185,21 @@ pub fn corrected_goal(goal: &Pose, target: &Pose, observed: &Pose) -> Pose {
     Pose::new([p.x, p.y, p.z], [rv.x, rv.y, rv.z])
 }
 
+/// The standard error of the mean of the detections' positions (m): how far their mean may be from what
+/// the detector would average to over many frames. 0 for fewer than two.
+pub fn position_standard_error(poses: &[Pose]) -> f64 {
+    let n = poses.len();
+    if n < 2 {
+        return 0.0;
+    }
+    let mean = poses.iter().map(|p| p.position_vec()).sum::<Vector3<f64>>() / n as f64;
+    let ss: f64 = poses
+        .iter()
+        .map(|p| (p.position_vec() - mean).norm_squared())
+        .sum();
+    (ss / (n * (n - 1)) as f64).sqrt()
+}
+
 /// Mean of several detections of one cube: positions averaged, rotations averaged in the tangent space
 /// of the first (they differ by the detector's noise, a fraction of a degree).
 pub fn mean_pose(poses: &[Pose]) -> Option<Pose> {
@@ -238,6 +253,11 @@ pub struct ReachJob {
     detoured: bool,
     /// Why the safety stopped the move after the detour, when it did.
     stopped_short: Option<String>,
+    /// The refinement's best move so far: (observed error m, its goal, its iteration).
+    best: Option<(f64, Pose, usize)>,
+    /// The last correction made the observed error worse: the arm is going back to `best`'s goal, and
+    /// the reach ends after that move.
+    returning: bool,
 }
 
 impl ReachJob {
@@ -260,6 +280,8 @@ impl ReachJob {
             last_error: None,
             warnings: Vec::new(),
             elapsed: 0.0,
+            best: None,
+            returning: false,
             detoured: false,
             stopped_short: None,
         })
@@ -368,6 +390,7 @@ impl ReachJob {
             "seconds": self.elapsed,
             "warnings": self.warnings,
             "stopped_short": self.stopped_short,
+            "kept_iteration": self.best.map(|b| b.2),
         })
     }
 }
@@ -502,6 +525,7 @@ impl Job for ReachJob {
                 }
                 let measured = *measured;
                 let observed = mean_pose(frames);
+                let noise = position_standard_error(frames);
                 let Some(target) = self.target else {
                     return Err(EngineError::Invalid("reach: lost its target".into()));
                 };
@@ -527,12 +551,33 @@ impl Job for ReachJob {
                     })?;
                 }
                 let config = &ctx.learned.config;
+                // A correction is only as good as the view it comes from. A detector's pose of one face
+                // can be off by millimetres, and its error changes with the pose (the simulator's
+                // rendered camera: depth +-15 mm frame to frame at 0.7 m). So a correction that made
+                // the observed error worse is taken back (the arm returns to the best move's goal and
+                // the reach ends), and the refinement stops once the error is within twice the standard
+                // error of the frames' mean, where the next correction would mostly chase noise.
+                if let (true, Some(e), Some(goal)) = (self.refine, self.last_error, self.goal) {
+                    match self.best {
+                        Some((best, best_goal, _)) if e > best && !self.returning => {
+                            self.returning = true;
+                            self.iteration += 1;
+                            self.start_move(ctx, best_goal)?;
+                            return Ok(JobStatus::Running);
+                        }
+                        Some(_) if self.returning => {}
+                        _ => self.best = Some((e, goal, self.iteration)),
+                    }
+                }
                 // Stopped short, the safety has refused the goal's neighbourhood: a correction would
                 // only push into it again.
                 let more = self.refine
+                    && !self.returning
                     && self.stopped_short.is_none()
                     && self.iteration < config.refine_iterations
-                    && self.last_error.is_some_and(|e| e > config.refine_tolerance);
+                    && self
+                        .last_error
+                        .is_some_and(|e| e > config.refine_tolerance.max(2.0 * noise));
                 match (more, observed, self.goal) {
                     (true, Some(o), Some(goal)) => {
                         self.iteration += 1;
