@@ -111,12 +111,14 @@ impl Default for LearningConfig {
         };
         // Measured on 10,000 simulator samples (docs/PERFORMANCE.md, "Learning and reaching"): Adam's
         // test RMSE keeps falling for thousands of epochs (0.022 rad after 1,500, 0.015 after 4,000,
-        // with the learning-rate decay spread over the run); with the batched trainer an epoch costs
-        // ~5 ms, so 4,000 epochs (~20 s of one core) fit the 60 s babble + train + reach budget.
+        // 0.013 after 8,000, with the learning-rate decay spread over the run, seed 1), and the open-loop
+        // reach error with it (mean 0.155 -> 0.119 cm from 4,000 to 8,000). With the batched f32
+        // minibatch pass an epoch costs ~2.3 ms, so 8,000 epochs (~18 s of one core) fit the 60 s
+        // babble + train + reach budget.
         let ik_training = TrainConfig {
             optimizer: Optimizer::Adam,
-            max_epochs: 4000,
-            patience: 400,
+            max_epochs: 8000,
+            patience: 800,
             ..TrainConfig::default()
         };
         LearningConfig {
