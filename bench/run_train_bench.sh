@@ -1,18 +1,28 @@
 #!/usr/bin/env bash
 # Training-speed benchmark, softgrasp vs scikit-learn (issue 3): both train the 6-25-25-4 sigmoid
 # inverse-model net on the same 10,000-sample synthetic data set (same 80/20 split) to the same test RMSE,
-# and the table shows each one's time to that target and the ratio to softgrasp's best.
-#   usage: bench/run_train_bench.sh [TARGET_RMSE_RAD=0.01] [MAX_SECONDS=120] [N=10000] [OURS] [SKLEARN]
-# OURS / SKLEARN: comma-separated optimiser lists (defaults below); `adam:BATCH:LR` picks Adam's minibatch
-# and learning rate. Each sklearn solver is one uninterrupted fit (see bench/sklearn_compare.py).
-# Creates the venv /work/main/.venv-bench (git-ignored) with scikit-learn on first use.
+# over the same grid of Adam settings (scikit-learn in float64 and float32), ROUNDS times in alternation;
+# the table shows each setting's median time to that target, and the ratio is scikit-learn's best median
+# over softgrasp's best median.
+#   usage: bench/run_train_bench.sh [TARGET_RMSE_RAD=0.02] [MAX_SECONDS=30] [N=10000] [ROUNDS=3] [OURS] [SKLEARN]
+# OURS / SKLEARN: comma-separated optimiser lists (default: the grid below for both); `adam:BATCH:LR` picks
+# Adam's minibatch and learning rate, `lbfgs` adds full-batch L-BFGS (slow: tens of seconds per fit, so not
+# in the default grid). Each sklearn solver is one uninterrupted fit (see bench/sklearn_compare.py).
+# Creates the venv .venv-bench (git-ignored) with scikit-learn on first use.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
-target="${1:-0.01}"
-max_seconds="${2:-120}"
+target="${1:-0.02}"
+max_seconds="${2:-30}"
 n="${3:-10000}"
-ours="${4:-adam:64:0.003,adam:64:0.01,adam:64:0.03,lbfgs}"
-theirs="${5:-adam:64:0.003,adam:64:0.01,adam:64:0.03,adam:200:0.001,lbfgs}"
+rounds="${4:-3}"
+grid=""
+for bs in 16 32 64 128; do
+  for lr in 0.01 0.03 0.05 0.1; do
+    grid="$grid${grid:+,}adam:$bs:$lr"
+  done
+done
+ours="${5:-$grid}"
+theirs="${6:-$grid}"
 venv="$root/.venv-bench"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
@@ -21,24 +31,41 @@ fi
 data="$(mktemp -d)"
 trap 'rm -rf "$data"' EXIT
 cd "$root"
+cargo build --quiet --release -p softgrasp-engine --example export_bench_data --example train_to_target
 cargo run --quiet --release -p softgrasp-engine --example export_bench_data -- "$data" "$n" 1 >/dev/null
-echo "data: $n samples (80/20), target test RMSE $target rad, at most $max_seconds s each; $(nproc) cores; load $(cut -d' ' -f1-3 /proc/loadavg)"
+echo "data: $n samples (80/20), target test RMSE $target rad, at most $max_seconds s each, $rounds rounds;" \
+  "$(nproc) cores; load $(cut -d' ' -f1-3 /proc/loadavg); commit $(git rev-parse --short HEAD 2>/dev/null || echo '?')"
 results="$data/results.jsonl"
-cargo run --quiet --release -p softgrasp-engine --example train_to_target -- "$data" "$target" "$max_seconds" "$ours" | tee -a "$results" >/dev/null
-"$venv/bin/python" "$root/bench/sklearn_compare.py" "$data" "$target" "$max_seconds" "$theirs" | tee -a "$results" >/dev/null
+for round in $(seq "$rounds"); do
+  cargo run --quiet --release -p softgrasp-engine --example train_to_target -- "$data" "$target" "$max_seconds" "$ours" >>"$results"
+  "$venv/bin/python" "$root/bench/sklearn_compare.py" "$data" "$target" "$max_seconds" "$theirs" >>"$results"
+done
 "$venv/bin/python" - "$results" <<'PY'
-import json, sys
+import json, statistics, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-ours = [r for r in rows if r["impl"] == "softgrasp" and r["reached"]]
-best = min((r["seconds"] for r in ours), default=None)
-theirs = [r for r in rows if r["impl"] == "sklearn" and r["reached"]]
-print(f"{'implementation':<12} {'optimiser':<24} {'reached':<7} {'seconds':>9} {'epochs':>8} {'best test RMSE':>15} {'x softgrasp best':>17}")
+runs = {}
 for r in rows:
-    ratio = f"{r['seconds'] / best:.1f}x" if best and r["reached"] else ("not reached" if not r["reached"] else "-")
-    print(f"{r['impl']:<12} {r['optimizer']:<24} {str(r['reached']):<7} {r['seconds']:>9.2f} {r['epochs']:>8} {r['best_test_rmse']:>15.6f} {ratio:>17}")
-if best and theirs:
-    fastest = min(r["seconds"] for r in theirs)
-    print(f"softgrasp best {best:.2f} s, scikit-learn best {fastest:.2f} s: softgrasp {fastest / best:.1f}x faster")
+    runs.setdefault((r["impl"], r["optimizer"]), []).append(r)
+table = []
+for (impl, opt), rs in runs.items():
+    reached = all(r["reached"] for r in rs)
+    table.append(dict(impl=impl, optimizer=opt, reached=reached,
+                      seconds=statistics.median(r["seconds"] for r in rs),
+                      spread=(min(r["seconds"] for r in rs), max(r["seconds"] for r in rs)),
+                      epochs=statistics.median(r["epochs"] for r in rs),
+                      best=min(r["best_test_rmse"] for r in rs), n=len(rs)))
+def best(impl):
+    done = [t for t in table if t["impl"] == impl and t["reached"]]
+    return min(done, key=lambda t: t["seconds"]) if done else None
+ours, theirs = best("softgrasp"), best("sklearn")
+print(f"{'implementation':<12} {'optimiser':<30} {'reached':<7} {'median s':>9} {'min-max s':>13} {'epochs':>7} {'best RMSE':>10} {'x ours best':>12}")
+for t in sorted(table, key=lambda t: (t["impl"] != "softgrasp", t["seconds"])):
+    ratio = f"{t['seconds'] / ours['seconds']:.1f}x" if ours and t["reached"] else "not reached"
+    lo, hi = t["spread"]
+    print(f"{t['impl']:<12} {t['optimizer']:<30} {str(t['reached']):<7} {t['seconds']:>9.3f} {lo:>6.2f}-{hi:<6.2f} {t['epochs']:>7g} {t['best']:>10.6f} {ratio:>12}")
+if ours and theirs:
+    print(f"softgrasp best: {ours['optimizer']}, median {ours['seconds']:.3f} s; scikit-learn best: "
+          f"{theirs['optimizer']}, median {theirs['seconds']:.3f} s: softgrasp {theirs['seconds'] / ours['seconds']:.1f}x faster")
 else:
     print("one side did not reach the target: no ratio")
 PY

@@ -10,8 +10,9 @@ Each solver runs as ONE uninterrupted `fit` (sklearn's own epoch loop / scipy's 
 `partial_fit` overhead, sklearn's early stopping and tolerance switched off): a probe subclass measures
 the test RMSE after every epoch (Adam) or every loss evaluation (L-BFGS) and stops the fit once it
 reaches TARGET. The probe's own evaluation time is subtracted, so only fitting is counted.
-  usage: sklearn_compare.py OUTDIR TARGET [MAX_SECONDS] [SOLVERS=lbfgs,adam:64:0.003,adam:64:0.01,adam:64:0.03,adam:200:0.001]
-A solver is `lbfgs` or `adam:BATCH:LEARNING_RATE`.
+  usage: sklearn_compare.py OUTDIR TARGET [MAX_SECONDS] [SOLVERS=lbfgs,adam:64:0.003,adam:64:0.01,adam:64:0.03,adam:200:0.001] [DTYPES=float64,float32]
+A solver is `lbfgs` or `adam:BATCH:LEARNING_RATE`; every solver runs once per dtype (MLPRegressor keeps
+float32 data in float32 since scikit-learn 1.1, so softgrasp's f32 minibatch passes meet sklearn's own f32).
 """
 import json
 import sys
@@ -66,6 +67,7 @@ def main():
     outdir, target = sys.argv[1], float(sys.argv[2])
     max_seconds = float(sys.argv[3]) if len(sys.argv) > 3 else 120.0
     solvers = (sys.argv[4] if len(sys.argv) > 4 else "lbfgs,adam:64:0.003,adam:64:0.01,adam:64:0.03,adam:200:0.001")
+    dtypes = (sys.argv[5] if len(sys.argv) > 5 else "float64,float32").split(",")
     xtr, ytr = load(f"{outdir}/train.csv")
     xte, yte = load(f"{outdir}/test.csv")
     lo, hi = xtr.min(axis=0), xtr.max(axis=0)
@@ -74,7 +76,7 @@ def main():
     warnings.filterwarnings("ignore", category=ConvergenceWarning)
     common = dict(hidden_layer_sizes=(25, 25), activation="logistic", random_state=1, tol=0.0,
                   max_iter=10**9, alpha=0.0)
-    for spec in solvers.split(","):
+    for dtype, spec in ((d, s) for s in solvers.split(",") for d in dtypes):
         parts = spec.split(":")
         if parts[0] == "adam" and len(parts) == 3:
             net = Probe(solver="adam", batch_size=int(parts[1]), learning_rate_init=float(parts[2]),
@@ -85,9 +87,10 @@ def main():
             name = "lbfgs"
         else:
             raise SystemExit(f"unknown solver {spec!r} (lbfgs or adam:BATCH:LR)")
-        net.setup(xte, yte, target, max_seconds)
+        name = f"{name} {dtype}"
+        net.setup(xte.astype(dtype), yte.astype(dtype), target, max_seconds)
         try:
-            net.fit(xtr, ytr)
+            net.fit(xtr.astype(dtype), ytr.astype(dtype))
         except Stop:
             pass
         seconds = net.fit_seconds()
