@@ -222,42 +222,56 @@ trait KernelsOf: Real {
 kernels!(f64, 16, 8, forward_f64_avx2, forward_backward_f64_avx2);
 kernels!(f32, 32, 16, forward_f32_avx2, forward_backward_f32_avx2);
 
-impl Real for f64 {
-    const ZERO: f64 = 0.0;
-    const ONE: f64 = 1.0;
-    #[inline(always)]
-    fn from_f64(v: f64) -> f64 {
-        v
-    }
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self
-    }
-    #[inline(always)]
-    fn div(self, d: f64) -> f64 {
-        self / d
-    }
-    #[inline(always)]
-    fn max(self, o: f64) -> f64 {
-        f64::max(self, o)
-    }
-    #[inline(always)]
-    fn madd<const FMA: bool>(a: f64, b: f64, acc: f64) -> f64 {
-        if FMA {
-            a.mul_add(b, acc)
-        } else {
-            acc + a * b
+/// The parts of [`Real`] that read the same for f64 and f32 (only the conversions differ, and `as`
+/// covers both).
+macro_rules! real_common {
+    ($t:ty) => {
+        const ZERO: $t = 0.0;
+        const ONE: $t = 1.0;
+        #[inline(always)]
+        fn from_f64(v: f64) -> $t {
+            v as $t
         }
-    }
+        #[inline(always)]
+        fn to_f64(self) -> f64 {
+            self as f64
+        }
+        #[inline(always)]
+        fn div(self, d: $t) -> $t {
+            self / d
+        }
+        #[inline(always)]
+        fn max(self, o: $t) -> $t {
+            <$t>::max(self, o)
+        }
+        #[inline(always)]
+        fn madd<const FMA: bool>(a: $t, b: $t, acc: $t) -> $t {
+            if FMA {
+                a.mul_add(b, acc)
+            } else {
+                acc + a * b
+            }
+        }
+        fn forward(ws: &mut Workspace<$t>, n: usize) {
+            Self::forward_best(ws, n)
+        }
+        fn forward_backward(ws: &mut Workspace<$t>, targets: &[$t], n: usize, scale: $t) -> $t {
+            Self::forward_backward_best(ws, targets, n, scale)
+        }
+    };
+}
+
+impl Real for f64 {
+    real_common!(f64);
     /// e^x for any finite x to within about 2 ulp, without branches or table lookups: x = n ln2 + r with
     /// |r| <= ln2/2 (n by the 1.5·2⁵² rounding trick, whose bits also hold n as an integer), e^r by its
     /// Taylor series to r¹² (truncation below 2e-16 there), and 2ⁿ built from the exponent bits.
     /// Arguments are clamped to ±700 (e^±700 is still a normal f64; a sigmoid is exactly 0 or 1 there).
     #[inline(always)]
     fn exp<const FMA: bool>(x: f64) -> f64 {
-        const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 · 2⁵²
-                                                    // ln 2 split in two (fdlibm's constants): the high part has trailing zero bits, so n · LN2_HI is
-                                                    // exact.
+        // 1.5 · 2⁵²; ln 2 split in two (fdlibm's constants): the high part has trailing zero bits, so
+        // n · LN2_HI is exact.
+        const MAGIC: f64 = 6_755_399_441_055_744.0;
         const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
         const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
         let m = Self::madd::<FMA>;
@@ -290,54 +304,23 @@ impl Real for f64 {
         let scale = f64::from_bits((n_int.wrapping_add(1023) as u64) << 52);
         p * scale
     }
-    fn forward(ws: &mut Workspace<f64>, n: usize) {
-        Self::forward_best(ws, n)
-    }
-    fn forward_backward(ws: &mut Workspace<f64>, targets: &[f64], n: usize, scale: f64) -> f64 {
-        Self::forward_backward_best(ws, targets, n, scale)
-    }
 }
 
 /// Adam's minibatch passes run in f32: twice the values per vector and a much shorter exponential, for
 /// half the time of an epoch. It costs no accuracy that training can see: a minibatch gradient in f32 is
-/// within ~1e-6 (relative) of the f64 one (`mlp::tests::batched_gradient_equals_the_per_sample_sum`), three
+/// within 4e-7 (relative) of the f64 one (`mlp::tests::batched_gradient_equals_the_per_sample_sum`), three
 /// orders below the minibatch noise Adam already averages; the parameters, Adam's moments and every
 /// test-split RMSE (which early stopping compares) stay f64.
 impl Real for f32 {
-    const ZERO: f32 = 0.0;
-    const ONE: f32 = 1.0;
-    #[inline(always)]
-    fn from_f64(v: f64) -> f32 {
-        v as f32
-    }
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self as f64
-    }
-    #[inline(always)]
-    fn div(self, d: f32) -> f32 {
-        self / d
-    }
-    #[inline(always)]
-    fn max(self, o: f32) -> f32 {
-        f32::max(self, o)
-    }
-    #[inline(always)]
-    fn madd<const FMA: bool>(a: f32, b: f32, acc: f32) -> f32 {
-        if FMA {
-            a.mul_add(b, acc)
-        } else {
-            acc + a * b
-        }
-    }
+    real_common!(f32);
     /// e^x within about 1 ulp of f32, as the f64 version: x = n ln2 + r, |r| <= ln2/2 (1.5·2²³ rounding),
     /// e^r by its Taylor series to r⁷ (truncation below 6e-9 there), arguments clamped to ±87 (e^88
     /// overflows f32).
     #[inline(always)]
     fn exp<const FMA: bool>(x: f32) -> f32 {
-        const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³
-                                         // ln 2 in two parts (Cephes' split): the high part has 9 trailing zero bits, so n · LN2_HI is
-                                         // exact for |n| <= 127.
+        // 1.5 · 2²³; ln 2 in two parts (Cephes' split): the high part has 9 trailing zero bits, so
+        // n · LN2_HI is exact for |n| <= 127.
+        const MAGIC: f32 = 12_582_912.0;
         const LN2_HI: f32 = 0.693_359_4;
         const LN2_LO: f32 = -2.121_944_4e-4;
         let m = Self::madd::<FMA>;
@@ -363,12 +346,6 @@ impl Real for f32 {
         let n_int = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
         let scale = f32::from_bits((n_int.wrapping_add(127) as u32) << 23);
         p * scale
-    }
-    fn forward(ws: &mut Workspace<f32>, n: usize) {
-        Self::forward_best(ws, n)
-    }
-    fn forward_backward(ws: &mut Workspace<f32>, targets: &[f32], n: usize, scale: f32) -> f32 {
-        Self::forward_backward_best(ws, targets, n, scale)
     }
 }
 
