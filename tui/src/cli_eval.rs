@@ -42,7 +42,9 @@ pub enum EvalCmd {
     Grasp(crate::cli_grasp::EvalGraspArgs),
     /// Tactile servoing, paper Fig. 8: pokes from above, right and left; the hand must move toward them.
     Servo(crate::cli_grasp::EvalServoArgs),
-    /// Reach random reachable cube poses (paper V.A: 30 trials, mean 0.43 cm, max 2.13 cm).
+    /// Reach random reachable cube poses (paper V.A: 30 trials, mean 0.43 cm, max 2.13 cm): the hand
+    /// cube's pose at random joints inside the trained workspace, where the camera sees it and the arm is
+    /// at least 1 cm from the self-collision body model.
     Reach {
         #[arg(long, default_value_t = 30)]
         trials: usize,
