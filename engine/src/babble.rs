@@ -381,6 +381,8 @@ pub struct IkBabble {
     kept: usize,
     moves: usize,
     undetected: usize,
+    /// Moves whose detection was ambiguous, dropped unless `keep_ambiguous`.
+    ambiguous: usize,
     rng: ChaCha8Rng,
     motion: Option<CpgMotion>,
     started: bool,
@@ -394,6 +396,7 @@ impl IkBabble {
             kept: 0,
             moves: 0,
             undetected: 0,
+            ambiguous: 0,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x696b),
             motion: None,
             started: false,
@@ -413,7 +416,10 @@ impl Job for IkBabble {
         (self.kept as u64, self.samples as u64)
     }
     fn snapshot(&self) -> serde_json::Value {
-        serde_json::json!({"kept": self.kept, "moves": self.moves, "undetected": self.undetected})
+        serde_json::json!({
+            "kept": self.kept, "moves": self.moves, "undetected": self.undetected,
+            "ambiguous": self.ambiguous,
+        })
     }
     fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
         self.motion.as_ref().map(CpgMotion::cpg_state)
@@ -428,14 +434,16 @@ impl Job for IkBabble {
             if self.kept >= self.samples {
                 return Ok(JobStatus::Done(serde_json::json!({
                     "kept": self.kept, "moves": self.moves, "undetected": self.undetected,
-                    "refused": self.refused, "ik_samples": ctx.learned.ik_data.len(),
+                    "ambiguous": self.ambiguous, "refused": self.refused,
+                    "ik_samples": ctx.learned.ik_data.len(),
                 })));
             }
             // Guard against a camera that never sees the hand: give up after many fruitless moves.
             if self.moves >= 20 * self.samples.max(10) {
                 return Err(EngineError::Invalid(format!(
-                    "babble ik: the camera saw the hand cube in only {} of {} moves",
-                    self.kept, self.moves
+                    "babble ik: only {} of {} moves gave a sample ({} without a hand-cube detection, \
+                     {} ambiguous, {} refused)",
+                    self.kept, self.moves, self.undetected, self.ambiguous, self.refused
                 )));
             }
             let state = ctx.devices.arm.read()?;
@@ -474,6 +482,12 @@ impl Job for IkBabble {
             return Ok(JobStatus::Running);
         };
         if !settled.settled {
+            return Ok(JobStatus::Running);
+        }
+        // Babbling has no prior to choose between an ambiguous detection's two poses (no model yet, and
+        // the sample is what will become one), so by default it drops the move.
+        if cube.alternative.is_some() && !config.keep_ambiguous {
+            self.ambiguous += 1;
             return Ok(JobStatus::Running);
         }
         let m = settled.measured;
@@ -726,5 +740,88 @@ impl Job for TrainJob {
             return Ok(JobStatus::Done(self.finish(ctx.learned)));
         }
         Ok(JobStatus::Running)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::command::{BabbleKind, Command};
+    use crate::devices::{CameraObservation, DeviceError, TargetCamera};
+    use crate::eval::{run_command, sim_engine_with};
+    use crate::pose::Pose;
+    use crate::sim::SimConfig;
+    use std::sync::{Arc, Mutex};
+
+    /// The simulator's camera with every other frame's hand-cube detection made ambiguous, the way the
+    /// OpenCV detector reports a single face whose mirror pose fits as well; it remembers the poses it
+    /// marked.
+    struct EveryOtherAmbiguous {
+        inner: Box<dyn TargetCamera>,
+        frames: usize,
+        marked: Arc<Mutex<Vec<Pose>>>,
+    }
+
+    impl TargetCamera for EveryOtherAmbiguous {
+        fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
+            let mut obs = self.inner.observe()?;
+            self.frames += 1;
+            if self.frames % 2 == 0 {
+                for c in obs
+                    .cubes
+                    .iter_mut()
+                    .filter(|c| c.id == crate::devices::HAND_CUBE_ID)
+                {
+                    let mut mirror = c.pose;
+                    mirror.rotvec[0] += 0.7;
+                    c.alternative = Some(mirror);
+                    self.marked.lock().unwrap().push(c.pose);
+                }
+            }
+            Ok(obs)
+        }
+        fn describe(&self) -> String {
+            "test camera: every other hand cube ambiguous".into()
+        }
+    }
+
+    /// Babble 20 IK samples through that camera; (samples' poses, marked poses, summary).
+    fn babble_through_ambiguity(keep_ambiguous: bool) -> (Vec<Pose>, Vec<Pose>, serde_json::Value) {
+        let marked = Arc::new(Mutex::new(Vec::new()));
+        let (mut engine, _) = sim_engine_with(&SimConfig::default(), 5, |_, ideal| {
+            Box::new(EveryOtherAmbiguous {
+                inner: ideal,
+                frames: 0,
+                marked: marked.clone(),
+            })
+        });
+        engine.learned_mut().config.keep_ambiguous = keep_ambiguous;
+        let cmd = Command::Babble {
+            kind: BabbleKind::Ik,
+            samples: Some(20),
+            seed: Some(5),
+        };
+        let summary = run_command(&mut engine, cmd, &mut |_| {}).unwrap();
+        let kept = engine.learned().ik_data.iter().map(|s| s.pose).collect();
+        let marked = marked.lock().unwrap().clone();
+        (kept, marked, summary)
+    }
+
+    #[test]
+    fn ik_babbling_drops_ambiguous_detections_unless_told_to_keep_them() {
+        let (kept, marked, summary) = babble_through_ambiguity(false);
+        assert_eq!(kept.len(), 20);
+        let dropped = summary["ambiguous"].as_u64().unwrap();
+        assert!(dropped > 0, "{summary}");
+        assert!(
+            kept.iter().all(|p| !marked.contains(p)),
+            "an ambiguous pose was kept"
+        );
+
+        let (kept, marked, summary) = babble_through_ambiguity(true);
+        assert_eq!(summary["ambiguous"], 0);
+        assert!(
+            kept.iter().any(|p| marked.contains(p)),
+            "keep_ambiguous kept none"
+        );
     }
 }

@@ -354,16 +354,26 @@ pub fn sim_engine_with_camera(
     seed: u64,
     camera: Option<&CameraFactory>,
 ) -> (Engine, SimHandle) {
+    sim_engine_with(config, seed, |handle, ideal| match camera {
+        Some(make) => (make.0)(handle, seed),
+        None => ideal,
+    })
+}
+
+/// [`sim_engine`] whose camera is what `camera` makes of the world's handle and the simulator's ideal
+/// camera (which it may wrap, e.g. to test how the engine copes with a detector's faults).
+pub fn sim_engine_with(
+    config: &SimConfig,
+    seed: u64,
+    camera: impl FnOnce(SimHandle, Box<dyn crate::TargetCamera>) -> Box<dyn crate::TargetCamera>,
+) -> (Engine, SimHandle) {
     let clock: Arc<dyn Clock> = Arc::new(SimClock::new());
     let estop = EStop::new();
     let sim = Simulator::new(config.clone(), seed, clock.clone());
     let parts = sim.parts();
     let devices = Devices {
         arm: safe_arm(parts.arm, &SafetyConfig::default(), estop.clone()),
-        camera: match camera {
-            Some(make) => (make.0)(sim.handle(), seed),
-            None => parts.camera,
-        },
+        camera: camera(sim.handle(), parts.camera),
         tactile: parts.tactile,
         gripper: parts.gripper,
     };

@@ -65,6 +65,12 @@ pub struct LearningConfig {
     pub settle_tolerance: f64,
     /// Give up waiting for the arm to settle after this long, s.
     pub settle_timeout: f64,
+    /// Keep an IK babbling sample whose hand-cube detection is ambiguous (one face seen, the mirror
+    /// orientation fitting about as well). Off by default: the detector's pick is then a coin toss
+    /// between poses some 40 degrees apart, and a wrong one teaches the inverse model a false
+    /// orientation. Turn it on only for a camera that sees one face so often that dropping costs too
+    /// many moves.
+    pub keep_ambiguous: bool,
     /// Progress events every this many samples.
     pub progress_every: usize,
     /// The CPG every action uses (modulation nets are only valid for the parameters they were babbled
@@ -130,6 +136,7 @@ impl Default for LearningConfig {
             settle_readings: 8,
             settle_tolerance: 0.006,
             settle_timeout: 2.0,
+            keep_ambiguous: false,
             progress_every: 100,
             cpg: CpgParams::default(),
             modulation_training,
