@@ -480,9 +480,16 @@ impl GraspTask {
         }
     }
 
-    fn observe(ctx: &mut JobCtx<'_>, id: u32) -> Result<Option<Pose>, EngineError> {
+    /// The hand cube as the camera sees it now. An ambiguous detection (one face seen) resolves to the
+    /// pose nearer where the last finished action sent the hand (`sent_to`), else the reach goal: the
+    /// learned reach misses by a few degrees, the mirror solution by tens.
+    fn observe_hand(&self, ctx: &mut JobCtx<'_>) -> Result<Option<Pose>, EngineError> {
         let obs = ctx.observe_fresh(None)?;
-        Ok(obs.cube(id).map(|c| c.pose).filter(|p| p.is_finite()))
+        let expected = self.sent_to.or(self.goal);
+        Ok(obs
+            .cube(HAND_CUBE_ID)
+            .map(|c| expected.map_or(c.pose, |e| c.pose_nearest(&e)))
+            .filter(|p| p.is_finite()))
     }
 
     /// Which cube to grasp: the one named, else the first target cube the camera sees.
@@ -985,7 +992,7 @@ impl Job for GraspTask {
                 if let Some(f) = self.read_tactile(ctx)? {
                     tactile.push(f);
                 }
-                if let Some(p) = Self::observe(ctx, HAND_CUBE_ID)? {
+                if let Some(p) = self.observe_hand(ctx)? {
                     hand.push(p);
                 }
                 let need_t = self.layout.servo.frames_per_decision;
@@ -1216,9 +1223,17 @@ pub(crate) mod tests_support {
     /// A fresh simulated world with the test models and one cube at a reachable pose near the middle of
     /// the workspace, gripper at rest.
     pub fn setup(seed: u64) -> (Engine, SimHandle) {
+        setup_with_camera(seed, |camera| camera)
+    }
+
+    /// [`setup`] with the simulator's camera seen through `wrap`.
+    pub fn setup_with_camera(
+        seed: u64,
+        wrap: impl FnOnce(Box<dyn crate::TargetCamera>) -> Box<dyn crate::TargetCamera>,
+    ) -> (Engine, SimHandle) {
         let mut sim = ready_arm();
         sim.scene.cubes.clear();
-        let (mut e, h) = sim_engine(&sim, seed);
+        let (mut e, h) = crate::eval::sim_engine_with(&sim, seed, |_, ideal| wrap(ideal));
         e.learned_mut().load(models()).unwrap();
         let mut q = crate::sim::kinematics::workspace_centre();
         q[Joint::RShoulderPitch] += 0.1;
@@ -1295,6 +1310,40 @@ mod tests {
         e.run_until_idle(10.0).unwrap();
         assert!(h.inflation() < 0.05);
         assert_eq!(h.grasped(), None);
+    }
+
+    /// The simulator's camera with the hand cube always seen on the wrong branch of an ambiguous
+    /// single-face fit: the pose it reports is turned 0.7 rad away, the true one is the alternative.
+    struct WrongBranchHand(Box<dyn crate::TargetCamera>);
+
+    impl crate::TargetCamera for WrongBranchHand {
+        fn observe(&mut self) -> Result<crate::devices::CameraObservation, crate::devices::DeviceError> {
+            let mut obs = self.0.observe()?;
+            for c in obs.cubes.iter_mut().filter(|c| c.id == HAND_CUBE_ID) {
+                let truth = c.pose;
+                c.pose.rotvec[0] += 0.7;
+                c.alternative = Some(truth);
+            }
+            Ok(obs)
+        }
+        fn describe(&self) -> String {
+            "test camera: the hand cube on the wrong ambiguous branch".into()
+        }
+    }
+
+    #[test]
+    fn the_hand_seen_on_the_wrong_ambiguous_branch_is_resolved_by_where_it_was_sent() {
+        let (mut e, h) = setup_with_camera(21, |camera| Box::new(WrongBranchHand(camera)));
+        e.submit(Command::Grasp {
+            target: Some(TARGET_ID),
+            step: false,
+        })
+        .unwrap();
+        e.run_until_idle(120.0).unwrap();
+        let last = e.state().last;
+        assert_eq!(last["phase"], "holding", "{last:#}");
+        assert_eq!(h.grasped(), Some(TARGET_ID), "{last:#}");
+        assert!(last["servo_steps"].as_u64().unwrap() <= 8, "{last:#}");
     }
 
     #[test]
