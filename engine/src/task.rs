@@ -1253,6 +1253,7 @@ mod tests {
     use super::tests_support::*;
     use crate::devices::{Tactile, TactileFrame};
     use crate::eval_grasp::TARGET_ID;
+    use crate::sim::SimHandle;
 
     fn events(e: &mut Engine) -> Vec<Event> {
         e.drain_events()
@@ -1292,9 +1293,8 @@ mod tests {
         }
     }
 
-    #[test]
-    fn grasps_a_cube_straight_through() {
-        let (mut e, h) = setup(21);
+    /// Run a whole grasp of the test cube; it must end holding it within 8 servo steps.
+    fn grasp_to_holding(e: &mut Engine, h: &SimHandle) {
         e.submit(Command::Grasp {
             target: Some(TARGET_ID),
             step: false,
@@ -1304,7 +1304,13 @@ mod tests {
         let last = e.state().last;
         assert_eq!(last["phase"], "holding", "{last:#}");
         assert_eq!(h.grasped(), Some(TARGET_ID), "{last:#}");
-        assert!(last["servo_steps"].as_u64().unwrap() <= 8);
+        assert!(last["servo_steps"].as_u64().unwrap() <= 8, "{last:#}");
+    }
+
+    #[test]
+    fn grasps_a_cube_straight_through() {
+        let (mut e, h) = setup(21);
+        grasp_to_holding(&mut e, &h);
         // Release deflates and lets go.
         e.submit(Command::Release).unwrap();
         e.run_until_idle(10.0).unwrap();
@@ -1334,16 +1340,7 @@ mod tests {
     #[test]
     fn the_hand_seen_on_the_wrong_ambiguous_branch_is_resolved_by_where_it_was_sent() {
         let (mut e, h) = setup_with_camera(21, |camera| Box::new(WrongBranchHand(camera)));
-        e.submit(Command::Grasp {
-            target: Some(TARGET_ID),
-            step: false,
-        })
-        .unwrap();
-        e.run_until_idle(120.0).unwrap();
-        let last = e.state().last;
-        assert_eq!(last["phase"], "holding", "{last:#}");
-        assert_eq!(h.grasped(), Some(TARGET_ID), "{last:#}");
-        assert!(last["servo_steps"].as_u64().unwrap() <= 8, "{last:#}");
+        grasp_to_holding(&mut e, &h);
     }
 
     #[test]
