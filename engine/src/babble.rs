@@ -19,8 +19,11 @@ use crate::engine::{EngineError, Job, JobCtx, JobStatus};
 use crate::eval::joint_error;
 use crate::event::Event;
 use crate::joints::{Joint, JointAngles, LEARNED_JOINTS, RIGHT_ARM};
-use crate::learned::{CurvePoint, IkNetSummary, Learned, LearningConfig, ModulationNetSummary};
+use crate::learned::{
+    AmbiguousSamples, CurvePoint, IkNetSummary, Learned, LearningConfig, ModulationNetSummary,
+};
 use crate::mlp::{ModelShape, TrainConfig, Trainer};
+use crate::pose::Pose;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -381,8 +384,10 @@ pub struct IkBabble {
     kept: usize,
     moves: usize,
     undetected: usize,
-    /// Moves whose detection was ambiguous, dropped unless `keep_ambiguous`.
+    /// Settled moves whose detection was ambiguous, and how many of those the neighbours resolved to
+    /// the detector's other pose.
     ambiguous: usize,
+    resolved_to_other: usize,
     rng: ChaCha8Rng,
     motion: Option<CpgMotion>,
     started: bool,
@@ -397,6 +402,7 @@ impl IkBabble {
             moves: 0,
             undetected: 0,
             ambiguous: 0,
+            resolved_to_other: 0,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x696b),
             motion: None,
             started: false,
@@ -418,7 +424,7 @@ impl Job for IkBabble {
     fn snapshot(&self) -> serde_json::Value {
         serde_json::json!({
             "kept": self.kept, "moves": self.moves, "undetected": self.undetected,
-            "ambiguous": self.ambiguous,
+            "ambiguous": self.ambiguous, "resolved_to_other": self.resolved_to_other,
         })
     }
     fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
@@ -434,7 +440,8 @@ impl Job for IkBabble {
             if self.kept >= self.samples {
                 return Ok(JobStatus::Done(serde_json::json!({
                     "kept": self.kept, "moves": self.moves, "undetected": self.undetected,
-                    "ambiguous": self.ambiguous, "refused": self.refused,
+                    "ambiguous": self.ambiguous, "resolved_to_other": self.resolved_to_other,
+                    "refused": self.refused,
                     "ik_samples": ctx.learned.ik_data.len(),
                 })));
             }
@@ -484,22 +491,28 @@ impl Job for IkBabble {
         if !settled.settled {
             return Ok(JobStatus::Running);
         }
-        // Babbling has no prior to choose between an ambiguous detection's two poses (no model yet, and
-        // the sample is what will become one), so by default it drops the move.
-        if cube.alternative.is_some() && !config.keep_ambiguous {
-            self.ambiguous += 1;
-            return Ok(JobStatus::Running);
-        }
         let m = settled.measured;
-        let s = IkSample {
-            pose: cube.pose,
-            joints: [
-                m[Joint::RShoulderPitch],
-                m[Joint::RShoulderRoll],
-                m[Joint::RElbowYaw],
-                m[Joint::RElbowRoll],
-            ],
-        };
+        let joints = [
+            m[Joint::RShoulderPitch],
+            m[Joint::RShoulderRoll],
+            m[Joint::RElbowYaw],
+            m[Joint::RElbowRoll],
+        ];
+        let mut pose = cube.pose;
+        if let Some(other) = cube.alternative.filter(|a| a.is_finite()) {
+            self.ambiguous += 1;
+            match config.ambiguous_samples {
+                AmbiguousSamples::Drop => return Ok(JobStatus::Running),
+                AmbiguousSamples::Keep => {}
+                AmbiguousSamples::Resolve => {
+                    if let Some(p) = resolve_by_neighbours(&ctx.learned.ik_data, &joints, [pose, other]) {
+                        self.resolved_to_other += usize::from(p == other);
+                        pose = p;
+                    }
+                }
+            }
+        }
+        let s = IkSample { pose, joints };
         ctx.learned.add_ik_sample(s)?;
         self.kept += 1;
         let time = ctx.now();
@@ -514,6 +527,30 @@ impl Job for IkBabble {
         }
         Ok(JobStatus::Running)
     }
+}
+
+/// Samples a data set needs before its neighbours resolve an ambiguous view: with fewer, the nearest
+/// samples in the 4-D joint box are so far away that their orientations say little.
+pub const RESOLVE_MIN_SAMPLES: usize = 200;
+/// Neighbours that vote.
+const RESOLVE_NEIGHBOURS: usize = 8;
+
+/// Of an ambiguous detection's two poses, the one whose orientation is nearer, summed over the
+/// [`RESOLVE_NEIGHBOURS`] samples nearest in joint space, to those samples' orientations: nearby
+/// configurations hold the hand in nearby orientations, while the mirror pose is tens of degrees off.
+/// None while the data set is smaller than [`RESOLVE_MIN_SAMPLES`].
+pub fn resolve_by_neighbours(data: &[IkSample], joints: &[f64; 4], poses: [Pose; 2]) -> Option<Pose> {
+    if data.len() < RESOLVE_MIN_SAMPLES {
+        return None;
+    }
+    let d2 = |s: &IkSample| -> f64 { s.joints.iter().zip(joints).map(|(a, b)| (a - b) * (a - b)).sum() };
+    let mut nearest: Vec<(f64, &IkSample)> = data.iter().map(|s| (d2(s), s)).collect();
+    // data.len() >= RESOLVE_MIN_SAMPLES > 0, so k >= 1.
+    let k = RESOLVE_NEIGHBOURS.min(nearest.len());
+    nearest.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+    let score = |p: &Pose| -> f64 { nearest[..k].iter().map(|(_, s)| p.angle_to(&s.pose)).sum() };
+    let [pick, other] = poses;
+    Some(if score(&other) < score(&pick) { other } else { pick })
 }
 
 /// Training: one epoch per step for every net still training.
@@ -745,59 +782,67 @@ impl Job for TrainJob {
 
 #[cfg(test)]
 mod tests {
+    use super::RESOLVE_MIN_SAMPLES;
     use crate::command::{BabbleKind, Command};
     use crate::devices::{CameraObservation, DeviceError, TargetCamera};
     use crate::eval::{run_command, sim_engine_with};
+    use crate::learned::AmbiguousSamples;
     use crate::pose::Pose;
     use crate::sim::SimConfig;
     use std::sync::{Arc, Mutex};
 
-    /// The simulator's camera with every other frame's hand-cube detection made ambiguous, the way the
-    /// OpenCV detector reports a single face whose mirror pose fits as well; it remembers the poses it
-    /// marked.
-    struct EveryOtherAmbiguous {
+    /// Frames the test camera passes through untouched: enough for the data set to pass
+    /// `RESOLVE_MIN_SAMPLES` (about a fifth of the moves leave the hand unseen or unsettled).
+    const CLEAN_FRAMES: usize = 2 * RESOLVE_MIN_SAMPLES;
+
+    /// The simulator's camera; after `CLEAN_FRAMES`, every other frame's hand cube is reported on the
+    /// wrong branch of an ambiguous fit (turned 0.7 rad, the true pose as the alternative), the way the
+    /// OpenCV detector can on a single face. It remembers the (wrong, true) pairs it made.
+    struct WrongBranchEveryOther {
         inner: Box<dyn TargetCamera>,
         frames: usize,
-        marked: Arc<Mutex<Vec<Pose>>>,
+        marked: Arc<Mutex<Vec<(Pose, Pose)>>>,
     }
 
-    impl TargetCamera for EveryOtherAmbiguous {
+    impl TargetCamera for WrongBranchEveryOther {
         fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
             let mut obs = self.inner.observe()?;
             self.frames += 1;
-            if self.frames % 2 == 0 {
+            if self.frames > CLEAN_FRAMES && self.frames % 2 == 0 {
                 for c in obs
                     .cubes
                     .iter_mut()
                     .filter(|c| c.id == crate::devices::HAND_CUBE_ID)
                 {
-                    let mut mirror = c.pose;
-                    mirror.rotvec[0] += 0.7;
-                    c.alternative = Some(mirror);
-                    self.marked.lock().unwrap().push(c.pose);
+                    let truth = c.pose;
+                    c.pose.rotvec[0] += 0.7;
+                    c.alternative = Some(truth);
+                    self.marked.lock().unwrap().push((c.pose, truth));
                 }
             }
             Ok(obs)
         }
         fn describe(&self) -> String {
-            "test camera: every other hand cube ambiguous".into()
+            "test camera: every other hand cube on the wrong ambiguous branch".into()
         }
     }
 
-    /// Babble 20 IK samples through that camera; (samples' poses, marked poses, summary).
-    fn babble_through_ambiguity(keep_ambiguous: bool) -> (Vec<Pose>, Vec<Pose>, serde_json::Value) {
+    /// Babble IK samples through that camera; (samples' poses, marked pairs, summary).
+    fn babble_through_ambiguity(
+        policy: AmbiguousSamples,
+    ) -> (Vec<Pose>, Vec<(Pose, Pose)>, serde_json::Value) {
         let marked = Arc::new(Mutex::new(Vec::new()));
         let (mut engine, _) = sim_engine_with(&SimConfig::default(), 5, |_, ideal| {
-            Box::new(EveryOtherAmbiguous {
+            Box::new(WrongBranchEveryOther {
                 inner: ideal,
                 frames: 0,
                 marked: marked.clone(),
             })
         });
-        engine.learned_mut().config.keep_ambiguous = keep_ambiguous;
+        engine.learned_mut().config.ambiguous_samples = policy;
         let cmd = Command::Babble {
             kind: BabbleKind::Ik,
-            samples: Some(20),
+            samples: Some(CLEAN_FRAMES + 100),
             seed: Some(5),
         };
         let summary = run_command(&mut engine, cmd, &mut |_| {}).unwrap();
@@ -807,21 +852,46 @@ mod tests {
     }
 
     #[test]
-    fn ik_babbling_drops_ambiguous_detections_unless_told_to_keep_them() {
-        let (kept, marked, summary) = babble_through_ambiguity(false);
-        assert_eq!(kept.len(), 20);
-        let dropped = summary["ambiguous"].as_u64().unwrap();
-        assert!(dropped > 0, "{summary}");
+    fn ik_babbling_resolves_ambiguous_views_by_the_samples_near_in_joint_space() {
+        let (kept, marked, summary) = babble_through_ambiguity(AmbiguousSamples::Resolve);
+        let ambiguous = summary["ambiguous"].as_u64().unwrap() as usize;
+        assert!(ambiguous >= 40, "{summary}");
+        let wrong = kept
+            .iter()
+            .filter(|p| marked.iter().any(|(w, _)| w == *p))
+            .count();
+        let righted = kept
+            .iter()
+            .filter(|p| marked.iter().any(|(_, t)| t == *p))
+            .count();
+        assert_eq!(wrong + righted, ambiguous, "{summary}");
+        // Nearby configurations hold nearby orientations: nearly every wrong pick is put right.
         assert!(
-            kept.iter().all(|p| !marked.contains(p)),
-            "an ambiguous pose was kept"
+            righted as f64 >= 0.95 * ambiguous as f64,
+            "{righted} of {ambiguous} put right"
+        );
+        assert_eq!(summary["resolved_to_other"].as_u64().unwrap() as usize, righted);
+    }
+
+    #[test]
+    fn ik_babbling_keeps_or_drops_ambiguous_views_when_told() {
+        let (kept, marked, summary) = babble_through_ambiguity(AmbiguousSamples::Keep);
+        assert!(summary["ambiguous"].as_u64().unwrap() > 0, "{summary}");
+        assert!(
+            kept.iter().all(|p| !marked.iter().any(|(_, t)| t == p)),
+            "Keep took the alternative"
+        );
+        assert!(
+            kept.iter().any(|p| marked.iter().any(|(w, _)| w == p)),
+            "Keep kept none"
         );
 
-        let (kept, marked, summary) = babble_through_ambiguity(true);
-        assert_eq!(summary["ambiguous"], 0);
+        let (kept, marked, summary) = babble_through_ambiguity(AmbiguousSamples::Drop);
+        assert!(summary["ambiguous"].as_u64().unwrap() > 0, "{summary}");
         assert!(
-            kept.iter().any(|p| marked.contains(p)),
-            "keep_ambiguous kept none"
+            kept.iter().all(|p| !marked.iter().any(|(w, t)| w == p || t == p)),
+            "Drop kept an ambiguous view"
         );
+        assert_eq!(kept.len(), CLEAN_FRAMES + 100);
     }
 }

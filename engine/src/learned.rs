@@ -40,6 +40,25 @@ pub enum OutOfWorkspace {
     Warn,
 }
 
+/// An IK babbling sample whose hand-cube detection is ambiguous. Measured through `--camera sim-render`
+/// (OpenCV on rendered images; docs/PERFORMANCE.md "Ambiguous hand-cube views while babbling"): about
+/// 40 % of the samples are ambiguous, so dropping them costs 1.74x the robot time for the same sample
+/// count, and at equal robot time both keeping and resolving train a better model than dropping.
+/// Resolving put 17 % of the detector's picks the other way and gave the lowest mean and median reach
+/// error at equal robot time (one run each).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AmbiguousSamples {
+    /// Take the pose the samples already taken agree with: the orientation nearer those of the
+    /// nearest samples in joint space (the arm's own measured angles, no kinematics). With too few
+    /// samples yet for neighbours to mean anything, the detector's pick.
+    Resolve,
+    /// The detector's pick.
+    Keep,
+    /// Drop the move.
+    Drop,
+}
+
 /// How learning and reaching behave. Saved with the models (`models/learning.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -65,12 +84,9 @@ pub struct LearningConfig {
     pub settle_tolerance: f64,
     /// Give up waiting for the arm to settle after this long, s.
     pub settle_timeout: f64,
-    /// Keep an IK babbling sample whose hand-cube detection is ambiguous (one face seen, the mirror
-    /// orientation fitting about as well). Off by default: the detector's pick is then a coin toss
-    /// between poses some 40 degrees apart, and a wrong one teaches the inverse model a false
-    /// orientation. Turn it on only for a camera that sees one face so often that dropping costs too
-    /// many moves.
-    pub keep_ambiguous: bool,
+    /// What IK babbling does with a hand-cube detection that is ambiguous (one face seen, the mirror
+    /// orientation fitting about as well): see [`AmbiguousSamples`].
+    pub ambiguous_samples: AmbiguousSamples,
     /// Progress events every this many samples.
     pub progress_every: usize,
     /// The CPG every action uses (modulation nets are only valid for the parameters they were babbled
@@ -136,7 +152,7 @@ impl Default for LearningConfig {
             settle_readings: 8,
             settle_tolerance: 0.006,
             settle_timeout: 2.0,
-            keep_ambiguous: false,
+            ambiguous_samples: AmbiguousSamples::Resolve,
             progress_every: 100,
             cpg: CpgParams::default(),
             modulation_training,
