@@ -506,6 +506,32 @@ fn reach_observed(summary: &serde_json::Value) -> Option<(Pose, f64)> {
     Some((observed, summary.get("error_cm")?.as_f64()?))
 }
 
+/// One evaluation reach to `target`: its summary (Null when it failed) and, when the safety decorators
+/// refused a move (self-collision on the way), why. Such a reach is a failed trial or point, measured
+/// where the arm stopped: it stopped short after its detour (an `Ok` summary naming `stopped_short`) or
+/// failed with the refusal. Any other error ends the evaluation.
+fn reach_measured(
+    engine: &mut Engine,
+    target: Pose,
+    refine: bool,
+    sink: &mut dyn FnMut(&Event),
+) -> Result<(serde_json::Value, Option<String>), EngineError> {
+    let cmd = Command::Reach {
+        target: ReachTarget::Pose(target),
+        refine,
+    };
+    match run_command(engine, cmd, sink) {
+        Ok(s) => {
+            let stopped = s["stopped_short"].as_str().map(str::to_string);
+            Ok((s, stopped))
+        }
+        Err(EngineError::JobFailed { reason, .. }) if reason.contains("refused") => {
+            Ok((serde_json::Value::Null, Some(reason)))
+        }
+        Err(e) => Err(e),
+    }
+}
+
 /// What `eval reach` does.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReachSpec {
@@ -554,27 +580,7 @@ pub fn eval_reach(
                 hand_cube_at(handle, &q)
             }
         };
-        let result = run_command(
-            engine,
-            Command::Reach {
-                target: ReachTarget::Pose(target),
-                refine,
-            },
-            sink,
-        );
-        // A move the safety decorators refuse (self-collision on the way) is a failed trial, measured
-        // where the arm stopped; anything else ends the evaluation.
-        let (summary, refused) = match result {
-            // A reach the safety stopped short of its goal after the detour ends there, not in an error.
-            Ok(s) => {
-                let stopped = s["stopped_short"].as_str().map(str::to_string);
-                (s, stopped)
-            }
-            Err(EngineError::JobFailed { reason, .. }) if reason.contains("refused") => {
-                (serde_json::Value::Null, Some(reason))
-            }
-            Err(e) => return Err(e),
-        };
+        let (summary, refused) = reach_measured(engine, target, refine, sink)?;
         let reached = handle.hand_cube_in_camera();
         let t = ReachTrial {
             trial,
@@ -668,26 +674,7 @@ pub fn trajectory_run_on(
                     .unwrap_or(Pose::new(position, orientation)),
                 _ => Pose::new(position, orientation),
             };
-            // A move the safety decorators refuse (self-collision on the way) is a failed point,
-            // measured where the arm stopped (the reach stops short after its detour, or fails), as in
-            // `eval reach`; anything else ends the run.
-            let (summary, refused) = match run_command(
-                engine,
-                Command::Reach {
-                    target: ReachTarget::Pose(target),
-                    refine,
-                },
-                sink,
-            ) {
-                Ok(s) => {
-                    let stopped = s["stopped_short"].as_str().map(str::to_string);
-                    (s, stopped)
-                }
-                Err(EngineError::JobFailed { reason, .. }) if reason.contains("refused") => {
-                    (serde_json::Value::Null, Some(reason))
-                }
-                Err(e) => return Err(e),
-            };
+            let (summary, refused) = reach_measured(engine, target, refine, sink)?;
             if update_orientation {
                 if let Some((observed, _)) = reach_observed(&summary) {
                     orientation = observed.rotvec;
