@@ -69,11 +69,69 @@ pub struct Settled {
 pub struct CpgMotion {
     action: CpgAction,
     start: JointAngles,
-    final_cmd: Option<JointAngles>,
-    readings: Vec<JointAngles>,
+    /// Once the CPG's targets are final: holding them until the arm settles.
+    settling: Option<Settling>,
     elapsed: f64,
-    settle_since: f64,
     clamped: bool,
+}
+
+/// A final command held until the encoders settle on it: every joint within `settle_tolerance` for
+/// `settle_readings` readings in a row (averaged, as the encoders are noisy), or `settle_timeout` passed.
+pub struct Settling {
+    hold: JointAngles,
+    since: f64,
+    readings: Vec<JointAngles>,
+}
+
+impl Settling {
+    /// Hold `hold` from clock `since` (seconds of the caller's own count).
+    pub fn new(hold: JointAngles, since: f64) -> Settling {
+        Settling {
+            hold,
+            since,
+            readings: Vec::new(),
+        }
+    }
+
+    /// One control period, `elapsed` on the caller's count: command the hold, read the arm; `Some` once
+    /// it has settled (or the timeout passed).
+    pub fn step(
+        &mut self,
+        arm: &mut dyn Arm,
+        config: &LearningConfig,
+        elapsed: f64,
+    ) -> Result<Option<Settled>, DeviceError> {
+        let fin = self.hold;
+        arm.command(&fin)?;
+        let state: ArmState = arm.read()?;
+        let close = (0..5).all(|i| (state.measured.0[i] - fin.0[i]).abs() < config.settle_tolerance);
+        if close {
+            self.readings.push(state.measured);
+        } else {
+            self.readings.clear();
+        }
+        let timed_out = elapsed - self.since > config.settle_timeout;
+        if self.readings.len() >= config.settle_readings || timed_out {
+            let readings = if self.readings.is_empty() {
+                vec![state.measured]
+            } else {
+                std::mem::take(&mut self.readings)
+            };
+            let mut mean = JointAngles::ZERO;
+            for r in &readings {
+                for i in 0..5 {
+                    mean.0[i] += r.0[i] / readings.len() as f64;
+                }
+            }
+            return Ok(Some(Settled {
+                measured: mean,
+                commanded: fin,
+                settled: !timed_out,
+                seconds: elapsed,
+            }));
+        }
+        Ok(None)
+    }
 }
 
 impl CpgMotion {
@@ -83,10 +141,8 @@ impl CpgMotion {
         CpgMotion {
             action: CpgAction::new(&theta, &alpha, params),
             start,
-            final_cmd: None,
-            readings: Vec::new(),
+            settling: None,
             elapsed: 0.0,
-            settle_since: 0.0,
             clamped: false,
         }
     }
@@ -116,49 +172,17 @@ impl CpgMotion {
     ) -> Result<Option<Settled>, DeviceError> {
         let period = arm.control_period();
         self.elapsed += period;
-        let fin = match self.final_cmd {
-            Some(f) => f,
-            None => {
-                let targets = self.action.advance(period).to_vec();
-                let mut q = self.command_from(&targets);
-                self.clamped |= clamp_command(&mut q);
-                arm.command(&q)?;
-                // The release phase that follows only returns the CPG to rest with the joint held, so the
-                // motion is over for the arm once the targets are final.
-                if self.action.motion_done() {
-                    self.final_cmd = Some(q);
-                    self.settle_since = self.elapsed;
-                }
-                return Ok(None);
-            }
-        };
-        arm.command(&fin)?;
-        let state: ArmState = arm.read()?;
-        let close = (0..5).all(|i| (state.measured.0[i] - fin.0[i]).abs() < config.settle_tolerance);
-        if close {
-            self.readings.push(state.measured);
-        } else {
-            self.readings.clear();
+        if let Some(settling) = self.settling.as_mut() {
+            return settling.step(arm, config, self.elapsed);
         }
-        let timed_out = self.elapsed - self.settle_since > config.settle_timeout;
-        if self.readings.len() >= config.settle_readings || timed_out {
-            let readings = if self.readings.is_empty() {
-                vec![state.measured]
-            } else {
-                std::mem::take(&mut self.readings)
-            };
-            let mut mean = JointAngles::ZERO;
-            for r in &readings {
-                for i in 0..5 {
-                    mean.0[i] += r.0[i] / readings.len() as f64;
-                }
-            }
-            return Ok(Some(Settled {
-                measured: mean,
-                commanded: fin,
-                settled: !timed_out,
-                seconds: self.elapsed,
-            }));
+        let targets = self.action.advance(period).to_vec();
+        let mut q = self.command_from(&targets);
+        self.clamped |= clamp_command(&mut q);
+        arm.command(&q)?;
+        // The release phase that follows only returns the CPG to rest with the joint held, so the
+        // motion is over for the arm once the targets are final.
+        if self.action.motion_done() {
+            self.settling = Some(Settling::new(q, self.elapsed));
         }
         Ok(None)
     }
@@ -784,60 +808,26 @@ impl Job for TrainJob {
 mod tests {
     use super::RESOLVE_MIN_SAMPLES;
     use crate::command::{BabbleKind, Command};
-    use crate::devices::{CameraObservation, DeviceError, TargetCamera};
+    use crate::devices::test_cameras::WrongBranchHand;
     use crate::eval::{run_command, sim_engine_with};
     use crate::learned::AmbiguousSamples;
     use crate::pose::Pose;
     use crate::sim::SimConfig;
-    use std::sync::{Arc, Mutex};
 
     /// Frames the test camera passes through untouched: enough for the data set to pass
     /// `RESOLVE_MIN_SAMPLES` (about a fifth of the moves leave the hand unseen or unsettled).
     const CLEAN_FRAMES: usize = 2 * RESOLVE_MIN_SAMPLES;
 
-    /// The simulator's camera; after `CLEAN_FRAMES`, every other frame's hand cube is reported on the
-    /// wrong branch of an ambiguous fit (turned 0.7 rad, the true pose as the alternative), the way the
-    /// OpenCV detector can on a single face. It remembers the (wrong, true) pairs it made.
-    struct WrongBranchEveryOther {
-        inner: Box<dyn TargetCamera>,
-        frames: usize,
-        marked: Arc<Mutex<Vec<(Pose, Pose)>>>,
-    }
-
-    impl TargetCamera for WrongBranchEveryOther {
-        fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
-            let mut obs = self.inner.observe()?;
-            self.frames += 1;
-            if self.frames > CLEAN_FRAMES && self.frames % 2 == 0 {
-                for c in obs
-                    .cubes
-                    .iter_mut()
-                    .filter(|c| c.id == crate::devices::HAND_CUBE_ID)
-                {
-                    let truth = c.pose;
-                    c.pose.rotvec[0] += 0.7;
-                    c.alternative = Some(truth);
-                    self.marked.lock().unwrap().push((c.pose, truth));
-                }
-            }
-            Ok(obs)
-        }
-        fn describe(&self) -> String {
-            "test camera: every other hand cube on the wrong ambiguous branch".into()
-        }
-    }
-
-    /// Babble IK samples through that camera; (samples' poses, marked pairs, summary).
+    /// Babble IK samples through a camera that, after `CLEAN_FRAMES`, reports every other frame's hand
+    /// cube on the wrong ambiguous branch; (samples' poses, (wrong, true) pairs, summary).
     fn babble_through_ambiguity(
         policy: AmbiguousSamples,
     ) -> (Vec<Pose>, Vec<(Pose, Pose)>, serde_json::Value) {
-        let marked = Arc::new(Mutex::new(Vec::new()));
+        let mut marked = None;
         let (mut engine, _) = sim_engine_with(&SimConfig::default(), 5, |_, ideal| {
-            Box::new(WrongBranchEveryOther {
-                inner: ideal,
-                frames: 0,
-                marked: marked.clone(),
-            })
+            let camera = WrongBranchHand::new(ideal, CLEAN_FRAMES, 2);
+            marked = Some(camera.marked.clone());
+            Box::new(camera)
         });
         engine.learned_mut().config.ambiguous_samples = policy;
         let cmd = Command::Babble {
@@ -847,7 +837,7 @@ mod tests {
         };
         let summary = run_command(&mut engine, cmd, &mut |_| {}).unwrap();
         let kept = engine.learned().ik_data.iter().map(|s| s.pose).collect();
-        let marked = marked.lock().unwrap().clone();
+        let marked = marked.expect("the camera was made").lock().unwrap().clone();
         (kept, marked, summary)
     }
 

@@ -16,7 +16,7 @@
 //! the radius `WorkspaceIndex::radius` gives) is outside the trained workspace: refused with an error naming the distance, or
 //! reached with a warning, as [`crate::learned::OutOfWorkspace`] says.
 
-use crate::babble::{clamp_command, CpgMotion};
+use crate::babble::{clamp_command, CpgMotion, Settling};
 use crate::command::ReachTarget;
 use crate::dataset::IkSample;
 use crate::devices::{DeviceError, HAND_CUBE_ID};
@@ -225,11 +225,7 @@ enum Phase {
     Detour(Box<CpgMotion>),
     /// The move from the middle was refused too: hold the last command the safety accepted until the
     /// encoders settle on it, then observe the result there (see [`ReachJob::stop_short`]).
-    StoppedShort {
-        hold: JointAngles,
-        since: f64,
-        readings: Vec<JointAngles>,
-    },
+    StoppedShort(Settling),
     Observing {
         frames: Vec<Pose>,
         tries: usize,
@@ -330,11 +326,7 @@ impl ReachJob {
         });
         self.warnings.push(msg);
         self.stopped_short = Some(why.to_string());
-        self.phase = Phase::StoppedShort {
-            hold: state.commanded,
-            since: self.elapsed,
-            readings: Vec::new(),
-        };
+        self.phase = Phase::StoppedShort(Settling::new(state.commanded, self.elapsed));
         Ok(())
     }
 
@@ -468,39 +460,15 @@ impl Job for ReachJob {
                 }
                 Ok(JobStatus::Running)
             }
-            Phase::StoppedShort {
-                hold,
-                since,
-                readings,
-            } => {
-                // As a CPG motion settles (babble::CpgMotion::step): keep commanding the hold, average
-                // `settle_readings` encoder readings once every joint is within tolerance of it.
-                let config = &ctx.learned.config;
-                ctx.devices.arm.command(hold)?;
-                let state = ctx.devices.arm.read()?;
-                let close = (0..5).all(|i| (state.measured.0[i] - hold.0[i]).abs() < config.settle_tolerance);
-                if close {
-                    readings.push(state.measured);
-                } else {
-                    readings.clear();
-                }
-                let timed_out = self.elapsed - *since > config.settle_timeout;
-                if readings.len() >= config.settle_readings || timed_out {
-                    let measured = if readings.is_empty() {
-                        state.measured
-                    } else {
-                        let mut m = JointAngles::ZERO;
-                        for r in readings.iter() {
-                            for i in 0..5 {
-                                m.0[i] += r.0[i] / readings.len() as f64;
-                            }
-                        }
-                        m
-                    };
+            Phase::StoppedShort(settling) => {
+                // Settled as a CPG motion settles (babble::CpgMotion::step), on the held command.
+                if let Some(settled) =
+                    settling.step(&mut *ctx.devices.arm, &ctx.learned.config, self.elapsed)?
+                {
                     self.phase = Phase::Observing {
                         frames: Vec::new(),
                         tries: 0,
-                        measured,
+                        measured: settled.measured,
                     };
                 }
                 Ok(JobStatus::Running)

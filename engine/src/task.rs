@@ -1251,6 +1251,7 @@ pub(crate) mod tests_support {
 #[cfg(test)]
 mod tests {
     use super::tests_support::*;
+    use crate::devices::test_cameras::WrongBranchHand;
     use crate::devices::{Tactile, TactileFrame};
     use crate::eval_grasp::TARGET_ID;
     use crate::sim::SimHandle;
@@ -1318,28 +1319,10 @@ mod tests {
         assert_eq!(h.grasped(), None);
     }
 
-    /// The simulator's camera with the hand cube always seen on the wrong branch of an ambiguous
-    /// single-face fit: the pose it reports is turned 0.7 rad away, the true one is the alternative.
-    struct WrongBranchHand(Box<dyn crate::TargetCamera>);
-
-    impl crate::TargetCamera for WrongBranchHand {
-        fn observe(&mut self) -> Result<crate::devices::CameraObservation, crate::devices::DeviceError> {
-            let mut obs = self.0.observe()?;
-            for c in obs.cubes.iter_mut().filter(|c| c.id == HAND_CUBE_ID) {
-                let truth = c.pose;
-                c.pose.rotvec[0] += 0.7;
-                c.alternative = Some(truth);
-            }
-            Ok(obs)
-        }
-        fn describe(&self) -> String {
-            "test camera: the hand cube on the wrong ambiguous branch".into()
-        }
-    }
-
     #[test]
     fn the_hand_seen_on_the_wrong_ambiguous_branch_is_resolved_by_where_it_was_sent() {
-        let (mut e, h) = setup_with_camera(21, |camera| Box::new(WrongBranchHand(camera)));
+        // Every frame from the first.
+        let (mut e, h) = setup_with_camera(21, |camera| Box::new(WrongBranchHand::new(camera, 0, 1)));
         grasp_to_holding(&mut e, &h);
     }
 
