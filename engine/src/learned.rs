@@ -692,6 +692,26 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_bad_ambiguity_policy_in_learning_json_names_the_file_and_the_choices() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("models")).unwrap();
+        let mut json = serde_json::to_value(LearningConfig::default()).unwrap();
+        json["ambiguous_samples"] = "maybe".into();
+        let file = dir.path().join("models").join(CONFIG_FILE);
+        std::fs::write(&file, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+        let err = Learned::default().load(dir.path()).unwrap_err().to_string();
+        assert!(err.contains(&file.display().to_string()), "{err}");
+        assert!(err.contains("unknown variant `maybe`"), "{err}");
+        assert!(err.contains("`resolve`, `keep`, `drop`"), "{err}");
+        // A file from before the policy existed loads with the default.
+        json.as_object_mut().unwrap().remove("ambiguous_samples");
+        std::fs::write(&file, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+        let mut learned = Learned::default();
+        learned.load(dir.path()).unwrap();
+        assert_eq!(learned.config.ambiguous_samples, AmbiguousSamples::Resolve);
+    }
+
+    #[test]
     fn plateau_inverse_round_trips() {
         let p = CpgParams::default();
         for j in 0..4 {
