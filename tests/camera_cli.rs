@@ -15,7 +15,7 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 mod common;
-use common::{bin, text};
+use common::{bin, copy_dir, text};
 
 fn pose_arg(p: &Pose) -> String {
     p.position
@@ -127,19 +127,6 @@ fn sim_render_babbles_and_reaches_on_detection_from_rendered_images() {
         detection_mm < 8.0,
         "the rendered detection is {detection_mm:.2} mm off the truth"
     );
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).expect("mkdir");
-    for e in std::fs::read_dir(from).expect("read_dir") {
-        let e = e.expect("entry");
-        let dst = to.join(e.file_name());
-        if e.path().is_dir() {
-            copy_dir(&e.path(), &dst);
-        } else {
-            std::fs::copy(e.path(), &dst).expect("copy");
-        }
-    }
 }
 
 #[test]

@@ -10,7 +10,7 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 mod common;
-use common::{bin, text};
+use common::{bin, copy_dir, text};
 
 fn run_script(script: &str, dir: &Path) -> Output {
     let path = dir.join("script.txt");
@@ -204,12 +204,3 @@ fn reaching_without_models_says_what_to_do() {
     assert!(err.contains("train ik"), "{}", text(&o));
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    for sub in ["models", "data"] {
-        std::fs::create_dir_all(to.join(sub)).unwrap();
-        for e in std::fs::read_dir(from.join(sub)).unwrap() {
-            let e = e.unwrap();
-            std::fs::copy(e.path(), to.join(sub).join(e.file_name())).unwrap();
-        }
-    }
-}

@@ -22,3 +22,6 @@ pub fn text(o: &Output) -> String {
         String::from_utf8_lossy(&o.stderr)
     )
 }
+
+#[allow(unused_imports)] // each test crate uses some of them
+pub use softgrasp_testkit::{copy_dir, fixture, free_port, python};

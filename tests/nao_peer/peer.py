@@ -31,7 +31,12 @@ import sys
 import threading
 import time
 
+import os
+
 import qi
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "fixtures"))
+from pump import pump  # noqa: E402  (the fixtures' folder is on the path only from here)
 
 # Published facts (shared/reference/nao-right-arm.md): name, min, max, max speed (rad/s).
 RIGHT_ARM = [
@@ -287,22 +292,6 @@ class MismatchedMotion(Motion):
         return Motion.getAngles(self, names, useSensors)
 
 
-def _pump(src, dst):
-    try:
-        while True:
-            data = src.recv(65536)
-            if not data:
-                break
-            dst.sendall(data)
-    except OSError:
-        pass
-    for s in (src, dst):
-        try:
-            s.shutdown(socket.SHUT_RDWR)
-        except OSError:
-            pass
-
-
 def tls_front(port, cert, key, backend_port):
     """Listen on `port` with TLS; forward each connection's plaintext to libqi on `backend_port`."""
     ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
@@ -326,8 +315,8 @@ def tls_front(port, cert, key, backend_port):
             backend = socket.create_connection(("127.0.0.1", backend_port))
             backend.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             tls.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            threading.Thread(target=_pump, args=(tls, backend), daemon=True).start()
-            threading.Thread(target=_pump, args=(backend, tls), daemon=True).start()
+            threading.Thread(target=pump, args=(tls, backend), daemon=True).start()
+            threading.Thread(target=pump, args=(backend, tls), daemon=True).start()
 
     threading.Thread(target=serve, daemon=True).start()
     return lsock.getsockname()[1]

@@ -5,36 +5,8 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 
-/// The workspace root: the folder above this package holding tests/nao_peer (this file is shared by
-/// drivers/nao's tests and the binary's tests/arm_nao_cli.rs, whose manifests sit at different depths).
-pub fn workspace_root() -> PathBuf {
-    let mut dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    loop {
-        if dir.join("tests/nao_peer/peer.py").exists() {
-            return dir;
-        }
-        assert!(
-            dir.pop(),
-            "no tests/nao_peer/peer.py above {}",
-            env!("CARGO_MANIFEST_DIR")
-        );
-    }
-}
-
-/// The venv's python: SOFTGRASP_PYTHON, or the workspace's `.venv`.
-pub fn python() -> PathBuf {
-    let p = match std::env::var_os("SOFTGRASP_PYTHON") {
-        Some(p) => PathBuf::from(p),
-        None => workspace_root().join(".venv/bin/python"),
-    };
-    assert!(
-        p.exists(),
-        "python for the libqi peer not found at {}: create the venv with \
-         `python3 -m venv .venv && .venv/bin/pip install qi` at the workspace root, or set SOFTGRASP_PYTHON",
-        p.display()
-    );
-    p
-}
+#[allow(unused_imports)] // the tests and the bench each use some of them
+pub use softgrasp_testkit::{free_port, python, workspace_root};
 
 pub fn peer_script() -> PathBuf {
     workspace_root().join("tests/nao_peer/peer.py")
@@ -163,8 +135,3 @@ pub fn start_tls(port: u16, extra: &[&str]) -> Peer {
     Peer::start_with(port, &args)
 }
 
-/// A loopback port nobody listens on (bound then released).
-pub fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
-    l.local_addr().expect("addr").port()
-}
