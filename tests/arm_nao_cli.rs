@@ -427,3 +427,73 @@ fn a_robot_that_stalls_mid_move_latches_the_estop_and_exits_with_the_reason() {
         "{after} setAngles were sent into the stall"
     );
 }
+
+/// `softgrasp run SCRIPT --robot URL --json` with `script` on stdin: (success, events, stderr).
+fn run_on_robot(robot: &str, script: &str, extra: &[&str]) -> (bool, Vec<serde_json::Value>, String) {
+    let mut child = bin()
+        .args(["run", "-", "--robot", robot, "--json"])
+        .args(extra)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("softgrasp runs");
+    child
+        .stdin
+        .take()
+        .expect("stdin")
+        .write_all(script.as_bytes())
+        .expect("script");
+    let o = wait_exit(&mut child, Duration::from_secs(60));
+    let events = stdout(&o)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}")))
+        .collect();
+    (o.status.success(), events, stderr(&o))
+}
+
+#[test]
+fn a_real_arm_is_never_paired_with_the_simulated_camera() {
+    let mut peer = Peer::start();
+    let start = peer_angles(&mut peer);
+    // With models, so that what is refused is the camera, not the missing models.
+    let models = common::workspace_root().join("sessions/grasp");
+    for (line, what) in [
+        ("babble ik samples=5", "babble ik"),
+        ("reach pose=0.1,0,0.6,0,0,0", "reach"),
+        ("grasp target=1", "grasp"),
+    ] {
+        for camera in [&[][..], &["--camera", "sim-render"][..]] {
+            let script = format!("load {}\n{line}\n", models.display());
+            let (ok, events, err) = run_on_robot(&peer.url, &script, camera);
+            assert!(!ok, "`{line}` with {camera:?} must be refused: {events:?}");
+            let failed = events
+                .iter()
+                .find(|e| e["event"] == "script_failed")
+                .unwrap_or_else(|| panic!("no script_failed: {events:?}"));
+            let reason = failed["reason"].as_str().unwrap();
+            assert!(
+                reason.contains(&format!("`{what}"))
+                    && reason.contains("refused")
+                    && reason.contains("--camera"),
+                "{reason}"
+            );
+            // It was refused before it started: no job but the load, no motion.
+            assert!(
+                !events.iter().any(|e| e["event"] == "job_started" && e["job"] != "load"),
+                "{events:?}"
+            );
+            assert!(
+                err.contains("--camera SOURCE"),
+                "the warning at start names --camera: {err}"
+            );
+        }
+    }
+    // The arm never moved.
+    assert_near(peer_angles(&mut peer), start, 1e-6, "the arm after the refusals");
+    // `eval` measures simulated worlds: with a real arm it is refused, naming what to do instead.
+    let o = softgrasp(&["eval", "reach", "--trials", "1", "--robot", &peer.url]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("eval refused") && e.contains("--camera"), "{e}");
+}

@@ -207,3 +207,52 @@ fn bad_fault_lines_are_named_with_the_script_line() {
     assert!(!ok);
     assert!(out.contains("after=-1"), "{out}");
 }
+
+#[test]
+fn a_camera_lost_mid_babble_pauses_it_and_it_goes_on_when_the_camera_is_back() {
+    let (ok, events, out) =
+        run_script("fault camera lose after=3\nfault camera restore after=6\nbabble ik samples=30\n");
+    assert!(ok, "the babble survives the outage: {out}");
+    let paused = of(&events, "job_paused");
+    assert_eq!(paused.len(), 1, "{out}");
+    let why = paused[0]["reason"].as_str().unwrap();
+    assert!(
+        why.contains("simulator camera") && why.contains("link lost"),
+        "{why}"
+    );
+    let t_pause = paused[0]["time"].as_f64().unwrap();
+    assert!(
+        (3.0..3.5).contains(&t_pause),
+        "paused at {t_pause} s, lost at 3 s: {out}"
+    );
+    let resumed = of(&events, "job_resumed");
+    assert_eq!(resumed.len(), 1, "{out}");
+    let t_resume = resumed[0]["time"].as_f64().unwrap();
+    assert!(
+        (6.0..6.1).contains(&t_resume),
+        "resumed at {t_resume} s, back at 6 s: {out}"
+    );
+    assert!(
+        of(&events, "device_fault")
+            .iter()
+            .any(|e| e["device"] == "camera" && e["reason"].as_str().unwrap().contains("link lost")),
+        "{out}"
+    );
+    // Every sample is there once: indices 1..=30 in order, none taken while the camera was away.
+    let samples = of(&events, "babble_sample");
+    let idx: Vec<u64> = samples.iter().map(|s| s["index"].as_u64().unwrap()).collect();
+    assert_eq!(idx, (1..=30).collect::<Vec<_>>(), "{out}");
+    for s in &samples {
+        let t = s["time"].as_f64().unwrap();
+        assert!(
+            !(t_pause..t_resume).contains(&t),
+            "sample at {t} s while the camera was lost"
+        );
+    }
+    let done = of(&events, "job_finished");
+    assert_eq!(done[0]["detail"]["kept"], 30, "{out}");
+    assert!(
+        of(&events, "e_stop").is_empty(),
+        "a lost camera pauses the job, not the robot: {out}"
+    );
+}

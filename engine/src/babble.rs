@@ -15,7 +15,7 @@
 use crate::cpg::{CpgAction, CpgParams};
 use crate::dataset::{IkSample, ModulationSample};
 use crate::devices::{Arm, ArmState, DeviceError, HAND_CUBE_ID};
-use crate::engine::{EngineError, Job, JobCtx, JobStatus};
+use crate::engine::{EngineError, FrameRequest, Job, JobCtx, JobStatus};
 use crate::eval::joint_error;
 use crate::event::Event;
 use crate::joints::{Joint, JointAngles, LEARNED_JOINTS, RIGHT_ARM};
@@ -414,6 +414,8 @@ pub struct IkBabble {
     resolved_to_other: usize,
     rng: ChaCha8Rng,
     motion: Option<CpgMotion>,
+    /// A move that has settled, waiting for an image taken after it did.
+    looking: Option<(Settled, FrameRequest)>,
     started: bool,
     refused: usize,
 }
@@ -429,6 +431,7 @@ impl IkBabble {
             resolved_to_other: 0,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x696b),
             motion: None,
+            looking: None,
             started: false,
             refused: 0,
         }
@@ -440,6 +443,9 @@ impl Job for IkBabble {
         "babble ik".into()
     }
     fn moves_arm(&self) -> bool {
+        true
+    }
+    fn needs_camera(&self) -> bool {
         true
     }
     fn progress(&self) -> (u64, u64) {
@@ -460,6 +466,11 @@ impl Job for IkBabble {
             start_warning(ctx);
         }
         let config = ctx.learned.config.clone();
+        if let Some((settled, request)) = self.looking.take() {
+            // Hold the settled arm while the camera looks (a live camera delivers within a frame or two).
+            ctx.devices.arm.command(&settled.commanded)?;
+            return self.look_at(ctx, &config, settled, request);
+        }
         if self.motion.is_none() {
             if self.kept >= self.samples {
                 return Ok(JobStatus::Done(serde_json::json!({
@@ -504,10 +515,45 @@ impl Job for IkBabble {
         };
         self.motion = None;
         self.moves += 1;
-        // The image must be from this control period, the arm settled: an older one shows the hand where
-        // it was before (a frozen camera), which would pair these joints with the wrong pose.
+        // The image must be taken from this control period on, the arm settled: an older one shows the
+        // hand where it was before (a frozen camera, a stream's queued frames), which would pair these
+        // joints with the wrong pose.
         let settled_by = ctx.now() - ctx.devices.arm.control_period();
-        let obs = ctx.observe_fresh(Some(settled_by))?;
+        self.look_at(ctx, &config, settled, FrameRequest::after(settled_by))
+    }
+}
+
+impl IkBabble {
+    /// Ask the camera for an image of the settled move; until one comes (or while the camera is lost,
+    /// which pauses the job), the move waits in `looking`, so no move is lost or taken twice.
+    fn look_at(
+        &mut self,
+        ctx: &mut JobCtx<'_>,
+        config: &LearningConfig,
+        settled: Settled,
+        mut request: FrameRequest,
+    ) -> Result<JobStatus, EngineError> {
+        match ctx.look(&mut request) {
+            Ok(Some(obs)) => self.take_sample(ctx, config, &settled, &obs),
+            Ok(None) => {
+                self.looking = Some((settled, request));
+                Ok(JobStatus::Running)
+            }
+            Err(e) => {
+                self.looking = Some((settled, request));
+                Err(e)
+            }
+        }
+    }
+
+    /// One settled move and the camera's image of it: a sample when the hand cube was seen.
+    fn take_sample(
+        &mut self,
+        ctx: &mut JobCtx<'_>,
+        config: &LearningConfig,
+        settled: &Settled,
+        obs: &crate::devices::CameraObservation,
+    ) -> Result<JobStatus, EngineError> {
         let Some(cube) = obs.cube(HAND_CUBE_ID).filter(|c| c.pose.is_finite()) else {
             self.undetected += 1;
             return Ok(JobStatus::Running);

@@ -30,6 +30,11 @@ pub enum SimFault {
     CameraFreeze,
     /// The camera takes new images again.
     CameraThaw,
+    /// The camera's link is gone (a stream that died, a webcam unplugged): every observation fails as a
+    /// disconnected device.
+    CameraLose,
+    /// The camera's link is back.
+    CameraRestore,
     /// The arm's link is gone: every read and command fails as a disconnected device.
     ArmLose,
     /// The arm answers again (where it stood when the link went).
@@ -43,9 +48,11 @@ pub enum SimFault {
 }
 
 impl SimFault {
-    const ALL: [(SimFault, &'static str); 6] = [
+    const ALL: [(SimFault, &'static str); 8] = [
         (SimFault::CameraFreeze, "camera freeze"),
         (SimFault::CameraThaw, "camera thaw"),
+        (SimFault::CameraLose, "camera lose"),
+        (SimFault::CameraRestore, "camera restore"),
         (SimFault::ArmLose, "arm lose"),
         (SimFault::ArmRestore, "arm restore"),
         (SimFault::TactileGarbage, "tactile garbage"),

@@ -136,10 +136,114 @@ impl CameraObservation {
     }
 }
 
+/// What [`TargetCamera::observe_since`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Sighting {
+    /// An observation of an image taken late enough.
+    Seen(CameraObservation),
+    /// No such image yet; `newest` is when the newest image the camera has was taken, if it has one.
+    NotYet { newest: Option<f64> },
+}
+
+/// How a camera is doing, for the header and the session: whether its link is up, and for a live
+/// source (a device or a stream, which keeps producing frames whether or not anybody reads) its measured
+/// frame rate, the frames it lost and the age of the frame last used.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraStatus {
+    pub link: LinkState,
+    /// A source that keeps producing frames (device, stream); false for one that answers each request
+    /// (the simulator, a video file, an image sequence).
+    pub live: bool,
+    /// Frames per second measured from their arrivals (live sources).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fps: Option<f64>,
+    /// Frames grabbed since the camera opened.
+    pub frames: u64,
+    /// Frames the source sent that never arrived, from gaps in the arrivals (live sources).
+    pub dropped: u64,
+    /// Times the link was lost and opened again.
+    pub reconnects: u64,
+    /// Age of the last frame a consumer used, at the moment it was used (clock seconds).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub age_in_use: Option<f64>,
+    /// Why the link is down, while it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+impl Default for CameraStatus {
+    /// A camera that answers on request and is there.
+    fn default() -> CameraStatus {
+        CameraStatus {
+            link: LinkState::Connected,
+            live: false,
+            fps: None,
+            frames: 0,
+            dropped: 0,
+            reconnects: 0,
+            age_in_use: None,
+            error: None,
+        }
+    }
+}
+
 /// A camera that reports cube poses in its own frame.
 pub trait TargetCamera: Send {
+    /// The newest observation the camera has, whatever its age (for display).
     fn observe(&mut self) -> Result<CameraObservation, DeviceError>;
+    /// An observation of an image taken at or after `not_before` (clock seconds), or
+    /// [`Sighting::NotYet`] while the camera has none: the caller asks again in a later control period, and gives up after a
+    /// bounded wait ([`crate::engine::JobCtx::look`]). A live camera answers from the newest frame its
+    /// capture thread holds, without detecting anything in older ones. The default suits a camera that
+    /// takes its image when asked.
+    fn observe_since(&mut self, not_before: f64) -> Result<Sighting, DeviceError> {
+        let o = self.observe()?;
+        Ok(if o.time >= not_before {
+            Sighting::Seen(o)
+        } else {
+            Sighting::NotYet { newest: Some(o.time) }
+        })
+    }
+    /// Link, frame rate, dropped frames and the age of the frame in use.
+    fn status(&self) -> CameraStatus {
+        CameraStatus::default()
+    }
+    /// Whether this camera watches the arm the engine moves. False for [`NoCamera`]: a real arm must never
+    /// be paired with the simulator's camera, which watches a simulated arm that nothing moves.
+    fn watches_arm(&self) -> bool {
+        true
+    }
     fn describe(&self) -> String;
+}
+
+/// The camera slot of a real arm given no camera: every observation is refused with the reason, and the
+/// jobs that need the hand cube (IK babbling, reach, grasp) are refused before they start.
+pub struct NoCamera {
+    /// Why there is none and what to name instead, e.g. "--robot nao://...: name its camera with
+    /// --camera SOURCE --intrinsics FILE".
+    pub reason: String,
+}
+
+impl TargetCamera for NoCamera {
+    fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
+        Err(DeviceError::Refused {
+            device: "camera".into(),
+            reason: self.reason.clone(),
+        })
+    }
+    fn status(&self) -> CameraStatus {
+        CameraStatus {
+            link: LinkState::Lost,
+            error: Some(self.reason.clone()),
+            ..CameraStatus::default()
+        }
+    }
+    fn watches_arm(&self) -> bool {
+        false
+    }
+    fn describe(&self) -> String {
+        "none".into()
+    }
 }
 
 /// One frame of the tactile board: MPR121 filtered data and baselines, in counts (10-bit). A touch lowers
@@ -157,6 +261,32 @@ pub struct TactileFrame {
 pub trait Tactile: Send {
     fn read(&mut self) -> Result<TactileFrame, DeviceError>;
     fn describe(&self) -> String;
+    /// False for [`NoTactile`], the slot of a real arm given no tactile board.
+    fn present(&self) -> bool {
+        true
+    }
+}
+
+/// The tactile slot of a real arm given no board (`--tactile PATH`): the simulator's sensors would feel a
+/// simulated hand that nothing moves. Reads are refused with the reason; the grasp is refused before it
+/// starts.
+pub struct NoTactile {
+    pub reason: String,
+}
+
+impl Tactile for NoTactile {
+    fn read(&mut self) -> Result<TactileFrame, DeviceError> {
+        Err(DeviceError::Refused {
+            device: "tactile".into(),
+            reason: self.reason.clone(),
+        })
+    }
+    fn describe(&self) -> String {
+        "none".into()
+    }
+    fn present(&self) -> bool {
+        false
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -189,6 +319,36 @@ pub trait Gripper: Send {
     fn command(&mut self, cmd: GripperCommand) -> Result<(), DeviceError>;
     fn state(&mut self) -> Result<GripperState, DeviceError>;
     fn describe(&self) -> String;
+    /// False for [`NoGripper`].
+    fn present(&self) -> bool {
+        true
+    }
+}
+
+/// The pump slot of a real arm given no tactile board (which drives the pump).
+pub struct NoGripper {
+    pub reason: String,
+}
+
+impl Gripper for NoGripper {
+    fn command(&mut self, _cmd: GripperCommand) -> Result<(), DeviceError> {
+        Err(DeviceError::Refused {
+            device: "gripper".into(),
+            reason: self.reason.clone(),
+        })
+    }
+    fn state(&mut self) -> Result<GripperState, DeviceError> {
+        Err(DeviceError::Refused {
+            device: "gripper".into(),
+            reason: self.reason.clone(),
+        })
+    }
+    fn describe(&self) -> String {
+        "none".into()
+    }
+    fn present(&self) -> bool {
+        false
+    }
 }
 
 /// The devices an engine drives. The arm is always wrapped in the safety decorators before it lands here.

@@ -9,7 +9,9 @@
 
 use crate::clock::Clock;
 use crate::command::{Command, CompareOp};
-use crate::devices::{ArmState, CubeDetection, DeviceError, Devices, GripperState, TactileFrame};
+use crate::devices::{
+    ArmState, CameraStatus, CubeDetection, DeviceError, Devices, GripperState, Sighting, TactileFrame,
+};
 use crate::event::Event;
 use crate::joints::JointAngles;
 use crate::pose::Pose;
@@ -48,6 +50,18 @@ pub enum EngineError {
     },
     #[error("job `{job}` failed: {reason}")]
     JobFailed { job: String, reason: String },
+    /// A job that needs a device this engine does not have (a real arm given no camera or no tactile
+    /// board), refused before anything moved.
+    #[error("`{command}` refused: no {device}: {reason}")]
+    DeviceMissing {
+        command: String,
+        device: &'static str,
+        reason: String,
+    },
+    /// The camera's link is down (a stream that died, a device unplugged): the job that looked is paused,
+    /// not failed, and goes on when the camera is back.
+    #[error("{0}")]
+    CameraLost(DeviceError),
 }
 
 /// What a job reports after one step.
@@ -66,48 +80,74 @@ pub struct JobCtx<'a> {
     pub scene: Option<&'a mut (dyn SceneControl + 'static)>,
 }
 
-/// The oldest camera image, seconds, whose cube poses a job may act on. The arm moves up to a few cm in
-/// that time at babbling speeds, and a camera delivers 15 or more frames in it: an older image means the
-/// camera (or its driver) is frozen, and a pose from it would pair the hand with the wrong joints.
-pub const MAX_POSE_AGE: f64 = 0.5;
+/// How long, in wall-clock seconds, a job waits for an image taken after it asked (after the arm
+/// settled) before it calls the camera frozen. A live camera delivers one within a frame period or two
+/// (5 frames at 5 fps); the simulator's and a file's answer at once. On a clock with no wall rate
+/// (simulated time) it is this many simulated seconds.
+pub const FRAME_WAIT: f64 = 1.0;
+
+/// A job's request for a camera image taken at or after `not_before` (clock seconds): kept by the job
+/// across control periods until [`JobCtx::look`] answers it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameRequest {
+    pub not_before: f64,
+    /// When the wait ends; set by the first look, and again after the camera's link came back.
+    deadline: Option<f64>,
+}
+
+impl FrameRequest {
+    pub fn after(not_before: f64) -> FrameRequest {
+        FrameRequest {
+            not_before,
+            deadline: None,
+        }
+    }
+}
 
 impl JobCtx<'_> {
     pub fn now(&self) -> f64 {
         self.clock.now()
     }
 
-    /// The camera's observation, refused as bad data when its image is older than [`MAX_POSE_AGE`] or was
-    /// taken before `not_before` (e.g. before the arm settled): a frozen camera must stop the job, not feed
-    /// it a stale pose.
-    pub fn observe_fresh(
+    /// The camera's observation of an image taken at or after `request.not_before` (e.g. when the arm
+    /// settled), or None while no such image has come: the job holds the arm and looks again next control
+    /// period. A stale image is never handed out, so no pose pairs the joints with where the hand was
+    /// before. After [`FRAME_WAIT`] without one the camera looks frozen: bad data, the job fails. A
+    /// camera whose link is down gives [`EngineError::CameraLost`]: the engine pauses the job until the
+    /// camera is back.
+    pub fn look(
         &mut self,
-        not_before: Option<f64>,
-    ) -> Result<crate::devices::CameraObservation, EngineError> {
-        let obs = self.devices.camera.observe()?;
+        request: &mut FrameRequest,
+    ) -> Result<Option<crate::devices::CameraObservation>, EngineError> {
         let now = self.clock.now();
-        let age = now - obs.time;
-        let stale = if age > MAX_POSE_AGE {
-            Some(format!(
-                "newest image is {age:.2} s old (taken at {:.3} s, now {now:.3} s; limit {MAX_POSE_AGE} s): \
-                 the camera looks frozen, its poses are not used",
-                obs.time
-            ))
-        } else {
-            not_before.filter(|t| obs.time < *t).map(|t| {
-                format!(
-                    "newest image was taken at {:.3} s, before the arm settled at {t:.3} s: its poses are not used",
-                    obs.time
-                )
-            })
-        };
-        match stale {
-            Some(reason) => Err(EngineError::Device(crate::devices::DeviceError::BadData {
-                device: self.devices.camera.describe(),
-                reason,
-            })),
-            None => Ok(obs),
+        let wait = FRAME_WAIT * self.clock.wall_rate().unwrap_or(1.0);
+        let deadline = *request.deadline.get_or_insert(now + wait);
+        match self.devices.camera.observe_since(request.not_before) {
+            Ok(Sighting::Seen(obs)) => Ok(Some(obs)),
+            Ok(Sighting::NotYet { .. }) if now <= deadline => Ok(None),
+            Ok(Sighting::NotYet { newest }) => {
+                let newest = match newest {
+                    Some(t) => format!("the newest was taken at {t:.3} s, {:.2} s before now", now - t),
+                    None => "it has none".to_string(),
+                };
+                Err(EngineError::Device(DeviceError::BadData {
+                    device: self.devices.camera.describe(),
+                    reason: format!(
+                        "no image taken after {:.3} s came within {wait:.1} s ({newest}): the camera looks \
+                         frozen, its poses are not used",
+                        request.not_before,
+                    ),
+                }))
+            }
+            Err(e) if e.is_link_loss() => {
+                // The wait starts again once the link is back.
+                request.deadline = None;
+                Err(EngineError::CameraLost(e))
+            }
+            Err(e) => Err(e.into()),
         }
     }
+
     pub fn emit(&mut self, e: Event) {
         self.events.push(e);
     }
@@ -123,6 +163,16 @@ pub trait Job: Send {
     }
     /// True for jobs that move the arm: they pace the clock to the control period and stop on e-stop.
     fn moves_arm(&self) -> bool;
+    /// True for jobs that look at the hand cube (IK babbling, reach, grasp): refused before they start
+    /// when the camera does not watch the arm ([`crate::devices::NoCamera`]).
+    fn needs_camera(&self) -> bool {
+        false
+    }
+    /// True for jobs that read the tactile board and drive the pump (the grasp task): refused before
+    /// they start when there is none ([`crate::devices::NoTactile`]).
+    fn needs_tactile(&self) -> bool {
+        false
+    }
     /// A command addressed to the running job (`step`, `run`, `abort` ...). Return false when the job
     /// does not take it.
     fn handle(&mut self, _cmd: &Command, _ctx: &mut JobCtx<'_>) -> Result<bool, EngineError> {
@@ -181,6 +231,11 @@ pub struct DeviceSummary {
     pub arm: String,
     pub arm_link: crate::devices::LinkState,
     pub camera: String,
+    /// Link, frame rate, dropped frames and age of the frame in use.
+    pub camera_status: CameraStatus,
+    /// False when no camera watches the arm (a real arm given no `--camera`): IK babbling, reach and
+    /// grasp are refused.
+    pub camera_watches_arm: bool,
     pub tactile: String,
     pub gripper: String,
 }
@@ -236,7 +291,18 @@ pub struct Engine {
     last_cubes: Option<(f64, Vec<CubeDetection>)>,
     last_frame: Option<(f64, crate::devices::Frame)>,
     deadman: Option<Deadman>,
+    /// The running job is paused because the camera's link went down (since when, why): it goes on when
+    /// the camera is back, and fails after `camera_outage_limit`.
+    camera_wait: Option<(f64, String)>,
+    camera_outage_limit: f64,
+    /// When the camera's status was last recorded (`camera_status` stream, once a second).
+    camera_status_recorded: f64,
+    /// What the devices need alive as long as the engine (a stream server the camera watches).
+    kept_alive: Vec<Box<dyn std::any::Any + Send>>,
 }
+
+/// How long, in wall-clock seconds, a job waits for a lost camera to come back before it fails.
+pub const CAMERA_OUTAGE_LIMIT: f64 = 120.0;
 
 /// The deadman: a front end in another thread (the TUI) must send heartbeats while the arm moves; when
 /// they stop for `timeout` seconds of the engine's clock, the e-stop latches.
@@ -303,7 +369,23 @@ impl Engine {
             last_cubes: None,
             last_frame: None,
             deadman: None,
+            camera_wait: None,
+            camera_outage_limit: CAMERA_OUTAGE_LIMIT,
+            camera_status_recorded: f64::NEG_INFINITY,
+            kept_alive: Vec::new(),
         }
+    }
+
+    /// Keep `thing` alive as long as the engine: something its devices depend on, such as the server of
+    /// a stream its camera watches.
+    pub fn keep_alive(&mut self, thing: Box<dyn std::any::Any + Send>) {
+        self.kept_alive.push(thing);
+    }
+
+    /// How long (wall-clock seconds, converted to the engine's clock) a job paused by a lost camera waits
+    /// for it before failing; [`CAMERA_OUTAGE_LIMIT`] unless set.
+    pub fn set_camera_outage_limit(&mut self, wall_seconds: f64) {
+        self.camera_outage_limit = wall_seconds;
     }
 
     /// Arm the deadman (`Some(timeout)`, seconds of the engine's clock) or disarm it. Armed, the engine
@@ -368,7 +450,7 @@ impl Engine {
     fn poll_monitor(&mut self) {
         let Some(mut m) = self.monitor else { return };
         let now = self.clock.now();
-        if now >= m.next_tactile {
+        if now >= m.next_tactile && self.devices.tactile.present() {
             m.next_tactile = now + m.tactile_period;
             match self.devices.tactile.read() {
                 Ok(frame) => self.emit(Event::Tactile { frame }),
@@ -379,7 +461,7 @@ impl Engine {
                 }),
             }
         }
-        if now >= m.next_camera {
+        if now >= m.next_camera && self.devices.camera.watches_arm() {
             m.next_camera = now + m.camera_period;
             match self.devices.camera.observe() {
                 Ok(o) => {
@@ -578,9 +660,83 @@ impl Engine {
         self.job.as_ref().is_some_and(|j| j.moves_arm()) && !self.paused
     }
 
-    /// True when ticking would make progress (not paused, not held by the e-stop).
+    /// True when ticking would make progress (not paused, not held by the e-stop). A job paused by a
+    /// lost camera counts: ticking is how it notices the camera is back.
     pub fn can_progress(&self) -> bool {
-        self.wait_until.is_some() || (self.job.is_some() && !self.paused && !self.estop.is_latched())
+        self.wait_until.is_some()
+            || (self.job.is_some()
+                && (!self.paused || self.camera_wait.is_some())
+                && !self.estop.is_latched())
+    }
+
+    /// The running job's camera went away: pause it (the arm holds its last command), say why.
+    fn pause_for_camera(&mut self, lost: DeviceError) {
+        let now = self.clock.now();
+        let reason = lost.to_string();
+        let first = self.camera_wait.is_none();
+        if first {
+            self.camera_wait = Some((now, reason.clone()));
+        }
+        self.emit(Event::DeviceFault {
+            time: now,
+            device: "camera".into(),
+            reason: reason.clone(),
+        });
+        if !self.paused {
+            self.paused = true;
+            let job = self.job.as_ref().map(|j| j.name()).unwrap_or_default();
+            self.emit(Event::JobPaused {
+                time: now,
+                job,
+                reason: Some(format!("{reason}; it goes on when the camera is back")),
+            });
+        }
+    }
+
+    /// A job paused by a lost camera: resume it once the camera's link is up again, fail it when the
+    /// camera stayed away longer than the outage limit.
+    fn check_camera_wait(&mut self) -> Result<(), EngineError> {
+        let Some((since, reason)) = self.camera_wait.clone() else {
+            return Ok(());
+        };
+        let now = self.clock.now();
+        let status = self.devices.camera.status();
+        if status.link == crate::devices::LinkState::Connected {
+            self.camera_wait = None;
+            if self.paused {
+                self.paused = false;
+                self.next_period = now;
+                let job = self.job.as_ref().map(|j| j.name()).unwrap_or_default();
+                self.emit(Event::JobResumed { time: now, job });
+            }
+            return Ok(());
+        }
+        let limit = self.camera_outage_limit * self.clock.wall_rate().unwrap_or(1.0);
+        if now - since > limit {
+            self.camera_wait = None;
+            self.paused = false;
+            if let Some(job) = self.job.take() {
+                let reason = format!(
+                    "the camera ({}) was lost for {:.0} s (limit {:.0} s): {reason}",
+                    self.devices.camera.describe(),
+                    now - since,
+                    limit
+                );
+                self.emit(Event::JobFailed {
+                    time: now,
+                    job: job.name(),
+                    reason: reason.clone(),
+                });
+                if job.moves_arm() {
+                    self.hold_measured();
+                }
+                return Err(EngineError::JobFailed {
+                    job: job.name(),
+                    reason,
+                });
+            }
+        }
+        Ok(())
     }
 
     fn ctx(&mut self) -> JobCtx<'_> {
@@ -629,6 +785,26 @@ impl Engine {
         if job.moves_arm() && self.estop.is_latched() {
             return Err(EngineError::EStopLatched {
                 reason: self.estop.reason().unwrap_or_default(),
+            });
+        }
+        if job.needs_camera() && !self.devices.camera.watches_arm() {
+            return Err(EngineError::DeviceMissing {
+                command: line.to_string(),
+                device: "camera",
+                reason: self.devices.camera.status().error.unwrap_or_default(),
+            });
+        }
+        if job.needs_tactile() && !(self.devices.tactile.present() && self.devices.gripper.present()) {
+            return Err(EngineError::DeviceMissing {
+                command: line.to_string(),
+                device: "tactile board",
+                reason: format!(
+                    "the grasp feels with the gripper's sensors and closes it with the pump: \
+                     {} (tactile {}, pump {})",
+                    "name the board with --tactile PATH",
+                    self.devices.tactile.describe(),
+                    self.devices.gripper.describe()
+                ),
             });
         }
         let now = self.clock.now();
@@ -695,7 +871,11 @@ impl Engine {
                 Some(j) if !self.paused => {
                     self.paused = true;
                     let job = j.name();
-                    self.emit(Event::JobPaused { time: now, job });
+                    self.emit(Event::JobPaused {
+                        time: now,
+                        job,
+                        reason: None,
+                    });
                     Ok(())
                 }
                 Some(_) => Ok(()),
@@ -710,6 +890,7 @@ impl Engine {
                     }
                     if self.paused {
                         self.paused = false;
+                        self.camera_wait = None;
                         self.next_period = self.clock.now();
                         let job = j.name();
                         self.emit(Event::JobResumed { time: now, job });
@@ -719,6 +900,7 @@ impl Engine {
                 None => Err(EngineError::Invalid("resume: no job is paused".into())),
             },
             Command::Cancel => {
+                self.camera_wait = None;
                 if let Some(j) = self.job.take() {
                     self.emit(Event::JobCancelled {
                         time: now,
@@ -834,10 +1016,34 @@ impl Engine {
         self.check_deadman();
         // An e-stop latched from elsewhere (a signal, the TUI thread) is noticed here.
         self.observe_estop();
-        let r = self.tick_inner();
+        let r = self.check_camera_wait().and_then(|_| self.tick_inner());
         self.poll_monitor();
+        self.record_camera_status();
         self.flush_to_recorder(mark);
         r
+    }
+
+    /// Once a second while recording, a live camera's status (frame rate, dropped frames, age of the
+    /// frame in use, link), or any camera's while its link is down, on the `camera_status` stream.
+    fn record_camera_status(&mut self) {
+        let Some(rec) = self.recorder.as_mut() else {
+            return;
+        };
+        let now = self.clock.now();
+        if now - self.camera_status_recorded < 1.0 {
+            return;
+        }
+        self.camera_status_recorded = now;
+        let status = self.devices.camera.status();
+        // A camera that answers when asked (the simulator's, a file) has nothing to say beyond its link.
+        if !status.live && status.link == crate::devices::LinkState::Connected {
+            return;
+        }
+        if let Ok(v) = serde_json::to_value(&status) {
+            let mut v = v;
+            v["time"] = now.into();
+            rec.record("camera_status", now, &v);
+        }
     }
 
     fn tick_inner(&mut self) -> Result<(), EngineError> {
@@ -940,6 +1146,12 @@ impl Engine {
                 self.observe_estop();
                 Ok(())
             }
+            Err(EngineError::CameraLost(lost)) => {
+                // Nothing it has done is lost: the job waits, paused, for the camera to come back.
+                self.job = Some(job);
+                self.pause_for_camera(lost);
+                Ok(())
+            }
             Err(e) => {
                 let reason = e.to_string();
                 // A moving job that lost its arm (its command or read found the link gone before the
@@ -1018,6 +1230,8 @@ impl Engine {
                 arm: self.devices.arm.describe(),
                 arm_link: self.devices.arm.link(),
                 camera: self.devices.camera.describe(),
+                camera_status: self.devices.camera.status(),
+                camera_watches_arm: self.devices.camera.watches_arm(),
                 tactile: self.devices.tactile.describe(),
                 gripper: self.devices.gripper.describe(),
             },

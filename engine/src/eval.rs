@@ -340,7 +340,24 @@ pub fn sim_engine(config: &SimConfig, seed: u64) -> (Engine, SimHandle) {
 /// place of the simulator's ideal one: e.g. the world rendered as images and detected with OpenCV
 /// (`--camera sim-render`, drivers/camera). A camera that cannot be built fails its observations.
 #[derive(Clone)]
-pub struct CameraFactory(pub Arc<dyn Fn(SimHandle, u64) -> Box<dyn crate::TargetCamera> + Send + Sync>);
+pub struct CameraFactory {
+    pub make: Arc<dyn Fn(SimHandle, u64) -> Box<dyn crate::TargetCamera> + Send + Sync>,
+    /// A live camera (a stream of the world) delivers in wall time: the worlds then run on the wall
+    /// clock sped up this many times instead of as fast as they can.
+    pub wall_speed: Option<f64>,
+}
+
+impl CameraFactory {
+    /// A camera that answers when asked (rendered images): the worlds keep simulated time.
+    pub fn on_demand(
+        make: impl Fn(SimHandle, u64) -> Box<dyn crate::TargetCamera> + Send + Sync + 'static,
+    ) -> CameraFactory {
+        CameraFactory {
+            make: Arc::new(make),
+            wall_speed: None,
+        }
+    }
+}
 
 impl std::fmt::Debug for CameraFactory {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -354,8 +371,13 @@ pub fn sim_engine_with_camera(
     seed: u64,
     camera: Option<&CameraFactory>,
 ) -> (Engine, SimHandle) {
-    sim_engine_with(config, seed, |handle, ideal| match camera {
-        Some(make) => (make.0)(handle, seed),
+    let clock: Arc<dyn Clock> = match camera.and_then(|c| c.wall_speed) {
+        Some(k) if (k - 1.0).abs() > f64::EPSILON => Arc::new(crate::clock::ScaledClock::new(k)),
+        Some(_) => Arc::new(crate::clock::WallClock::new()),
+        None => Arc::new(SimClock::new()),
+    };
+    sim_engine_on(config, seed, clock, |handle, ideal| match camera {
+        Some(factory) => (factory.make)(handle, seed),
         None => ideal,
     })
 }
@@ -367,7 +389,16 @@ pub fn sim_engine_with(
     seed: u64,
     camera: impl FnOnce(SimHandle, Box<dyn crate::TargetCamera>) -> Box<dyn crate::TargetCamera>,
 ) -> (Engine, SimHandle) {
-    let clock: Arc<dyn Clock> = Arc::new(SimClock::new());
+    sim_engine_on(config, seed, Arc::new(SimClock::new()), camera)
+}
+
+/// [`sim_engine_with`] on `clock`.
+fn sim_engine_on(
+    config: &SimConfig,
+    seed: u64,
+    clock: Arc<dyn Clock>,
+    camera: impl FnOnce(SimHandle, Box<dyn crate::TargetCamera>) -> Box<dyn crate::TargetCamera>,
+) -> (Engine, SimHandle) {
     let estop = EStop::new();
     let sim = Simulator::new(config.clone(), seed, clock.clone());
     let parts = sim.parts();

@@ -25,6 +25,9 @@ pub enum Event {
     JobPaused {
         time: f64,
         job: String,
+        /// Why, when the engine paused it (a lost camera); none for an operator's `pause`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reason: Option<String>,
     },
     JobResumed {
         time: f64,

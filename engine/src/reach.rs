@@ -20,7 +20,7 @@ use crate::babble::{clamp_command, CpgMotion, Settling};
 use crate::command::ReachTarget;
 use crate::dataset::IkSample;
 use crate::devices::{DeviceError, HAND_CUBE_ID};
-use crate::engine::{EngineError, Job, JobCtx, JobStatus};
+use crate::engine::{EngineError, FrameRequest, Job, JobCtx, JobStatus};
 use crate::event::Event;
 use crate::joints::{Joint, JointAngles, LEARNED_JOINTS};
 use crate::learned::{Learned, OutOfWorkspace};
@@ -217,6 +217,24 @@ pub fn mean_pose(poses: &[Pose]) -> Option<Pose> {
     Some(Pose::new([p.x, p.y, p.z], [rv.x, rv.y, rv.z]))
 }
 
+/// Looking at the result of a move that settled with the encoders at `measured`: images from this
+/// control period on.
+fn observing(ctx: &JobCtx<'_>, measured: JointAngles) -> Phase {
+    let settled_by = ctx.now() - ctx.devices.arm.control_period();
+    Phase::Observing {
+        frames: Vec::new(),
+        tries: 0,
+        measured,
+        request: FrameRequest::after(settled_by),
+    }
+}
+
+/// The earliest time an image newer than one taken at `t` can have: the next representable clock value
+/// (images are stamped at distinct times, a control period or a frame apart).
+pub fn next_after(t: f64) -> f64 {
+    t + (t.abs() * f64::EPSILON).max(1e-9)
+}
+
 enum Phase {
     Start,
     Moving(Box<CpgMotion>),
@@ -230,6 +248,9 @@ enum Phase {
         frames: Vec<Pose>,
         tries: usize,
         measured: JointAngles,
+        /// The next image wanted: taken after the arm settled, then each after the last one used, so no
+        /// image counts twice in the mean.
+        request: FrameRequest,
     },
 }
 
@@ -254,6 +275,8 @@ pub struct ReachJob {
     /// The last correction made the observed error worse: the arm is going back to `best`'s goal, and
     /// the reach ends after that move.
     returning: bool,
+    /// A cube target: the image it is taken from must be from after the reach was asked for.
+    target_request: Option<FrameRequest>,
 }
 
 impl ReachJob {
@@ -280,6 +303,7 @@ impl ReachJob {
             returning: false,
             detoured: false,
             stopped_short: None,
+            target_request: None,
         })
     }
 
@@ -394,6 +418,9 @@ impl Job for ReachJob {
     fn moves_arm(&self) -> bool {
         true
     }
+    fn needs_camera(&self) -> bool {
+        true
+    }
     fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
         match &self.phase {
             Phase::Moving(m) | Phase::Detour(m) => Some(m.cpg_state()),
@@ -414,7 +441,11 @@ impl Job for ReachJob {
                 let target = match &self.target_spec {
                     ReachTarget::Pose(p) => *p,
                     ReachTarget::Cube(id) => {
-                        let obs = ctx.observe_fresh(None)?;
+                        let now = ctx.now();
+                        let request = self.target_request.get_or_insert(FrameRequest::after(now));
+                        let Some(obs) = ctx.look(request)? else {
+                            return Ok(JobStatus::Running);
+                        };
                         match obs.cube(*id) {
                             Some(c) if c.pose.is_finite() => c.pose,
                             _ => {
@@ -433,11 +464,7 @@ impl Job for ReachJob {
                 let config = ctx.learned.config.clone();
                 match motion.step(&mut *ctx.devices.arm, &config) {
                     Ok(Some(settled)) => {
-                        self.phase = Phase::Observing {
-                            frames: Vec::new(),
-                            tries: 0,
-                            measured: settled.measured,
-                        };
+                        self.phase = observing(ctx, settled.measured);
                     }
                     Ok(None) => {}
                     Err(DeviceError::Refused { reason, .. }) if !self.detoured => {
@@ -465,11 +492,7 @@ impl Job for ReachJob {
                 if let Some(settled) =
                     settling.step(&mut *ctx.devices.arm, &ctx.learned.config, self.elapsed)?
                 {
-                    self.phase = Phase::Observing {
-                        frames: Vec::new(),
-                        tries: 0,
-                        measured: settled.measured,
-                    };
+                    self.phase = observing(ctx, settled.measured);
                 }
                 Ok(JobStatus::Running)
             }
@@ -477,12 +500,16 @@ impl Job for ReachJob {
                 frames,
                 tries,
                 measured,
+                request,
             } => {
-                // Hold the arm where it settled while the camera looks; an image from before this control
-                // period would show the hand on its way.
+                // Hold the arm where it settled while the camera looks; an image from before it settled
+                // would show the hand on its way.
+                let Some(obs) = ctx.look(request)? else {
+                    return Ok(JobStatus::Running);
+                };
                 *tries += 1;
-                let settled_by = ctx.now() - ctx.devices.arm.control_period();
-                let obs = ctx.observe_fresh(Some(settled_by))?;
+                // The next image must be a newer one (a live camera hands out each frame once).
+                *request = FrameRequest::after(next_after(obs.time));
                 if let Some(c) = obs.cube(HAND_CUBE_ID).filter(|c| c.pose.is_finite()) {
                     // An ambiguous view's two poses can swap between frames; the arm was sent to the
                     // goal, so the one nearer it is the hand's (averaging both would be neither).

@@ -21,13 +21,13 @@
 
 use crate::babble::CpgMotion;
 use crate::command::Command;
-use crate::devices::{GripperCommand, PumpState, HAND_CUBE_ID};
-use crate::engine::{EngineError, Job, JobCtx, JobStatus};
+use crate::devices::{CameraObservation, GripperCommand, PumpState, HAND_CUBE_ID};
+use crate::engine::{EngineError, FrameRequest, Job, JobCtx, JobStatus};
 use crate::event::Event;
 use crate::joints::{Joint, JointAngles, LEARNED_JOINTS};
 use crate::learned::Learned;
 use crate::pose::Pose;
-use crate::reach::{corrected_goal, mean_pose, plan, ReachPlan};
+use crate::reach::{corrected_goal, mean_pose, next_after, plan, ReachPlan};
 use crate::servo::{Alignment, ServoDecision};
 use crate::tactile::{ProcessedFrame, SensorLayout, Stimulation, TactileProcessor};
 use serde::{Deserialize, Serialize};
@@ -182,6 +182,7 @@ enum Stage {
     Start {
         frames: usize,
         target_views: Vec<Pose>,
+        camera: Looking,
     },
     /// A plan is published; it runs at the next step (at once, or after `step` in step mode).
     Ready(Planned),
@@ -196,16 +197,65 @@ enum Stage {
         hand: Vec<Pose>,
         tries: usize,
         after_reach: bool,
+        camera: Looking,
     },
     /// A new reach: look at the object again.
     Looking {
         views: Vec<Pose>,
         tries: usize,
+        camera: Looking,
     },
     Inflating {
         since: f64,
     },
     Done,
+}
+
+impl Stage {
+    /// After a move (or to sense again): tactile and camera frames from now on.
+    fn sensing(after_reach: bool) -> Stage {
+        Stage::Sensing {
+            tactile: Vec::new(),
+            hand: Vec::new(),
+            tries: 0,
+            after_reach,
+            camera: Looking::default(),
+        }
+    }
+
+    /// Look at the object again for a new reach.
+    fn looking() -> Stage {
+        Stage::Looking {
+            views: Vec::new(),
+            tries: 0,
+            camera: Looking::default(),
+        }
+    }
+}
+
+/// A stage's camera images: each one taken after the stage began (the arm settled there), then each
+/// newer than the last one used, so a live camera's image of the arm on its way, or the same image
+/// twice, never enters a decision.
+#[derive(Debug, Clone, Copy, Default)]
+struct Looking {
+    /// Set at the stage's first control period.
+    request: Option<FrameRequest>,
+    /// Images the camera answered with so far.
+    images: usize,
+}
+
+impl Looking {
+    /// The next image, None while none came. The first request takes images from this control period on.
+    fn next(&mut self, ctx: &mut JobCtx<'_>) -> Result<Option<CameraObservation>, EngineError> {
+        let since = ctx.now() - ctx.devices.arm.control_period();
+        let request = self.request.get_or_insert(FrameRequest::after(since));
+        let Some(obs) = ctx.look(request)? else {
+            return Ok(None);
+        };
+        *request = FrameRequest::after(next_after(obs.time));
+        self.images += 1;
+        Ok(Some(obs))
+    }
 }
 
 pub struct GraspTask {
@@ -282,6 +332,7 @@ impl GraspTask {
             stage: Stage::Start {
                 frames: 0,
                 target_views: Vec::new(),
+                camera: Looking::default(),
             },
             phase: Phase::Reach,
             target: None,
@@ -480,21 +531,32 @@ impl GraspTask {
         }
     }
 
+    /// A look that failed: when the camera was lost, the job is paused and will step again in this
+    /// stage (the images gathered so far kept), so the stage is put back first.
+    fn keep_stage_on_error<T>(
+        &mut self,
+        looked: Result<T, EngineError>,
+        stage: impl FnOnce() -> Stage,
+    ) -> Result<T, EngineError> {
+        looked.inspect_err(|e| {
+            if matches!(e, EngineError::CameraLost(_)) {
+                self.stage = stage();
+            }
+        })
+    }
+
     /// The hand cube as the camera sees it now. An ambiguous detection (one face seen) resolves to the
     /// pose nearer where the last finished action sent the hand (`sent_to`), else the reach goal: the
     /// learned reach misses by a few degrees, the mirror solution by tens.
-    fn observe_hand(&self, ctx: &mut JobCtx<'_>) -> Result<Option<Pose>, EngineError> {
-        let obs = ctx.observe_fresh(None)?;
+    fn observe_hand(&self, obs: &CameraObservation) -> Option<Pose> {
         let expected = self.sent_to.or(self.goal);
-        Ok(obs
-            .cube(HAND_CUBE_ID)
+        obs.cube(HAND_CUBE_ID)
             .map(|c| expected.map_or(c.pose, |e| c.pose_nearest(&e)))
-            .filter(|p| p.is_finite()))
+            .filter(|p| p.is_finite())
     }
 
     /// Which cube to grasp: the one named, else the first target cube the camera sees.
-    fn target_view(&mut self, ctx: &mut JobCtx<'_>) -> Result<Option<Pose>, EngineError> {
-        let obs = ctx.observe_fresh(None)?;
+    fn target_view(&mut self, obs: &CameraObservation) -> Option<Pose> {
         if self.target_id.is_none() {
             self.target_id = obs
                 .cubes
@@ -503,11 +565,10 @@ impl GraspTask {
                 .filter(|id| *id != HAND_CUBE_ID)
                 .min();
         }
-        Ok(self
-            .target_id
+        self.target_id
             .and_then(|id| obs.cube(id))
             .map(|c| c.pose)
-            .filter(|p| p.is_finite()))
+            .filter(|p| p.is_finite())
     }
 
     /// The hand cube pose that grasps a target cube seen at `target`: the gripper centre on the cube's
@@ -604,12 +665,7 @@ impl GraspTask {
                 self.untrusted_in_row += 1;
                 if self.untrusted_in_row < self.config.untrusted_limit {
                     self.warn(ctx, "grasp: hand cube not seen; sensing again".into());
-                    self.stage = Stage::Sensing {
-                        tactile: Vec::new(),
-                        hand: Vec::new(),
-                        tries: 0,
-                        after_reach: false,
-                    };
+                    self.stage = Stage::sensing(false);
                     return Ok(());
                 }
                 // Still unseen: the hand is where the last finished action sent it, to within the learned
@@ -681,12 +737,7 @@ impl GraspTask {
                     ctx,
                     format!("grasp: not moving on an untrusted tactile frame: {reason}"),
                 );
-                self.stage = Stage::Sensing {
-                    tactile: Vec::new(),
-                    hand: Vec::new(),
-                    tries: 0,
-                    after_reach: false,
-                };
+                self.stage = Stage::sensing(false);
                 Ok(())
             }
             ServoDecision::NoContact => {
@@ -702,10 +753,7 @@ impl GraspTask {
                     "grasp: no tactile contact; reaching again from the camera's view".into(),
                 );
                 self.set_phase(ctx, Phase::Reach);
-                self.stage = Stage::Looking {
-                    views: Vec::new(),
-                    tries: 0,
-                };
+                self.stage = Stage::looking();
                 Ok(())
             }
             ServoDecision::Aligned { alignment } => {
@@ -768,6 +816,12 @@ impl Job for GraspTask {
         }
     }
     fn moves_arm(&self) -> bool {
+        true
+    }
+    fn needs_camera(&self) -> bool {
+        true
+    }
+    fn needs_tactile(&self) -> bool {
         true
     }
     fn awaiting_operator(&self) -> bool {
@@ -877,37 +931,49 @@ impl Job for GraspTask {
             Stage::Start {
                 mut frames,
                 mut target_views,
+                mut camera,
             } => {
                 // Keep the processor's baselines fed while the gripper is still free.
                 self.read_tactile(ctx)?;
                 frames += 1;
                 if self.servo_only.is_none() {
-                    if let Some(p) = self.target_view(ctx)? {
+                    // The target as seen from when the grasp was asked for, never an older image.
+                    let looked = camera.next(ctx);
+                    let obs = self.keep_stage_on_error(looked, || Stage::Start {
+                        frames,
+                        target_views: target_views.clone(),
+                        camera,
+                    })?;
+                    if let Some(p) = obs.and_then(|o| self.target_view(&o)) {
                         target_views.push(p);
                     }
                 }
                 if self.servo_only.is_some() {
                     if frames < self.config.warmup_frames {
-                        self.stage = Stage::Start { frames, target_views };
-                    } else {
-                        self.stage = Stage::Sensing {
-                            tactile: Vec::new(),
-                            hand: Vec::new(),
-                            tries: 0,
-                            after_reach: false,
+                        self.stage = Stage::Start {
+                            frames,
+                            target_views,
+                            camera,
                         };
+                    } else {
+                        self.stage = Stage::sensing(false);
                     }
                     return Ok(JobStatus::Running);
                 }
                 let enough = target_views.len() >= self.config.camera_frames;
                 if frames < self.config.warmup_frames.max(self.config.camera_frames) || !enough {
-                    if frames > 10 * self.config.camera_frames.max(self.config.warmup_frames) {
+                    // Counted in images, not periods: a live camera answers every few periods.
+                    if camera.images > 10 * self.config.camera_frames.max(self.config.warmup_frames) {
                         return Err(EngineError::Invalid(match self.target_id {
                             Some(id) => format!("grasp: the camera does not see target cube {id}"),
                             None => "grasp: the camera sees no target cube".into(),
                         }));
                     }
-                    self.stage = Stage::Start { frames, target_views };
+                    self.stage = Stage::Start {
+                        frames,
+                        target_views,
+                        camera,
+                    };
                     return Ok(JobStatus::Running);
                 }
                 let target = mean_pose(&target_views)
@@ -949,12 +1015,7 @@ impl Job for GraspTask {
                         ctx,
                         "grasp: the action was interrupted; sensing and planning again".into(),
                     );
-                    self.stage = Stage::Sensing {
-                        tactile: Vec::new(),
-                        hand: Vec::new(),
-                        tries: 0,
-                        after_reach: !servo,
-                    };
+                    self.stage = Stage::sensing(!servo);
                     return Ok(JobStatus::Running);
                 }
                 let config = ctx.learned.config.clone();
@@ -964,12 +1025,7 @@ impl Job for GraspTask {
                 match settled {
                     Some(_) => {
                         self.sent_to = self.moving_to.take();
-                        self.stage = Stage::Sensing {
-                            tactile: Vec::new(),
-                            hand: Vec::new(),
-                            tries: 0,
-                            after_reach: !servo,
-                        };
+                        self.stage = Stage::sensing(!servo);
                     }
                     None => {
                         let cmd = ctx.devices.arm.read()?.commanded;
@@ -987,22 +1043,38 @@ impl Job for GraspTask {
                 mut hand,
                 mut tries,
                 after_reach,
+                mut camera,
             } => {
                 tries += 1;
                 if let Some(f) = self.read_tactile(ctx)? {
                     tactile.push(f);
                 }
-                if let Some(p) = self.observe_hand(ctx)? {
-                    hand.push(p);
-                }
                 let need_t = self.layout.servo.frames_per_decision;
                 let need_c = self.config.camera_frames;
-                if (tactile.len() < need_t || hand.len() < need_c) && tries < 3 * need_t.max(need_c) {
+                let limit = 3 * need_t.max(need_c);
+                let looked = camera.next(ctx);
+                let obs = self.keep_stage_on_error(looked, || Stage::Sensing {
+                    tactile: tactile.clone(),
+                    hand: hand.clone(),
+                    tries,
+                    after_reach,
+                    camera,
+                })?;
+                if let Some(p) = obs.and_then(|o| self.observe_hand(&o)) {
+                    hand.push(p);
+                }
+                // Tactile frames come every period, images as the camera delivers them (a live camera
+                // every few periods): while the hand's images are short they have a bound of their own,
+                // the same as the periods' when the camera answers every period.
+                let hand_short = hand.len() < need_c;
+                let more_time = tries < limit || (hand_short && camera.images < limit);
+                if (tactile.len() < need_t || hand_short) && more_time {
                     self.stage = Stage::Sensing {
                         tactile,
                         hand,
                         tries,
                         after_reach,
+                        camera,
                     };
                     return Ok(JobStatus::Running);
                 }
@@ -1026,12 +1098,7 @@ impl Job for GraspTask {
                     if self.untrusted_in_row >= self.config.untrusted_limit {
                         return Err(EngineError::Invalid("grasp: no usable tactile frame".into()));
                     }
-                    self.stage = Stage::Sensing {
-                        tactile: Vec::new(),
-                        hand: Vec::new(),
-                        tries: 0,
-                        after_reach: false,
-                    };
+                    self.stage = Stage::sensing(false);
                     return Ok(JobStatus::Running);
                 };
                 self.decide(ctx, &frame, hand_pose)?;
@@ -1040,19 +1107,29 @@ impl Job for GraspTask {
                 }
                 Ok(JobStatus::Running)
             }
-            Stage::Looking { mut views, mut tries } => {
+            Stage::Looking {
+                mut views,
+                mut tries,
+                mut camera,
+            } => {
                 tries += 1;
                 self.read_tactile(ctx)?;
-                if let Some(p) = self.target_view(ctx)? {
+                let looked = camera.next(ctx);
+                let obs = self.keep_stage_on_error(looked, || Stage::Looking {
+                    views: views.clone(),
+                    tries,
+                    camera,
+                })?;
+                if let Some(p) = obs.and_then(|o| self.target_view(&o)) {
                     views.push(p);
                 }
                 if views.len() < self.config.camera_frames {
-                    if tries > 10 * self.config.camera_frames {
+                    if camera.images > 10 * self.config.camera_frames {
                         return Err(EngineError::Invalid(
                             "grasp: lost contact and the camera no longer sees the target".into(),
                         ));
                     }
-                    self.stage = Stage::Looking { views, tries };
+                    self.stage = Stage::Looking { views, tries, camera };
                     return Ok(JobStatus::Running);
                 }
                 let target =

@@ -1,7 +1,8 @@
 //! The camera behind `--camera SOURCE`, and `softgrasp camera ...` (calibration, printable sheets).
 
+use crate::setup::DeviceArgs;
 use anyhow::{bail, Context, Result};
-use softgrasp_camera::{Capture, CubeCamera, CubeSet, Detector, Intrinsics, Source};
+use softgrasp_camera::{Capture, CaptureConfig, CubeCamera, CubeSet, Detector, Intrinsics, Source};
 use softgrasp_engine::clock::Clock;
 use softgrasp_engine::sim::SimHandle;
 use softgrasp_engine::{DeviceError, TargetCamera};
@@ -21,6 +22,9 @@ pub enum CameraChoice {
     Sim,
     /// The simulator's scene rendered as images and detected with OpenCV.
     SimRender,
+    /// The simulator's rendered scene served as a live MJPEG stream on loopback and captured back
+    /// through OpenCV like a network camera: the whole live path against the simulated world.
+    SimStream,
     /// A real capture source (device, video file, image sequence, stream URL).
     Capture(Source),
 }
@@ -30,10 +34,11 @@ impl CameraChoice {
         Ok(match s.trim() {
             "" | "sim" => CameraChoice::Sim,
             "sim-render" => CameraChoice::SimRender,
+            "sim-stream" => CameraChoice::SimStream,
             other => CameraChoice::Capture(Source::parse(other).with_context(|| {
                 format!(
-                    "--camera {other}: expected `sim`, `sim-render`, a device (/dev/videoN or N), a video file, \
-                     an image sequence (frames/%04d.png) or a stream URL"
+                    "--camera {other}: expected `sim`, `sim-render`, `sim-stream`, a device (/dev/videoN or N), \
+                     a video file, an image sequence (frames/%04d.png) or a stream URL"
                 )
             })?),
         })
@@ -41,7 +46,20 @@ impl CameraChoice {
 
     /// A live camera (device or stream) delivers at wall time, so the engine must run at wall time too.
     pub fn is_live(&self) -> bool {
-        matches!(self, CameraChoice::Capture(Source::Device(_) | Source::Url(_)))
+        matches!(
+            self,
+            CameraChoice::SimStream | CameraChoice::Capture(Source::Device(_) | Source::Url(_))
+        )
+    }
+
+    /// The `--camera` value this choice was given as.
+    pub fn name(&self) -> String {
+        match self {
+            CameraChoice::Sim => "sim".into(),
+            CameraChoice::SimRender => "sim-render".into(),
+            CameraChoice::SimStream => "sim-stream".into(),
+            CameraChoice::Capture(s) => s.describe(),
+        }
     }
 }
 
@@ -54,14 +72,93 @@ pub fn load_cubes(files: &[PathBuf]) -> Result<CubeSet> {
     })
 }
 
-/// The TargetCamera for `choice`; None keeps the simulator's own camera.
+/// The capture settings of a `--camera` source.
+fn capture_config(args: &DeviceArgs) -> Result<CaptureConfig> {
+    let latency = match args.camera_latency {
+        None => None,
+        Some(ms) if ms.is_finite() && (0.0..=5000.0).contains(&ms) => Some(Duration::from_secs_f64(ms / 1e3)),
+        Some(ms) => bail!("--camera-latency {ms}: expected milliseconds between 0 and 5000"),
+    };
+    Ok(CaptureConfig {
+        open_timeout: OPEN_TIMEOUT,
+        read_timeout: FRAME_TIMEOUT,
+        latency,
+        ..CaptureConfig::default()
+    })
+}
+
+/// The camera on a capture SOURCE (`--camera SOURCE --intrinsics FILE`). `sim_camera`: the camera
+/// watches the simulator's served stream, whose cubes are drawn at the simulator's cube edge.
+pub fn capture_camera(
+    source: &Source,
+    intrinsics: Option<&PathBuf>,
+    cubes: &[PathBuf],
+    clock: Arc<dyn Clock>,
+    args: &DeviceArgs,
+    sim_camera: Option<&softgrasp_engine::sim::CameraConfig>,
+) -> Result<Box<dyn TargetCamera>> {
+    let Some(path) = intrinsics else {
+        bail!(
+            "--camera {}: needs --intrinsics FILE (OpenCV calibration YAML/XML; make one with `softgrasp \
+             camera calibrate`, or `softgrasp sim intrinsics` for the simulator's stream)",
+            source.describe()
+        );
+    };
+    let intr = Intrinsics::load(path)?;
+    let mut set = load_cubes(cubes)?;
+    if let Some(camera) = sim_camera {
+        set = softgrasp_camera::sim::sim_cubes(camera, &set);
+    }
+    let detector = Detector::new(&intr, &set)?;
+    let capture = Capture::open(source.clone(), clock, capture_config(args)?)
+        .with_context(|| format!("--camera {}", source.describe()))?;
+    Ok(Box::new(CubeCamera::new(Arc::new(capture), detector, true)))
+}
+
+/// A served stream of the simulator's scene: the server, and the world it shows (swapped by `eval`).
+pub struct SimStream {
+    pub server: softgrasp_camera::stream::MjpegServer,
+    pub scene: softgrasp_camera::sim::StreamScene,
+}
+
+/// Serve the simulator's rendered scene at `listen` (`--sim-stream-listen`, or a free loopback port
+/// for `--camera sim-stream`).
+pub fn serve_sim_stream(handle: SimHandle, listen: &str, args: &DeviceArgs) -> Result<SimStream> {
+    let scene = softgrasp_camera::sim::StreamScene::new(handle.clone());
+    let set = load_cubes(&args.cubes)?;
+    let server = softgrasp_camera::sim::sim_stream(
+        scene.clone(),
+        &handle.config().camera,
+        &set,
+        listen,
+        args.sim_stream_fps,
+        args.seed,
+    )
+    .with_context(|| format!("serving the simulator's scene at {listen}"))?;
+    tracing::info!(url = %server.url(), "serving the simulator's scene");
+    Ok(SimStream { server, scene })
+}
+
+/// The detector of the simulator's stream: the simulator camera's intrinsics and cube size.
+fn sim_stream_detector(handle: &SimHandle, cubes: &[PathBuf]) -> Result<Detector> {
+    let camera = handle.config().camera;
+    let set = softgrasp_camera::sim::sim_cubes(&camera, &load_cubes(cubes)?);
+    Ok(Detector::new(
+        &softgrasp_camera::sim::sim_intrinsics(&camera),
+        &set,
+    )?)
+}
+
+/// The TargetCamera for `choice` with a simulated arm; None keeps the simulator's own camera.
+/// `stream`: the simulator's served scene, when `--sim-stream-listen` started one.
 pub fn build_camera(
     choice: &CameraChoice,
     intrinsics: Option<&PathBuf>,
     cubes: &[PathBuf],
     sim: SimHandle,
-    seed: u64,
+    stream: Option<&SimStream>,
     clock: Arc<dyn Clock>,
+    args: &DeviceArgs,
 ) -> Result<Option<Box<dyn TargetCamera>>> {
     match choice {
         CameraChoice::Sim => {
@@ -70,33 +167,36 @@ pub fn build_camera(
             }
             Ok(None)
         }
-        CameraChoice::SimRender => {
+        CameraChoice::SimRender | CameraChoice::SimStream => {
             if let Some(p) = intrinsics {
                 bail!(
-                    "--intrinsics {}: --camera sim-render renders at the simulator camera's own intrinsics \
+                    "--intrinsics {}: --camera {} renders at the simulator camera's own intrinsics \
                      (set them with --sim-config [camera] width, height, horizontal_fov)",
-                    p.display()
+                    p.display(),
+                    choice.name()
                 );
             }
-            let set = load_cubes(cubes)?;
-            let cam =
-                softgrasp_camera::sim::sim_render_camera(sim, &set, seed).context("--camera sim-render")?;
-            Ok(Some(Box::new(cam)))
+            if *choice == CameraChoice::SimRender {
+                let set = load_cubes(cubes)?;
+                let cam = softgrasp_camera::sim::sim_render_camera(sim, &set, args.seed)
+                    .context("--camera sim-render")?;
+                return Ok(Some(Box::new(cam)));
+            }
+            let url = match stream {
+                Some(s) => s.server.url(),
+                None => bail!("internal: --camera sim-stream without its stream"),
+            };
+            let source = Source::parse(&url)?;
+            let capture = Capture::open(source, clock, capture_config(args)?)
+                .with_context(|| format!("--camera sim-stream ({url})"))?;
+            let detector = sim_stream_detector(&sim, cubes)?;
+            Ok(Some(Box::new(CubeCamera::new(Arc::new(capture), detector, true))))
         }
         CameraChoice::Capture(source) => {
-            let Some(path) = intrinsics else {
-                bail!(
-                    "--camera {}: needs --intrinsics FILE (OpenCV calibration YAML/XML; make one with \
-                     `softgrasp camera calibrate`)",
-                    source.describe()
-                );
-            };
-            let intr = Intrinsics::load(path)?;
-            let set = load_cubes(cubes)?;
-            let detector = Detector::new(&intr, &set)?;
-            let capture = Capture::open(source.clone(), clock, FRAME_TIMEOUT, OPEN_TIMEOUT)
-                .with_context(|| format!("--camera {}", source.describe()))?;
-            Ok(Some(Box::new(CubeCamera::new(capture, detector, true))))
+            // With the simulator's scene served (--sim-stream-listen), a capture source is there to
+            // watch it (a simulated arm is seen by no real camera): its cubes are the simulator's size.
+            let camera = sim.config().camera;
+            capture_camera(source, intrinsics, cubes, clock, args, stream.map(|_| &camera)).map(Some)
         }
     }
 }
@@ -126,18 +226,66 @@ pub fn eval_camera(
             let set = load_cubes(cubes)?;
             // The cube set's dictionaries load (any intrinsics do for that).
             Detector::new(&Intrinsics::pinhole(640, 480, 554.0), &set).context("--camera sim-render")?;
-            Ok(Some(softgrasp_engine::eval::CameraFactory(Arc::new(
+            Ok(Some(softgrasp_engine::eval::CameraFactory::on_demand(
                 move |handle: SimHandle, seed: u64| -> Box<dyn TargetCamera> {
                     match softgrasp_camera::sim::sim_render_camera(handle, &set, seed) {
                         Ok(cam) => Box::new(cam),
                         Err(e) => Box::new(FailedCamera(format!("--camera sim-render: {e}"))),
                     }
                 },
-            ))))
+            )))
+        }
+        CameraChoice::SimStream => {
+            if let Some(p) = intrinsics {
+                bail!(
+                    "--intrinsics {}: --camera sim-stream renders at the simulator camera's own intrinsics",
+                    p.display()
+                );
+            }
+            // One stream and one capture for every world the evaluation builds: each new world is
+            // shown on the stream when its camera is made, so the capture's stamps keep the frames of
+            // the world before it out of every observation.
+            let config = match &devices.sim_config {
+                Some(p) => softgrasp_engine::sim::SimConfig::load(p)
+                    .with_context(|| format!("--sim-config {}", p.display()))?,
+                None => softgrasp_engine::sim::SimConfig::default(),
+            };
+            let placeholder = softgrasp_engine::sim::Simulator::new(
+                config,
+                devices.seed,
+                Arc::new(softgrasp_engine::clock::WallClock::new()),
+            );
+            let listen = devices
+                .sim_stream_listen
+                .clone()
+                .unwrap_or_else(|| "127.0.0.1:0".into());
+            let stream = serve_sim_stream(placeholder.handle(), &listen, devices)?;
+            let url = stream.server.url();
+            let clock: Arc<dyn Clock> = if (devices.sim_speed - 1.0).abs() > f64::EPSILON {
+                Arc::new(softgrasp_engine::clock::ScaledClock::new(devices.sim_speed))
+            } else {
+                Arc::new(softgrasp_engine::clock::WallClock::new())
+            };
+            let capture = Arc::new(
+                Capture::open(Source::parse(&url)?, clock, capture_config(devices)?)
+                    .with_context(|| format!("--camera sim-stream ({url})"))?,
+            );
+            let cubes = cubes.to_vec();
+            let stream = Arc::new(stream);
+            Ok(Some(softgrasp_engine::eval::CameraFactory {
+                make: Arc::new(move |handle: SimHandle, _seed: u64| -> Box<dyn TargetCamera> {
+                    stream.scene.show(handle.clone());
+                    match sim_stream_detector(&handle, &cubes) {
+                        Ok(detector) => Box::new(CubeCamera::new(capture.clone(), detector, true)),
+                        Err(e) => Box::new(FailedCamera(format!("--camera sim-stream: {e}"))),
+                    }
+                }),
+                wall_speed: Some(devices.sim_speed),
+            }))
         }
         CameraChoice::Capture(source) => bail!(
             "--camera {}: `eval` measures on simulated worlds, which a real camera cannot see; use --camera \
-             sim-render for real detection on rendered images",
+             sim-render (or sim-stream) for real detection on rendered images",
             source.describe()
         ),
     }

@@ -179,6 +179,15 @@ fn load_targets(path: &Path) -> Result<Vec<Pose>> {
 }
 
 pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
+    if devices.robot != "sim" {
+        // Every figure of `eval` compares the arm's true pose, which only a simulated world knows.
+        bail!(
+            "eval refused: --robot {}: `eval` measures on simulated worlds against their ground truth, which a \
+             real arm does not have; on the robot, babble, train and reach with the camera that sees it \
+             (--camera SOURCE --intrinsics FILE)",
+            devices.robot
+        );
+    }
     match cmd {
         EvalCmd::Grasp(args) => return crate::cli_grasp::run_eval_grasp(devices, args),
         EvalCmd::Servo(args) => return crate::cli_grasp::run_eval_servo(devices, args),

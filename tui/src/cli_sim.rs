@@ -4,6 +4,8 @@
 //!   RShoulderRoll, RElbowYaw, RElbowRoll, RWristYaw): the hand frame in the torso frame and the hand
 //!   cube's pose in the camera frame, noise-free.
 //! - `sim observe [--seed S] [--json]`: what the simulated camera, tactile board and pump report.
+//! - `sim intrinsics --out FILE`: the simulator camera's intrinsics as an OpenCV calibration file, for
+//!   `--camera http://... --intrinsics FILE` on the simulator's stream (`--sim-stream-listen`).
 
 use crate::setup::DeviceArgs;
 use anyhow::{Context, Result};
@@ -36,6 +38,14 @@ pub enum SimCmd {
         /// RElbowRoll 0 lies below its 2° limit). The arm itself can never get there.
         #[arg(long)]
         allow_outside_limits: bool,
+    },
+    /// The simulator camera's intrinsics as an OpenCV FileStorage calibration (what `camera calibrate`
+    /// writes), for a capture of the simulator's stream: `--sim-stream-listen ADDR --camera
+    /// http://ADDR/stream.mjpg --intrinsics FILE`.
+    Intrinsics {
+        /// Where to write it (.yml, .yaml, .xml or .json).
+        #[arg(long)]
+        out: std::path::PathBuf,
     },
     /// What the simulated camera, tactile board and pump report (use the global --seed).
     Observe {
@@ -97,6 +107,22 @@ pub fn run(devices: &DeviceArgs, args: &SimArgs) -> Result<ExitCode> {
             fk(devices, &q, *json)
         }
         SimCmd::Observe { joints, after, json } => observe(devices, joints.as_deref(), *after, *json),
+        SimCmd::Intrinsics { out } => {
+            let config = load_config(devices)?;
+            let intr = softgrasp_camera::sim::sim_intrinsics(&config.camera);
+            intr.save(out, &[])
+                .with_context(|| format!("--out {}", out.display()))?;
+            println!(
+                "wrote {}: {}x{}, fx {:.2} px (the simulator's camera; its stream's detection also needs \
+                 the simulator's cube edge, {} m: --cubes files scaled to it, or --camera sim-stream)",
+                out.display(),
+                intr.width,
+                intr.height,
+                intr.fx(),
+                config.camera.cube_edge
+            );
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }
 

@@ -54,7 +54,10 @@ fn human(e: &Event) -> Option<String> {
         | Event::Detections { .. }
         | Event::Gripper { .. }
         | Event::Tactile { .. } => return None,
-        Event::JobPaused { time, job } => format!("[{time:9.3}] {job}: paused"),
+        Event::JobPaused { time, job, reason } => match reason {
+            Some(why) => format!("[{time:9.3}] {job}: paused: {why}"),
+            None => format!("[{time:9.3}] {job}: paused"),
+        },
         Event::JobResumed { time, job } => format!("[{time:9.3}] {job}: resumed"),
         Event::JobFinished { time, job, detail } => format!("[{time:9.3}] {job}: done {detail}"),
         Event::JobCancelled { time, job } => format!("[{time:9.3}] {job}: cancelled"),

@@ -3,8 +3,9 @@
 
 use anyhow::{Context, Result};
 use softgrasp_engine::clock::{Clock, SimClock, WallClock};
+use softgrasp_engine::devices::{Devices, NoCamera, NoGripper, NoTactile};
 use softgrasp_engine::safety::{safe_arm, EStop, SafetyConfig};
-use softgrasp_engine::{devices::Devices, Engine};
+use softgrasp_engine::Engine;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -69,6 +70,24 @@ pub struct DeviceArgs {
     /// cubes/target.toml.
     #[arg(long, global = true, value_name = "FILE")]
     pub cubes: Vec<PathBuf>,
+    /// How long a --camera SOURCE's frame may take from its capture to its arrival (exposure, encoding,
+    /// the network), in milliseconds: a frame counts as taken after the arm settled only when it
+    /// arrived this much later. Default: one measured frame period. A V4L2 webcam's own timestamps need
+    /// none.
+    #[arg(long, global = true, value_name = "MS")]
+    pub camera_latency: Option<f64>,
+    /// Serve the simulator's rendered scene as an MJPEG stream at http://ADDR/stream.mjpg (a live
+    /// network camera looking at the simulator, for `--camera http://ADDR/stream.mjpg --intrinsics FILE`
+    /// with `softgrasp sim intrinsics`; `--camera sim-stream` does both on a free loopback port).
+    #[arg(long, global = true, value_name = "ADDR")]
+    pub sim_stream_listen: Option<String>,
+    /// Frames per second of the simulator's stream (--camera sim-stream, --sim-stream-listen).
+    #[arg(long, global = true, value_name = "FPS", default_value_t = 20.0)]
+    pub sim_stream_fps: f64,
+    /// Simulator time runs this many times faster than the wall clock where it keeps to the wall clock:
+    /// the TUI, and a live camera watching the simulator (--camera sim-stream).
+    #[arg(long, global = true, default_value_t = 1.0)]
+    pub sim_speed: f64,
 }
 
 /// The real-time priority the engine thread takes, set once at start by [`check_realtime`].
@@ -131,10 +150,12 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
     let camera_choice = crate::cli_camera::CameraChoice::parse(&args.camera)?;
     let clock: Arc<dyn Clock> = match pace {
         // So does a real tactile board: its pump inflates and its frames arrive in wall time.
-        _ if real_robot || camera_choice.is_live() || args.tactile.is_some() => Arc::new(WallClock::new()),
+        _ if real_robot || args.tactile.is_some() => Arc::new(WallClock::new()),
+        // A live camera delivers in wall time; one showing the simulator may run it faster.
+        _ if camera_choice.is_live() => wall_or_scaled(args.sim_speed),
         Pace::AsFastAsPossible => Arc::new(SimClock::new()),
         Pace::WallTime => Arc::new(WallClock::new()),
-        Pace::Scaled(k) => Arc::new(softgrasp_engine::clock::ScaledClock::new(k)),
+        Pace::Scaled(k) => wall_or_scaled(k),
     };
     let estop = EStop::new();
     let safety = SafetyConfig::default();
@@ -165,47 +186,135 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
         }
         other => anyhow::bail!("--robot {other}: expected `sim`, nao://HOST[:PORT] or tcps://HOST[:PORT]"),
     };
-    let config = match &args.sim_config {
-        Some(p) => softgrasp_engine::sim::SimConfig::load(p)
-            .with_context(|| format!("--sim-config {}", p.display()))?,
-        None => softgrasp_engine::sim::SimConfig::default(),
+    // The simulator exists only for what is simulated: with a real arm nothing in a simulated world
+    // moves, so its camera and its tactile sensors would watch and feel nothing.
+    let sim = match nao_arm {
+        Some(_) => None,
+        None => {
+            let config = match &args.sim_config {
+                Some(p) => softgrasp_engine::sim::SimConfig::load(p)
+                    .with_context(|| format!("--sim-config {}", p.display()))?,
+                None => softgrasp_engine::sim::SimConfig::default(),
+            };
+            Some(softgrasp_engine::sim::Simulator::new(
+                config,
+                args.seed,
+                clock.clone(),
+            ))
+        }
     };
-    let sim = softgrasp_engine::sim::Simulator::new(config, args.seed, clock.clone());
-    let parts = sim.parts();
-    let camera = crate::cli_camera::build_camera(
-        &camera_choice,
-        args.intrinsics.as_ref(),
-        &args.cubes,
-        sim.handle(),
-        args.seed,
-        clock.clone(),
-    )?
-    .unwrap_or(parts.camera);
+    // `--camera sim-stream` serves the scene on a free loopback port unless told where.
+    let listen = args.sim_stream_listen.clone().or_else(|| {
+        (camera_choice == crate::cli_camera::CameraChoice::SimStream).then(|| "127.0.0.1:0".to_string())
+    });
+    let stream = match (&sim, &listen) {
+        (Some(sim), Some(addr)) => Some(crate::cli_camera::serve_sim_stream(sim.handle(), addr, args)?),
+        (None, Some(addr)) => anyhow::bail!(
+            "--sim-stream-listen {addr}: there is no simulated scene to serve with --robot {}",
+            args.robot
+        ),
+        (_, None) => None,
+    };
+    let mut parts = sim.as_ref().map(|s| s.parts());
+    let camera: Box<dyn softgrasp_engine::TargetCamera> = match (&sim, camera_choice) {
+        (None, crate::cli_camera::CameraChoice::Capture(source)) => crate::cli_camera::capture_camera(
+            &source,
+            args.intrinsics.as_ref(),
+            &args.cubes,
+            clock.clone(),
+            args,
+            None,
+        )?,
+        (None, choice) => {
+            let reason = format!(
+                "--robot {} has no camera that sees it (--camera {} watches the simulator's arm, which nothing \
+                 moves): name the camera with --camera SOURCE --intrinsics FILE",
+                args.robot,
+                choice.name()
+            );
+            eprintln!("warning: {reason}; babble ik, reach and grasp are refused");
+            Box::new(NoCamera { reason })
+        }
+        (Some(sim), choice) => {
+            let built = crate::cli_camera::build_camera(
+                &choice,
+                args.intrinsics.as_ref(),
+                &args.cubes,
+                sim.handle(),
+                stream.as_ref(),
+                clock.clone(),
+                args,
+            )?;
+            match (built, parts.as_mut()) {
+                (Some(camera), _) => camera,
+                (None, Some(p)) => std::mem::replace(
+                    &mut p.camera,
+                    Box::new(NoCamera {
+                        reason: "taken".into(),
+                    }),
+                ),
+                (None, None) => anyhow::bail!("internal: a simulator without its parts"),
+            }
+        }
+    };
     let (tactile, gripper): (
         Box<dyn softgrasp_engine::Tactile>,
         Box<dyn softgrasp_engine::Gripper>,
-    ) = match &args.tactile {
-        Some(path) => {
+    ) = match (&args.tactile, parts.as_mut()) {
+        (Some(path), _) => {
             let (t, g) =
                 softgrasp_tactile::TactileBoard::open(path, tactile_board_config(args), clock.clone())
                     .with_context(|| format!("--tactile {path}"))?;
             (Box::new(t), Box::new(g))
         }
-        None => (parts.tactile, parts.gripper),
+        (None, Some(p)) => (
+            std::mem::replace(
+                &mut p.tactile,
+                Box::new(NoTactile {
+                    reason: "taken".into(),
+                }),
+            ),
+            std::mem::replace(
+                &mut p.gripper,
+                Box::new(NoGripper {
+                    reason: "taken".into(),
+                }),
+            ),
+        ),
+        (None, None) => {
+            let reason = format!(
+                "--robot {} has no tactile board: name it with --tactile PATH (the simulator's sensors \
+                 would feel a simulated hand that nothing moves)",
+                args.robot
+            );
+            (
+                Box::new(NoTactile {
+                    reason: reason.clone(),
+                }),
+                Box::new(NoGripper { reason }),
+            )
+        }
     };
     // Recording taps sit right around the devices, under the safety decorators: a recording then holds
     // every device answer, and a replay (which puts its devices in the same place) reruns exactly.
     let tap = softgrasp_engine::session::tap::Tap::new(clock.clone());
+    let (arm, scene) = match (nao_arm, parts) {
+        (Some(arm), _) => (arm, None),
+        (None, Some(p)) => (p.arm, Some(p.scene)),
+        (None, None) => anyhow::bail!("internal: no arm"),
+    };
     let devices = Devices {
-        // Only the arm is real with --robot nao://; the camera, tactile and gripper stay simulated
-        // unless their own options (--camera, --tactile) name devices.
-        arm: safe_arm(tap.arm(nao_arm.unwrap_or(parts.arm)), &safety, estop.clone()),
+        arm: safe_arm(tap.arm(arm), &safety, estop.clone()),
         camera: tap.camera(camera),
         tactile: tap.tactile(tactile),
         gripper: tap.gripper(gripper),
     };
-    let mut engine = Engine::new(clock, devices, estop, Some(parts.scene));
+    let mut engine = Engine::new(clock, devices, estop, scene);
     engine.set_device_tap(tap);
+    if let Some(stream) = stream {
+        // The stream's server lives as long as the engine that watches it.
+        engine.keep_alive(Box::new(stream));
+    }
     engine.set_session_settings(softgrasp_engine::session::SessionSettings {
         root: args.sessions_dir.clone(),
         seed: (!real_robot).then_some(args.seed),
@@ -221,6 +330,15 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
         engine.submit(cmd).with_context(|| format!("--record {name}"))?;
     }
     Ok(engine)
+}
+
+/// The wall clock, or one `speed` times faster (the simulator only).
+fn wall_or_scaled(speed: f64) -> Arc<dyn Clock> {
+    if (speed - 1.0).abs() < f64::EPSILON {
+        Arc::new(WallClock::new())
+    } else {
+        Arc::new(softgrasp_engine::clock::ScaledClock::new(speed))
+    }
 }
 
 /// Log with tracing to a file, never to the terminal the TUI draws on. Level from `SOFTGRASP_LOG`

@@ -170,21 +170,20 @@ fn run(args: &[String]) -> Result<(), String> {
             writer.release().map_err(|e| e.to_string())?;
             let clock = std::sync::Arc::new(softgrasp_engine::WallClock::new());
             let source = softgrasp_camera::Source::parse(video).map_err(|e| e.to_string())?;
-            let mut cap = softgrasp_camera::Capture::open(
-                source,
-                clock,
-                std::time::Duration::from_secs(2),
-                std::time::Duration::from_secs(5),
-            )
-            .map_err(|e| e.to_string())?;
+            let config = softgrasp_camera::CaptureConfig {
+                read_timeout: std::time::Duration::from_secs(2),
+                open_timeout: std::time::Duration::from_secs(5),
+                ..Default::default()
+            };
+            let cap = softgrasp_camera::Capture::open(source, clock, config).map_err(|e| e.to_string())?;
             let det = Detector::new(&intr, &set).map_err(|e| e.to_string())?;
             let (mut cap_ms, mut det_ms, mut total_ms) = (Vec::new(), Vec::new(), Vec::new());
             let mut found = 0;
             for _ in 0..frames {
                 let t0 = Instant::now();
-                let (img, _) = cap.frame().map_err(|e| e.to_string())?;
+                let frame = cap.next_frame().map_err(|e| e.to_string())?;
                 let t1 = Instant::now();
-                found += det.detect(&img).map_err(|e| e.to_string())?.cubes.len();
+                found += det.detect(&frame.image).map_err(|e| e.to_string())?.cubes.len();
                 let t2 = Instant::now();
                 cap_ms.push((t1 - t0).as_secs_f64() * 1e3);
                 det_ms.push((t2 - t1).as_secs_f64() * 1e3);

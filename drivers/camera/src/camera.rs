@@ -2,15 +2,16 @@
 //! which renders the cubes a pose source (the simulator's camera) reports and detects them again, so
 //! the pipeline runs on real detection in simulation.
 
-use crate::capture::Capture;
+use crate::capture::{Capture, Captured};
 use crate::cube::CubeSet;
 use crate::detect::{CubePose, DetectedMarker, Detector};
 use crate::error::{CvContext, Result};
+use crate::intrinsics::Intrinsics;
 use crate::render::{RenderOptions, Renderer};
 use opencv::core::Mat;
 use opencv::imgproc;
 use opencv::prelude::*;
-use softgrasp_engine::devices::{CameraObservation, CubeDetection, Frame};
+use softgrasp_engine::devices::{CameraObservation, CameraStatus, CubeDetection, Frame, Sighting};
 use softgrasp_engine::{DeviceError, Pose, TargetCamera};
 use std::sync::Arc;
 
@@ -63,24 +64,24 @@ fn failed(device: &str, e: crate::error::CameraError) -> DeviceError {
 }
 
 pub struct CubeCamera {
-    capture: Capture,
+    /// Shared: an evaluation's worlds, one camera each, watch one stream.
+    capture: Arc<Capture>,
     detector: Detector,
     with_frames: bool,
 }
 
 impl CubeCamera {
-    pub fn new(capture: Capture, detector: Detector, with_frames: bool) -> CubeCamera {
+    pub fn new(capture: Arc<Capture>, detector: Detector, with_frames: bool) -> CubeCamera {
         CubeCamera {
             capture,
             detector,
             with_frames,
         }
     }
-}
 
-impl TargetCamera for CubeCamera {
-    fn observe(&mut self) -> std::result::Result<CameraObservation, DeviceError> {
-        let (img, time) = self.capture.frame()?;
+    /// Detect the cubes in one captured frame.
+    fn detect(&mut self, frame: &Captured) -> std::result::Result<CameraObservation, DeviceError> {
+        let img = &*frame.image;
         let dev = self.describe();
         // Intrinsics calibrated at another resolution would put every pose off by the scale factor.
         let intr = self.detector.intrinsics();
@@ -96,56 +97,73 @@ impl TargetCamera for CubeCamera {
                 ),
             });
         }
-        let det = self.detector.detect(&img).map_err(|e| failed(&dev, e))?;
-        let frame = if self.with_frames {
-            Some(to_frame(&img).map_err(|e| failed(&dev, e))?)
+        let det = self.detector.detect(img).map_err(|e| failed(&dev, e))?;
+        let image = if self.with_frames {
+            Some(to_frame(img).map_err(|e| failed(&dev, e))?)
         } else {
             None
         };
+        self.capture.note_use(frame.time);
         Ok(CameraObservation {
-            time,
+            time: frame.time,
             cubes: det.cubes.iter().map(|c| detection(c, &det.markers)).collect(),
-            frame,
+            frame: image,
         })
+    }
+}
+
+impl TargetCamera for CubeCamera {
+    fn observe(&mut self) -> std::result::Result<CameraObservation, DeviceError> {
+        let frame = self.capture.newest()?;
+        self.detect(&frame)
+    }
+    fn observe_since(&mut self, not_before: f64) -> std::result::Result<Sighting, DeviceError> {
+        // Only the frame that will be used is detected: a live camera's older frames cost nothing.
+        match self.capture.frame_since(not_before)? {
+            Some(frame) => self.detect(&frame).map(Sighting::Seen),
+            None => Ok(Sighting::NotYet {
+                newest: self.capture.newest().ok().map(|f| f.time),
+            }),
+        }
+    }
+    fn status(&self) -> CameraStatus {
+        self.capture.status()
     }
     fn describe(&self) -> String {
         format!("camera {}", self.capture.describe())
     }
 }
 
-/// Renders what `source` reports and detects it again.
-pub struct RenderedCamera {
+/// Draws what a pose source (the simulator's true poses) reports as a camera image.
+pub struct SceneRenderer {
     source: Box<dyn TargetCamera>,
     renderer: Renderer,
-    detector: Detector,
     cubes: CubeSet,
     seed: u64,
 }
 
-impl RenderedCamera {
+impl SceneRenderer {
+    /// Images at `intrinsics`' size, of the cubes of `cubes` that `source` reports; `seed` fixes the
+    /// image noise (same seed, same images).
     pub fn new(
         source: Box<dyn TargetCamera>,
-        detector: Detector,
+        intrinsics: &Intrinsics,
+        cubes: CubeSet,
         options: RenderOptions,
         seed: u64,
-    ) -> Result<RenderedCamera> {
-        let intr = detector.intrinsics().clone();
-        let renderer = Renderer::new(&intr, intr.width, intr.height, options)?;
-        let cubes = detector.cubes().clone();
-        Ok(RenderedCamera {
+    ) -> Result<SceneRenderer> {
+        let renderer = Renderer::new(intrinsics, intrinsics.width, intrinsics.height, options)?;
+        Ok(SceneRenderer {
             source,
             renderer,
-            detector,
             cubes,
             seed,
         })
     }
-}
 
-impl TargetCamera for RenderedCamera {
-    fn observe(&mut self) -> std::result::Result<CameraObservation, DeviceError> {
+    /// The next image (BGR) and the clock time of the poses it shows.
+    pub fn render(&mut self) -> std::result::Result<(Mat, f64), DeviceError> {
         let truth = self.source.observe()?;
-        let dev = self.describe();
         // Cubes the source knows but the cube file does not describe cannot be drawn; they are not seen.
         let scene: Vec<_> = truth
             .cubes
@@ -156,15 +174,47 @@ impl TargetCamera for RenderedCamera {
         let img = self
             .renderer
             .render(&scene, self.seed)
-            .map_err(|e| failed(&dev, e))?;
+            .map_err(|e| failed(&self.describe(), e))?;
+        Ok((img, truth.time))
+    }
+
+    pub fn describe(&self) -> String {
+        format!("rendered({})", self.source.describe())
+    }
+}
+
+/// Renders what `source` reports and detects it again.
+pub struct RenderedCamera {
+    scene: SceneRenderer,
+    detector: Detector,
+}
+
+impl RenderedCamera {
+    pub fn new(
+        source: Box<dyn TargetCamera>,
+        detector: Detector,
+        options: RenderOptions,
+        seed: u64,
+    ) -> Result<RenderedCamera> {
+        let intr = detector.intrinsics().clone();
+        let cubes = detector.cubes().clone();
+        let scene = SceneRenderer::new(source, &intr, cubes, options, seed)?;
+        Ok(RenderedCamera { scene, detector })
+    }
+}
+
+impl TargetCamera for RenderedCamera {
+    fn observe(&mut self) -> std::result::Result<CameraObservation, DeviceError> {
+        let (img, time) = self.scene.render()?;
+        let dev = self.describe();
         let det = self.detector.detect(&img).map_err(|e| failed(&dev, e))?;
         Ok(CameraObservation {
-            time: truth.time,
+            time,
             cubes: det.cubes.iter().map(|c| detection(c, &det.markers)).collect(),
             frame: Some(to_frame(&img).map_err(|e| failed(&dev, e))?),
         })
     }
     fn describe(&self) -> String {
-        format!("rendered({})", self.source.describe())
+        self.scene.describe()
     }
 }

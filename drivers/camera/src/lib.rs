@@ -3,6 +3,7 @@
 //! [`softgrasp_engine::TargetCamera`] on top, and a renderer of synthetic cube images so the whole
 //! pipeline runs on real detection in tests.
 
+pub mod arrival;
 pub mod calibrate;
 pub mod camera;
 pub mod capture;
@@ -16,9 +17,10 @@ pub mod refine;
 pub mod render;
 pub mod sheets;
 pub mod sim;
+pub mod stream;
 
 pub use camera::{CubeCamera, RenderedCamera};
-pub use capture::{Capture, Source};
+pub use capture::{Capture, CaptureConfig, Captured, Source};
 pub use cube::{CubeSet, CubeSpec, Side};
 pub use detect::{CubePose, DetectedMarker, Detection, Detector, MarkerPose};
 pub use dictionary::ArucoDict;

@@ -90,3 +90,61 @@ pub fn sim_render_camera(handle: SimHandle, cubes: &CubeSet, seed: u64) -> Resul
         seed,
     )
 }
+
+/// Which simulated world a stream shows: set once for a run, swapped for each world an evaluation
+/// builds (the stream keeps going; frames drawn before a swap are older than anything asked for after
+/// it, so the stamps keep them out).
+#[derive(Clone, Default)]
+pub struct StreamScene(std::sync::Arc<std::sync::Mutex<Option<SimHandle>>>);
+
+impl StreamScene {
+    pub fn new(handle: SimHandle) -> StreamScene {
+        let scene = StreamScene::default();
+        scene.show(handle);
+        scene
+    }
+
+    pub fn show(&self, handle: SimHandle) {
+        *self.0.lock().unwrap_or_else(|p| p.into_inner()) = Some(handle);
+    }
+
+    fn current(&self) -> Option<SimHandle> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+}
+
+/// The simulator's scene served as a live MJPEG stream (`--camera sim-stream`, `--sim-stream-listen`):
+/// drawn as `--camera sim-render` draws it, `fps` frames a second in wall time, at
+/// `http://LISTEN/stream.mjpg`. `seed` fixes the image noise.
+pub fn sim_stream(
+    scene: StreamScene,
+    camera: &CameraConfig,
+    cubes: &CubeSet,
+    listen: &str,
+    fps: f64,
+    seed: u64,
+) -> Result<crate::stream::MjpegServer> {
+    let intr = sim_intrinsics(camera);
+    let cubes = sim_cubes(camera, cubes);
+    let mut drawn: Option<(SimHandle, crate::camera::SceneRenderer)> = None;
+    let mut seed = seed;
+    let produce = move || -> std::result::Result<opencv::core::Mat, String> {
+        let handle = scene.current().ok_or("no simulated world to show yet")?;
+        // A new world (an evaluation's next trial): a renderer of its own.
+        if !drawn.as_ref().is_some_and(|(h, _)| h.same_world(&handle)) {
+            seed = seed.wrapping_add(1_000_003);
+            let r = crate::camera::SceneRenderer::new(
+                Box::new(SimTruthCamera::new(handle.clone())),
+                &intr,
+                cubes.clone(),
+                RenderOptions::default(),
+                seed,
+            )
+            .map_err(|e| e.to_string())?;
+            drawn = Some((handle, r));
+        }
+        let (_, renderer) = drawn.as_mut().ok_or("no renderer")?;
+        renderer.render().map(|(img, _)| img).map_err(|e| e.to_string())
+    };
+    crate::stream::MjpegServer::start(listen, fps, Box::new(produce))
+}

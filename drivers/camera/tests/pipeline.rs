@@ -4,7 +4,8 @@ mod common;
 
 use opencv::prelude::*;
 use softgrasp_camera::{
-    render_cubes, Capture, CubeCamera, CubeSet, Detector, RenderOptions, RenderedCamera, Source,
+    render_cubes, Capture, CaptureConfig, CubeCamera, CubeSet, Detector, RenderOptions, RenderedCamera,
+    Source,
 };
 use softgrasp_engine::devices::{CameraObservation, CubeDetection};
 use softgrasp_engine::{DeviceError, Pose, SimClock, TargetCamera};
@@ -40,14 +41,8 @@ fn image_sequence_through_cube_camera_then_reports_the_end() {
     let pattern = dir.path().join("f%03d.png").display().to_string();
     let source = Source::parse(&pattern).expect("source");
     assert!(matches!(source, Source::Sequence(_)));
-    let cap = Capture::open(
-        source,
-        clock.clone(),
-        Duration::from_secs(2),
-        Duration::from_secs(5),
-    )
-    .expect("open");
-    let mut cam = CubeCamera::new(cap, Detector::new(&intr, &set).expect("detector"), true);
+    let cap = Capture::open(source, clock.clone(), config(2000, 5000)).expect("open");
+    let mut cam = CubeCamera::new(Arc::new(cap), Detector::new(&intr, &set).expect("detector"), true);
     for _ in 0..3 {
         let obs: CameraObservation = cam.observe().expect("observe");
         assert_eq!(obs.time, 1.5);
@@ -70,6 +65,15 @@ fn image_sequence_through_cube_camera_then_reports_the_end() {
     );
 }
 
+/// Capture settings with these read and open timeouts (ms).
+fn config(read_ms: u64, open_ms: u64) -> CaptureConfig {
+    CaptureConfig {
+        read_timeout: Duration::from_millis(read_ms),
+        open_timeout: Duration::from_millis(open_ms),
+        ..CaptureConfig::default()
+    }
+}
+
 #[test]
 fn missing_sources_are_clear_errors() {
     let clock: Arc<SimClock> = Arc::new(SimClock::new());
@@ -82,15 +86,10 @@ fn missing_sources_are_clear_errors() {
     );
     let e = Source::parse("/dev/videoX").expect_err("bad device").to_string();
     assert!(e.contains("expected /dev/videoN"), "{e}");
-    let e = Capture::open(
-        Source::Device(57),
-        clock,
-        Duration::from_millis(500),
-        Duration::from_secs(5),
-    )
-    .err()
-    .expect("no device 57")
-    .to_string();
+    let e = Capture::open(Source::Device(57), clock, config(500, 5000))
+        .err()
+        .expect("no device 57")
+        .to_string();
     assert!(e.contains("/dev/video57") && e.contains("cannot open"), "{e}");
 }
 
@@ -213,15 +212,10 @@ fn a_silent_stream_is_reported_within_the_open_timeout() {
     let source = Source::parse(&url).expect("url");
     assert!(matches!(source, Source::Url(_)));
     let t = std::time::Instant::now();
-    let e = Capture::open(
-        source,
-        Arc::new(SimClock::new()),
-        Duration::from_millis(500),
-        Duration::from_millis(1500),
-    )
-    .err()
-    .expect("a silent server cannot open")
-    .to_string();
+    let e = Capture::open(source, Arc::new(SimClock::new()), config(500, 1500))
+        .err()
+        .expect("a silent server cannot open")
+        .to_string();
     // Not before the open timeout; the upper bound only catches "hung" (a loaded machine is slow).
     assert!(
         t.elapsed() >= Duration::from_millis(1500) && t.elapsed() < Duration::from_secs(15),

@@ -21,7 +21,7 @@ use crate::clock::Clock;
 use crate::command::Command;
 use crate::devices::{
     Arm, ArmState, CameraObservation, CubeDetection, DeviceError, Devices, Gripper, GripperCommand,
-    GripperState, LinkState, Tactile, TactileFrame, TargetCamera,
+    GripperState, LinkState, Sighting, Tactile, TactileFrame, TargetCamera,
 };
 use crate::engine::{Engine, EngineError, Recorder, SceneControl};
 use crate::joints::JointAngles;
@@ -386,8 +386,10 @@ pub struct ReplayCamera {
     name: String,
 }
 
-impl TargetCamera for ReplayCamera {
-    fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
+impl ReplayCamera {
+    /// The next recorded camera answer: an observation, "no image taken late enough yet" (a live
+    /// camera), or the recorded error.
+    fn next_answer(&mut self) -> Result<Sighting, DeviceError> {
         let now = self.clock.now();
         let v = lock(&self.core)
             .take(DeviceStream::Camera, now)
@@ -395,16 +397,38 @@ impl TargetCamera for ReplayCamera {
         if let Some(e) = error_from_json(&v) {
             return Err(e);
         }
+        if v.get("not_yet").and_then(Value::as_bool) == Some(true) {
+            let newest = v.get("newest_time").and_then(Value::as_f64);
+            return Ok(Sighting::NotYet { newest });
+        }
         let cubes: Vec<CubeDetection> =
             serde_json::from_value(v.get("cubes").cloned().unwrap_or(Value::Null))
                 .map_err(|e| bad("camera", e))?;
         let time = v.get("observation_time").and_then(|t| t.as_f64()).unwrap_or(now);
         // Frames are recorded at most once a second (foxglove.RawImage on `camera`) and not replayed.
-        Ok(CameraObservation {
+        Ok(Sighting::Seen(CameraObservation {
             time,
             cubes,
             frame: None,
-        })
+        }))
+    }
+}
+
+impl TargetCamera for ReplayCamera {
+    fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
+        match self.next_answer()? {
+            Sighting::Seen(o) => Ok(o),
+            Sighting::NotYet { .. } => Err(DeviceError::BadData {
+                device: format!("replay {}", self.name),
+                reason: "the recording answers `no image yet` where the engine asked for the newest image \
+                         (the rerun has left the recorded run)"
+                    .into(),
+            }),
+        }
+    }
+    fn observe_since(&mut self, _not_before: f64) -> Result<Sighting, DeviceError> {
+        // The recorded answer stands, whatever the rerun asks: it is what the camera said then.
+        self.next_answer()
     }
     fn describe(&self) -> String {
         format!("replay:{}", self.name)

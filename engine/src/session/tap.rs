@@ -8,8 +8,8 @@
 
 use crate::clock::Clock;
 use crate::devices::{
-    Arm, ArmState, CameraObservation, DeviceError, Frame, Gripper, GripperCommand, GripperState, LinkState,
-    Tactile, TactileFrame, TargetCamera,
+    Arm, ArmState, CameraObservation, CameraStatus, DeviceError, Frame, Gripper, GripperCommand,
+    GripperState, LinkState, Sighting, Tactile, TactileFrame, TargetCamera,
 };
 use crate::joints::JointAngles;
 use serde_json::{json, Value};
@@ -358,30 +358,67 @@ fn observation_json(now: f64, o: &CameraObservation) -> Value {
     json!({"time": now, "observation_time": o.time, "cubes": o.cubes, "has_frame": o.frame.is_some()})
 }
 
-impl TargetCamera for TappedCamera {
-    fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
-        let mut r = self.inner.observe();
-        if self.tap.is_active() {
-            if self.tap.rounds_as(3) {
-                r = r.map(quantize_observation);
-            }
-            let now = self.tap.now();
-            match &r {
-                Ok(o) => {
-                    self.tap.push("detections", now, observation_json(now, o));
-                    if let Some(f) = &o.frame {
-                        if now - self.last_frame >= FRAME_PERIOD {
-                            self.last_frame = now;
-                            self.tap.push("camera", now, raw_image_json(o.time, f));
-                        }
+impl TappedCamera {
+    /// Record one answer the camera gave (an observation, "no image yet", or an error) and hand it on
+    /// as recorded.
+    fn tapped(&mut self, r: Result<Sighting, DeviceError>) -> Result<Sighting, DeviceError> {
+        if !self.tap.is_active() {
+            return r;
+        }
+        let r = if self.tap.rounds_as(3) {
+            r.map(|s| match s {
+                Sighting::Seen(o) => Sighting::Seen(quantize_observation(o)),
+                other => other,
+            })
+        } else {
+            r
+        };
+        let now = self.tap.now();
+        match &r {
+            Ok(Sighting::Seen(o)) => {
+                self.tap.push("detections", now, observation_json(now, o));
+                if let Some(f) = &o.frame {
+                    if now - self.last_frame >= FRAME_PERIOD {
+                        self.last_frame = now;
+                        self.tap.push("camera", now, raw_image_json(o.time, f));
                     }
                 }
-                Err(e) => self
-                    .tap
-                    .push("detections", now, with_error(json!({"time": now}), e)),
             }
+            // A live camera with no image taken late enough yet: a replay must answer the same.
+            Ok(Sighting::NotYet { newest }) => self.tap.push(
+                "detections",
+                now,
+                json!({"time": now, "not_yet": true, "newest_time": newest}),
+            ),
+            Err(e) => self
+                .tap
+                .push("detections", now, with_error(json!({"time": now}), e)),
         }
         r
+    }
+}
+
+impl TargetCamera for TappedCamera {
+    fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
+        let r = self.inner.observe().map(Sighting::Seen);
+        match self.tapped(r)? {
+            Sighting::Seen(o) => Ok(o),
+            // observe() always answers with an observation; tapped() only rounds it.
+            Sighting::NotYet { .. } => Err(DeviceError::Failed {
+                device: self.inner.describe(),
+                reason: "the camera answered `not yet` to a request for its newest image".into(),
+            }),
+        }
+    }
+    fn observe_since(&mut self, not_before: f64) -> Result<Sighting, DeviceError> {
+        let r = self.inner.observe_since(not_before);
+        self.tapped(r)
+    }
+    fn status(&self) -> CameraStatus {
+        self.inner.status()
+    }
+    fn watches_arm(&self) -> bool {
+        self.inner.watches_arm()
     }
     fn describe(&self) -> String {
         self.inner.describe()
@@ -434,6 +471,9 @@ impl Tactile for TappedTactile {
     fn describe(&self) -> String {
         self.inner.describe()
     }
+    fn present(&self) -> bool {
+        self.inner.present()
+    }
 }
 
 struct TappedGripper {
@@ -468,6 +508,9 @@ impl Gripper for TappedGripper {
     }
     fn describe(&self) -> String {
         self.inner.describe()
+    }
+    fn present(&self) -> bool {
+        self.inner.present()
     }
 }
 

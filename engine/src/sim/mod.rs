@@ -31,8 +31,8 @@ pub use world::World;
 use crate::clock::Clock;
 use crate::command::SimFault;
 use crate::devices::{
-    Arm, ArmState, CameraObservation, DeviceError, Gripper, GripperCommand, GripperState, LinkState, Tactile,
-    TactileFrame, TargetCamera, HAND_CUBE_ID, TACTILE_CHANNELS,
+    Arm, ArmState, CameraObservation, CameraStatus, DeviceError, Gripper, GripperCommand, GripperState,
+    LinkState, Tactile, TactileFrame, TargetCamera, HAND_CUBE_ID, TACTILE_CHANNELS,
 };
 use crate::engine::SceneControl;
 use crate::joints::JointAngles;
@@ -92,6 +92,10 @@ impl Simulator {
 }
 
 impl SimHandle {
+    /// True when both handles are of the same simulated world.
+    pub fn same_world(&self, other: &SimHandle) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
     /// Clock time, seconds.
     pub fn now(&self) -> f64 {
         lock(&self.0).now()
@@ -271,10 +275,28 @@ struct SimCamera(Arc<Mutex<World>>);
 impl TargetCamera for SimCamera {
     fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
         let mut w = lock(&self.0);
+        if w.faults.camera_lost {
+            return Err(DeviceError::Disconnected {
+                device: "simulator camera".into(),
+                reason: "link lost (fault camera lose)".into(),
+            });
+        }
         if let Some(frozen) = &w.faults.frozen_observation {
             return Ok(frozen.clone());
         }
         Ok(w.camera_observation())
+    }
+    fn status(&self) -> CameraStatus {
+        let w = lock(&self.0);
+        if w.faults.camera_lost {
+            CameraStatus {
+                link: LinkState::Lost,
+                error: Some("link lost (fault camera lose)".into()),
+                ..CameraStatus::default()
+            }
+        } else {
+            CameraStatus::default()
+        }
     }
     fn describe(&self) -> String {
         let w = self.0.lock().unwrap_or_else(|p| p.into_inner());

@@ -91,6 +91,8 @@ pub(super) struct Faults {
     pub frozen_observation: Option<crate::devices::CameraObservation>,
     /// The arm's link is gone.
     pub arm_lost: bool,
+    /// The camera's link is down (`fault camera lose`).
+    pub camera_lost: bool,
     /// The tactile board sends garbage frames.
     pub tactile_garbage: bool,
     /// Faults to inject once the world's time reaches theirs.
@@ -168,6 +170,8 @@ impl World {
                     }
                 }
                 SimFault::CameraThaw => self.faults.frozen_observation = None,
+                SimFault::CameraLose => self.faults.camera_lost = true,
+                SimFault::CameraRestore => self.faults.camera_lost = false,
                 SimFault::ArmLose => self.faults.arm_lost = true,
                 // The servos held their last command while the link was down: the arm is where it was.
                 SimFault::ArmRestore => self.faults.arm_lost = false,

@@ -27,9 +27,6 @@ pub struct AppArgs {
     /// Key map file (TOML, `[keys]` table of key = command line or ui:action).
     #[arg(long)]
     pub keys: Option<std::path::PathBuf>,
-    /// Simulator time runs this many times faster than the wall clock (to watch babbling quickly).
-    #[arg(long, default_value_t = 1.0)]
-    pub sim_speed: f64,
     /// Redraws per second at most (default 30, 15 over SSH).
     #[arg(long)]
     pub fps: Option<u32>,
@@ -44,10 +41,10 @@ pub fn run(devices: &DeviceArgs, app: &AppArgs) -> Result<()> {
         Some(p) => KeyMap::load(p).map_err(anyhow::Error::msg)?,
         None => KeyMap::default(),
     };
-    let pace = if (app.sim_speed - 1.0).abs() < f64::EPSILON {
+    let pace = if (devices.sim_speed - 1.0).abs() < f64::EPSILON {
         Pace::WallTime
     } else {
-        Pace::Scaled(app.sim_speed)
+        Pace::Scaled(devices.sim_speed)
     };
     let engine = build_engine(devices, pace).context("starting the engine")?;
     let quit = crate::setup::watch_signals(engine.estop_handle())?;

@@ -258,7 +258,10 @@ impl UiModel {
             Event::JobCancelled { time, job } => {
                 self.push_log(*time, LogLevel::Info, format!("{job} cancelled"))
             }
-            Event::JobPaused { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} paused")),
+            Event::JobPaused { time, job, reason } => match reason {
+                Some(why) => self.push_log(*time, LogLevel::Warn, format!("{job} paused: {why}")),
+                None => self.push_log(*time, LogLevel::Info, format!("{job} paused")),
+            },
             Event::JobResumed { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} resumed")),
             Event::JobFailed { time, job, reason } => {
                 if job == "grasp" {

@@ -99,6 +99,37 @@ fn estop_key(keys: &KeyMap) -> String {
         .unwrap_or_else(|| "?".into())
 }
 
+/// The camera in the header: what it is, and for a live one its frame rate, the age of the frame in use
+/// and the frames it dropped; in red when no camera watches the arm or its link is down.
+fn camera_spans(d: &softgrasp_engine::engine::DeviceSummary) -> Vec<Span<'static>> {
+    let alarm = Style::default()
+        .fg(Color::White)
+        .bg(Color::Red)
+        .add_modifier(Modifier::BOLD);
+    if !d.camera_watches_arm {
+        return vec![Span::styled(
+            " NO CAMERA sees the arm: --camera SOURCE ".to_string(),
+            alarm,
+        )];
+    }
+    let st = &d.camera_status;
+    let mut out = vec![Span::raw(format!("camera {}", d.camera))];
+    if st.link != softgrasp_engine::devices::LinkState::Connected {
+        let why = st.error.clone().unwrap_or_else(|| "link down".into());
+        out.push(Span::styled(
+            format!(" {} ({why}) ", format!("{:?}", st.link).to_uppercase()),
+            alarm,
+        ));
+    } else if st.live {
+        let fps = st.fps.map_or("? fps".to_string(), |f| format!("{f:.1} fps"));
+        let age = st
+            .age_in_use
+            .map_or(String::new(), |a| format!(" · age {:.0} ms", a * 1e3));
+        out.push(Span::raw(format!(" [{fps}{age} · {} dropped]", st.dropped)));
+    }
+    out
+}
+
 fn header(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
     let cols = Layout::default()
         .direction(Direction::Horizontal)
@@ -175,13 +206,12 @@ fn header(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
                     // Before the rest: a narrow terminal cuts the line's end, never this.
                     first.insert(0, jog);
                 }
-                (
-                    Line::from(first),
-                    Line::from(format!(
-                        "camera {} · tactile {} · pump {} {pump} · {rec}",
-                        s.devices.camera, s.devices.tactile, s.devices.gripper
-                    )),
-                )
+                let mut second = camera_spans(&s.devices);
+                second.push(Span::raw(format!(
+                    " · tactile {} · pump {} {pump} · {rec}",
+                    s.devices.tactile, s.devices.gripper
+                )));
+                (Line::from(first), Line::from(second))
             }
         }
     };

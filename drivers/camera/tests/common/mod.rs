@@ -1,6 +1,8 @@
 //! Shared helpers of the camera tests: the test camera, random cube poses, error statistics.
 #![allow(dead_code)]
 
+pub mod live;
+
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
