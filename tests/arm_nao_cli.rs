@@ -480,7 +480,9 @@ fn a_real_arm_is_never_paired_with_the_simulated_camera() {
             );
             // It was refused before it started: no job but the load, no motion.
             assert!(
-                !events.iter().any(|e| e["event"] == "job_started" && e["job"] != "load"),
+                !events
+                    .iter()
+                    .any(|e| e["event"] == "job_started" && e["job"] != "load"),
                 "{events:?}"
             );
             assert!(

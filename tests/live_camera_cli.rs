@@ -36,7 +36,12 @@ fn babble_and_reach_through_the_simulators_live_stream() {
     copy_dir(&shipped_models(), &models);
     let (_engine, handle) = sim_engine(&SimConfig::default(), 1);
     let target = hand_cube_at(&handle, &JointAngles([0.3, -0.4, 0.9, 0.8, 0.0]));
-    let t: Vec<String> = target.position.iter().chain(&target.rotvec).map(|v| format!("{v:.6}")).collect();
+    let t: Vec<String> = target
+        .position
+        .iter()
+        .chain(&target.rotvec)
+        .map(|v| format!("{v:.6}"))
+        .collect();
     let script = format!(
         "load {m}\nexpect devices.camera_status.live == true\nstiffness 1\nremove 1\n\
          babble ik samples=15 seed=9\nexpect last.kept == 15\nreach pose={t} refine=true\n\
@@ -67,15 +72,25 @@ fn babble_and_reach_through_the_simulators_live_stream() {
         .collect();
     let truth = hand_cube_at(&handle, &JointAngles(q.try_into().expect("five joints")));
     let reached_cm = truth.distance_to(&target) * 100.0;
-    println!("sim-stream reach: true error {reached_cm:.2} cm, camera saw {}", reach["detail"]["error_cm"]);
-    assert!(reached_cm < 1.5, "the hand ended {reached_cm:.2} cm from the target");
+    println!(
+        "sim-stream reach: true error {reached_cm:.2} cm, camera saw {}",
+        reach["detail"]["error_cm"]
+    );
+    assert!(
+        reached_cm < 1.5,
+        "the hand ended {reached_cm:.2} cm from the target"
+    );
 }
 
 #[test]
 fn a_stream_that_dies_mid_babble_pauses_it_and_it_resumes_when_the_stream_is_back() {
     let dir = tempfile::tempdir().expect("tempdir");
     let intrinsics = dir.path().join("sim.yml");
-    let o = bin().args(["sim", "intrinsics", "--out"]).arg(&intrinsics).output().expect("sim intrinsics");
+    let o = bin()
+        .args(["sim", "intrinsics", "--out"])
+        .arg(&intrinsics)
+        .output()
+        .expect("sim intrinsics");
     assert!(o.status.success(), "{}", text(&o));
     let served = free_port();
     let mut relay = std::process::Command::new(python())
@@ -88,15 +103,26 @@ fn a_stream_that_dies_mid_babble_pauses_it_and_it_resumes_when_the_stream_is_bac
     let mut relay_out = BufReader::new(relay.stdout.take().expect("stdout"));
     let mut line = String::new();
     relay_out.read_line(&mut line).expect("relay output");
-    let port: u16 = line.strip_prefix("READY ").and_then(|p| p.trim().parse().ok()).expect("relay port");
+    let port: u16 = line
+        .strip_prefix("READY ")
+        .and_then(|p| p.trim().parse().ok())
+        .expect("relay port");
     let url = format!("http://127.0.0.1:{port}/stream.mjpg");
     let models = dir.path().join("models");
     copy_dir(&shipped_models(), &models);
-    let script = format!("load {}\nstiffness 1\nremove 1\nbabble ik samples=40 seed=4\n", models.display());
+    let script = format!(
+        "load {}\nstiffness 1\nremove 1\nbabble ik samples=40 seed=4\n",
+        models.display()
+    );
     let path = dir.path().join("babble.txt");
     std::fs::write(&path, script).expect("script");
     let child = bin()
-        .args(["--sim-stream-listen", &format!("127.0.0.1:{served}"), "--camera", &url])
+        .args([
+            "--sim-stream-listen",
+            &format!("127.0.0.1:{served}"),
+            "--camera",
+            &url,
+        ])
         .arg("--intrinsics")
         .arg(&intrinsics)
         .args(["--sim-speed", "4", "run"])
@@ -125,16 +151,32 @@ fn a_stream_that_dies_mid_babble_pauses_it_and_it_resumes_when_the_stream_is_bac
     );
     // 3 s of wall time at 4x is 12 s of clock time, and reconnecting takes some more.
     let faults: Vec<String> = of(&ev, "device_fault").iter().map(|e| e.to_string()).collect();
-    assert!(t1 - t0 >= 10.0, "paused {t0:.1} .. {t1:.1} s of clock time: {faults:#?}");
+    assert!(
+        t1 - t0 >= 10.0,
+        "paused {t0:.1} .. {t1:.1} s of clock time: {faults:#?}"
+    );
     let samples = of(&ev, "babble_sample");
     let idx: Vec<u64> = samples.iter().map(|s| s["index"].as_u64().unwrap()).collect();
     let first = idx[0];
-    assert_eq!(idx, (first..first + 40).collect::<Vec<_>>(), "no sample lost or taken twice");
-    assert!(samples.iter().any(|s| s["time"].as_f64().unwrap() < t0), "some before the cut");
+    assert_eq!(
+        idx,
+        (first..first + 40).collect::<Vec<_>>(),
+        "no sample lost or taken twice"
+    );
+    assert!(
+        samples.iter().any(|s| s["time"].as_f64().unwrap() < t0),
+        "some before the cut"
+    );
     for s in &samples {
         let t = s["time"].as_f64().unwrap();
-        assert!(!(t0..t1).contains(&t), "a sample at {t:.2} s while the stream was down");
+        assert!(
+            !(t0..t1).contains(&t),
+            "a sample at {t:.2} s while the stream was down"
+        );
     }
-    let done = of(&ev, "job_finished").into_iter().find(|e| e["job"] == "babble ik").expect("babble done");
+    let done = of(&ev, "job_finished")
+        .into_iter()
+        .find(|e| e["job"] == "babble ik")
+        .expect("babble done");
     assert_eq!(done["detail"]["kept"], 40);
 }

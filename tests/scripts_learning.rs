@@ -203,4 +203,3 @@ fn reaching_without_models_says_what_to_do() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("train ik"), "{}", text(&o));
 }
-

@@ -276,7 +276,10 @@ pub fn eval_camera(
                 make: Arc::new(move |handle: SimHandle, _seed: u64| -> Box<dyn TargetCamera> {
                     stream.scene.show(handle.clone());
                     match sim_stream_detector(&handle, &cubes) {
-                        Ok(detector) => Box::new(CubeCamera::new(capture.clone(), detector, true)),
+                        // The stream's server lives as long as a world's camera watches it.
+                        Ok(detector) => {
+                            Box::new(CubeCamera::new(capture.clone(), detector, true).keeping(stream.clone()))
+                        }
                         Err(e) => Box::new(FailedCamera(format!("--camera sim-stream: {e}"))),
                     }
                 }),

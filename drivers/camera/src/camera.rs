@@ -68,6 +68,9 @@ pub struct CubeCamera {
     capture: Arc<Capture>,
     detector: Detector,
     with_frames: bool,
+    /// What the source needs alive while this camera watches it (the server of a stream this process
+    /// serves).
+    keep_alive: Option<Arc<dyn std::any::Any + Send + Sync>>,
 }
 
 impl CubeCamera {
@@ -76,7 +79,14 @@ impl CubeCamera {
             capture,
             detector,
             with_frames,
+            keep_alive: None,
         }
+    }
+
+    /// Keep `source` (e.g. the server of the stream this camera reads) alive as long as the camera.
+    pub fn keeping(mut self, source: Arc<dyn std::any::Any + Send + Sync>) -> CubeCamera {
+        self.keep_alive = Some(source);
+        self
     }
 
     /// Detect the cubes in one captured frame.

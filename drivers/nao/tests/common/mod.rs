@@ -134,4 +134,3 @@ pub fn start_tls(port: u16, extra: &[&str]) -> Peer {
     args.extend_from_slice(extra);
     Peer::start_with(port, &args)
 }
-
