@@ -1182,8 +1182,27 @@ impl Engine {
     }
 
     /// Tick until idle (or until `max_seconds` of clock time pass). Returns an error when a job fails or
-    /// when progress is impossible (paused or e-stopped with a job left).
+    /// when progress is impossible (paused or e-stopped with a job left). The events wait for
+    /// [`Engine::drain_events`]; [`Engine::run_until_idle_with`] hands them out as they happen.
     pub fn run_until_idle(&mut self, max_seconds: f64) -> Result<(), EngineError> {
+        let mut held = Vec::new();
+        let r = self.run_until_idle_with(max_seconds, &mut |events, _| held.extend(events));
+        held.append(&mut self.events);
+        self.events = held;
+        r
+    }
+
+    /// [`Engine::run_until_idle`] that hands the events out while it runs (a front end streaming them to
+    /// a supervisor): after every tick, `sink` gets the events since the last drain, oldest first (often
+    /// none), and the job still running, if any, for its name and [`Job::progress`]. The events of a
+    /// failing tick are handed out before the error is returned.
+    // The sink's type is spelled here, where it is used, rather than in an alias elsewhere in the file.
+    #[allow(clippy::type_complexity)]
+    pub fn run_until_idle_with(
+        &mut self,
+        max_seconds: f64,
+        sink: &mut dyn FnMut(Vec<Event>, Option<&dyn Job>),
+    ) -> Result<(), EngineError> {
         let start = self.clock.now();
         while self.is_busy() {
             if !self.can_progress() {
@@ -1200,7 +1219,9 @@ impl Engine {
                     self.job.as_ref().map(|j| j.name()).unwrap_or_default()
                 )));
             }
-            self.tick()?;
+            let r = self.tick();
+            sink(std::mem::take(&mut self.events), self.job.as_deref());
+            r?;
             if self.clock.now() - start > max_seconds {
                 return Err(EngineError::NotReady(format!(
                     "still busy after {max_seconds} s of clock time"
