@@ -11,6 +11,7 @@ mod cli_sim;
 mod cli_tactile;
 mod cli_vision;
 mod headless;
+mod live;
 mod setup;
 
 use anyhow::Result;
@@ -38,9 +39,13 @@ pub enum Cmd {
     /// Run a script of commands headless (one command a line; `#` comments; `-` reads stdin).
     Run {
         script: PathBuf,
-        /// Print one JSON object per event on stdout.
+        /// Print one JSON object per event on stdout, as it happens.
         #[arg(long)]
         json: bool,
+        /// After a failed line, report it and run the rest of the script (the exit code still says
+        /// failure); without it the script stops at the first failure.
+        #[arg(long)]
+        keep_going: bool,
     },
     /// The reach -> tactile servo -> grasp task, headless on the simulator (`--step`: one CPG action per
     /// step, each plan printed first; stdin says step, run, abort or release).
@@ -113,7 +118,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
     match cli.command {
         None => app::run(&cli.devices, &cli.app).map(|_| ExitCode::SUCCESS),
-        Some(Cmd::Run { script, json }) => headless::run_script(&cli.devices, &script, json),
+        Some(Cmd::Run {
+            script,
+            json,
+            keep_going,
+        }) => headless::run_script(
+            &cli.devices,
+            &script,
+            headless::ScriptOptions { json, keep_going },
+        ),
         // The evaluators build their own simulators; `--camera sim-render` gives each its rendered camera.
         Some(Cmd::Eval { what }) => cli_eval::run_eval(&cli.devices, &what),
         Some(Cmd::Grasp(args)) => cli_grasp::run_grasp(&cli.devices, &args),
