@@ -1,6 +1,6 @@
 //! Live headless output through the real binary (issue 17 point 3): `run --json` read line by line over a
-//! pipe while it runs (nothing on stderr, a pipe too), the progress bar on stderr when stderr is a
-//! terminal (tmux), and `--keep-going`.
+//! pipe while it runs, the progress bar on stderr when stderr is a terminal (tmux) and nothing extra when
+//! it is a pipe, and `--keep-going`.
 
 #[path = "common/tmux.rs"]
 mod tmux;
@@ -208,6 +208,110 @@ fn a_bar_is_drawn_on_a_terminal_stderr_and_never_into_stdout() {
         );
     }
     assert!(stdout.contains("\"job_finished\""), "{stdout}");
+}
+
+/// An evaluation that babbles and trains small sets first (12 s in a debug build).
+const SMALL_EVAL: &str = "eval reach --trials 3 --modulation-actions 40 --ik-samples 300";
+
+/// What a logged pane was sent, escape sequences and all, once `done` shows in it (or after `timeout`).
+fn pane_log(log: &Path, done: &str, timeout: Duration) -> String {
+    let start = Instant::now();
+    loop {
+        let raw = String::from_utf8_lossy(&std::fs::read(log).unwrap_or_default()).into_owned();
+        if raw.contains(done) || start.elapsed() > timeout {
+            return raw;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The eval commands: the babbling and training phases, then the trials (over in a moment, so looked
+/// for in what the pane was sent); the learning commands too, their text on stdout sharing the terminal.
+#[test]
+fn eval_reach_and_babble_show_their_phases_on_a_terminal() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("pane.log");
+    let _t = tmux::Tmux::start_logged("evalbar", 120, 30, &format!("{SMALL_EVAL}; echo exited $?"), &log);
+    let raw = pane_log(&log, "exited", Duration::from_secs(300));
+    assert!(raw.contains("exited 0"), "{raw}");
+    for phase in [
+        "eval reach: babble modulation [",
+        "eval reach: train modulation [",
+        "eval reach: babble ik [",
+        "eval reach: train ik [",
+        "eval reach: trials [",
+    ] {
+        assert!(
+            raw.contains(phase),
+            "no {phase:?} in what the pane was sent:\n{raw}"
+        );
+    }
+    assert!(
+        raw.contains("] 3/3 ("),
+        "the trials' bar never counted to 3:\n{raw}"
+    );
+    assert!(raw.contains("trial   2: error"), "{raw}");
+
+    let session = dir.path().join("s");
+    let b = tmux::Tmux::start(
+        "babblebar",
+        120,
+        30,
+        &format!(
+            "babble modulation --samples 400 --session {}; echo exited $?",
+            session.display()
+        ),
+    );
+    b.wait_for("babble modulation [", Duration::from_secs(60));
+    let screen = b.wait_for("exited 0", Duration::from_secs(120));
+    assert!(screen.contains("babble modulation: done"), "{screen}");
+    assert!(!screen.contains("/400 ("), "the bar was left behind:\n{screen}");
+}
+
+/// `softgrasp ARGS` with stdout and stderr pipes; its stderr, once it succeeded.
+fn stderr_of(args: &[&str]) -> String {
+    let o = bin().args(args).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn with_stderr_a_pipe_there_is_no_bar_and_nothing_extra() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("s").display().to_string();
+    let s = session.as_str();
+    let eval: Vec<&str> = SMALL_EVAL.split_whitespace().collect();
+    let eval_json = [eval.as_slice(), &["--json"]].concat();
+    for args in [
+        [
+            "babble",
+            "modulation",
+            "--samples",
+            "40",
+            "--json",
+            "--session",
+            s,
+        ]
+        .as_slice(),
+        &["train", "modulation", "--json", "--session", s],
+        &eval_json,
+    ] {
+        assert_eq!(stderr_of(args), "", "{args:?}");
+    }
+    // Text mode: stderr holds what it held before the bar, the job's own progress lines.
+    let stderr = stderr_of(&["babble", "modulation", "--samples", "20", "--session", s]);
+    assert_eq!(stderr.trim(), "babble modulation: 20/20");
+    // An evaluation's phases say how far they are, in lines.
+    let stderr = stderr_of(&eval);
+    for line in [
+        "  babble modulation: 40/40\n",
+        "  babble ik: 100/300\n",
+        "  babble ik: 300/300\n",
+        "  trial   1: error",
+    ] {
+        assert!(stderr.contains(line), "no {line:?} in\n{stderr}");
+    }
+    assert!(!stderr.contains('\u{1b}'), "{stderr}");
 }
 
 const KEEP_GOING: &str = "wait 0.1\nexpect time < 0\nfrobnicate now\nwait 0.2\nexpect time > 0.25\n";

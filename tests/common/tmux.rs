@@ -32,10 +32,27 @@ impl Tmux {
 
     /// [`Tmux::start`] with `env` (`NAME=value ...`, shell words) in the app's environment only.
     pub fn start_with_env(name: &str, width: u16, height: u16, env: &str, args: &str) -> Tmux {
+        Tmux::launch(name, width, height, "", env, args)
+    }
+
+    /// [`Tmux::start`] with everything written to the pane also appended, raw, to `log` (tmux
+    /// `pipe-pane`), so a test can look for what was drawn only for a moment. The app starts once the log
+    /// is open.
+    pub fn start_logged(name: &str, width: u16, height: u16, args: &str, log: &std::path::Path) -> Tmux {
+        let log = log.display();
+        let wait = format!("while [ ! -e {log} ]; do sleep 0.05; done;");
+        let t = Tmux::launch(name, width, height, &wait, "", args);
+        let pipe = format!("cat >> {log}");
+        assert!(t.tmux(&["pipe-pane", "-t", &t.session, &pipe]).status.success());
+        t
+    }
+
+    /// `before` (shell commands), then `env softgrasp args`, then the `sleep` that keeps the pane.
+    fn launch(name: &str, width: u16, height: u16, before: &str, env: &str, args: &str) -> Tmux {
         let logs = tempfile::tempdir().unwrap();
         let session = format!("sg-{name}-{}", std::process::id());
         let cmd = format!(
-            "SOFTGRASP_LOG_DIR={} {env} {} {args}; sleep 30",
+            "{before} SOFTGRASP_LOG_DIR={} {env} {} {args}; sleep 30",
             logs.path().display(),
             env!("CARGO_BIN_EXE_softgrasp")
         );

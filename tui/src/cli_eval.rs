@@ -6,6 +6,7 @@
 //! and the camera; the evaluator uses the simulator's ground truth to choose reachable targets and to
 //! measure the errors.
 
+use crate::live::{Bar, Live, MAX_COMMAND_SECONDS};
 use crate::setup::{build_engine, DeviceArgs, Pace};
 use anyhow::{bail, Context, Result};
 use softgrasp_engine::command::{BabbleKind, NetKind, ReachTarget};
@@ -90,7 +91,8 @@ fn sim_config(devices: &DeviceArgs) -> Result<SimConfig> {
     }
 }
 
-fn progress_printer(json: bool) -> impl FnMut(&Event) {
+fn progress_printer(json: bool, bar: &Bar) -> impl FnMut(&Event) {
+    let bar = bar.clone();
     move |e: &Event| {
         if json {
             return;
@@ -99,21 +101,65 @@ fn progress_printer(json: bool) -> impl FnMut(&Event) {
             Event::JobFinished { job, detail, .. }
                 if job.starts_with("babble") || job.starts_with("train") =>
             {
-                eprintln!("  {job}: {detail}")
+                bar.eprintln(&format!("  {job}: {detail}"))
             }
-            Event::Warning { message, .. } => eprintln!("  warning: {message}"),
+            Event::Warning { message, .. } => bar.eprintln(&format!("  warning: {message}")),
+            // Off a terminal, how far the babbling and training are (on one, the bar shows it).
+            Event::JobProgress { job, done, total, .. } if !bar.is_drawn() => {
+                bar.eprintln(&format!("  {job}: {done}/{total}"))
+            }
             _ => {}
         }
     }
 }
 
-/// An engine on the simulator with its ground truth, models loaded or trained.
-pub(crate) fn prepared(devices: &DeviceArgs, models: &Models) -> Result<(Engine, SimHandle)> {
+/// `softgrasp_engine::eval::babble_and_train` (babble modulation, train modulation, babble ik, train ik,
+/// as an operator would), with each command's events handed out while it runs: the bar follows the
+/// babbling and the training, the longest phases of an evaluation.
+fn babble_and_train(
+    engine: &mut Engine,
+    plan: &TrainPlan,
+    live: &mut Live,
+    sink: &mut dyn FnMut(&Event),
+) -> Result<()> {
+    let phases = [
+        (
+            BabbleKind::Modulation,
+            plan.modulation_actions,
+            NetKind::Modulation,
+        ),
+        (BabbleKind::Ik, plan.ik_samples, NetKind::Ik),
+    ];
+    for (kind, samples, net) in phases {
+        let babble = Command::Babble {
+            kind,
+            samples: Some(samples),
+            seed: Some(plan.seed),
+        };
+        for cmd in [babble, Command::Train { net, epochs: None }] {
+            let out = &mut |events: &[Event]| -> Result<()> {
+                events.iter().for_each(&mut *sink);
+                Ok(())
+            };
+            live.run_command(engine, cmd, MAX_COMMAND_SECONDS, out)?
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+    }
+    Ok(())
+}
+
+/// An engine on the simulator with its ground truth, models loaded or trained (the bar of `live`
+/// following the babbling and training).
+pub(crate) fn prepared(
+    devices: &DeviceArgs,
+    models: &Models,
+    live: &mut Live,
+) -> Result<(Engine, SimHandle)> {
     // `--camera sim-render`: the learner sees detections from rendered images, in training too.
     let camera = crate::cli_camera::eval_camera(devices)?;
     let (mut engine, handle) =
         eval::sim_engine_with_camera(&sim_config(devices)?, devices.seed, camera.as_ref());
-    let mut sink = progress_printer(models.json);
+    let mut sink = progress_printer(models.json, &live.bar);
     match &models.session {
         Some(dir) => {
             eval::run_command(
@@ -135,17 +181,17 @@ pub(crate) fn prepared(devices: &DeviceArgs, models: &Models) -> Result<(Engine,
         }
         None => {
             if !models.json {
-                eprintln!(
+                live.bar.eprintln(&format!(
                     "softgrasp: no --session: babbling {} modulation actions and {} IK samples, then training (seed {})",
                     models.modulation_actions, models.ik_samples, devices.seed
-                );
+                ));
             }
             let plan = TrainPlan {
                 modulation_actions: models.modulation_actions,
                 ik_samples: models.ik_samples,
                 seed: devices.seed,
             };
-            eval::babble_and_train(&mut engine, &plan, &mut sink).map_err(|e| anyhow::anyhow!("{e}"))?;
+            babble_and_train(&mut engine, &plan, live, &mut sink)?;
         }
     }
     if let Some(dir) = &models.save {
@@ -178,6 +224,14 @@ fn load_targets(path: &Path) -> Result<Vec<Pose>> {
     Ok(targets)
 }
 
+/// The bar and runner of an `eval` subcommand, its phases labelled `eval WHAT`; without `--json` the
+/// training phases get paced `job_progress` too (printed on stderr when it is no terminal).
+pub(crate) fn eval_live(what: &str, json: bool) -> Live {
+    let mut live = Live::new(Bar::on_stderr(), !json);
+    live.label = format!("eval {what}:");
+    live
+}
+
 pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
     if devices.robot != "sim" {
         // Every figure of `eval` compares the arm's true pose, which only a simulated world knows.
@@ -201,9 +255,13 @@ pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
             if targets.is_none() && *trials == 0 {
                 bail!("--trials must be at least 1");
             }
-            let (mut engine, handle) = prepared(devices, models)?;
+            let mut live = eval_live("reach", models.json);
+            let (mut engine, handle) = prepared(devices, models, &mut live)?;
             let json = models.json;
-            let mut sink = progress_printer(json);
+            let bar = &live.bar;
+            let mut sink = progress_printer(json, bar);
+            let total = targets.as_ref().map_or(*trials, Vec::len) as u64;
+            bar.show("eval reach: trials", 0, total);
             let spec = eval::ReachSpec {
                 trials: *trials,
                 seed: devices.seed,
@@ -211,8 +269,9 @@ pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
                 refine: *refine,
             };
             let report = eval::eval_reach(&mut engine, &handle, &spec, &mut sink, &mut |t| {
+                bar.show("eval reach: trials", t.trial as u64 + 1, total);
                 if !json {
-                    eprintln!(
+                    bar.eprintln(&format!(
                         "  trial {:3}: error {:6.3} cm  (camera saw {}, nearest sample {:.3})",
                         t.trial,
                         t.error_cm,
@@ -220,10 +279,11 @@ pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
                             .map(|e| format!("{e:.3} cm"))
                             .unwrap_or_else(|| "-".into()),
                         t.nearest_sample
-                    )
+                    ))
                 }
             })
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+            bar.clear();
             print_reach(&report, json)?;
         }
         EvalCmd::Trajectory {
@@ -236,8 +296,22 @@ pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
             } else {
                 Shape::Square
             };
-            let (mut engine, handle) = prepared(devices, models)?;
-            let mut sink = progress_printer(models.json);
+            let mut live = eval_live("trajectory", models.json);
+            let (mut engine, handle) = prepared(devices, models, &mut live)?;
+            let bar = &live.bar;
+            let mut printer = progress_printer(models.json, bar);
+            // Runs A and B, one reach a way-point.
+            let (mut points, total) = (0, 2 * shape.offsets().len() as u64);
+            bar.show("eval trajectory: way-points", 0, total);
+            let mut sink = |e: &Event| {
+                printer(e);
+                if let Event::JobFinished { job, .. } | Event::JobFailed { job, .. } = e {
+                    if job == "reach" {
+                        points += 1;
+                        bar.show("eval trajectory: way-points", points, total);
+                    }
+                }
+            };
             let mut runs = Vec::new();
             for update in [false, true] {
                 runs.push(
@@ -245,6 +319,7 @@ pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
                         .map_err(|e| anyhow::anyhow!("{e}"))?,
                 );
             }
+            bar.clear();
             let report = TrajectoryReport {
                 shape: shape.name().into(),
                 seed: devices.seed,
@@ -257,10 +332,15 @@ pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
             if *actions == 0 {
                 bail!("--actions must be at least 1");
             }
-            let (mut engine, handle) = prepared(devices, models)?;
-            let mut sink = progress_printer(models.json);
+            let mut live = eval_live("modulation", models.json);
+            let (mut engine, handle) = prepared(devices, models, &mut live)?;
+            let mut sink = progress_printer(models.json, &live.bar);
+            // eval_modulation drives the arm itself and tells nothing until it ends: a spinner.
+            live.bar
+                .show(&format!("eval modulation: {actions} CPG actions"), 0, 0);
             let report = eval::eval_modulation(&mut engine, &handle, *actions, devices.seed, &mut sink)
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
+            live.bar.clear();
             print_modulation(&report, models.json)?;
         }
     }
@@ -414,75 +494,94 @@ pub struct ReachArgs {
     pub json: bool,
 }
 
-fn print_event(e: &Event, json: bool) -> Result<()> {
+/// One line on stdout, with the bar out of the way.
+fn out_line(bar: &Bar, line: &str) -> Result<()> {
+    use std::io::Write;
+    bar.above_stdout(|| writeln!(std::io::stdout().lock(), "{line}"))?;
+    Ok(())
+}
+
+fn print_event(e: &Event, json: bool, bar: &Bar) -> Result<()> {
     if json {
-        println!("{}", serde_json::to_string(e)?);
-        return Ok(());
+        return out_line(bar, &serde_json::to_string(e)?);
     }
     match e {
-        Event::JobProgress { job, done, total, .. } => eprintln!("  {job}: {done}/{total}"),
+        // On a terminal the bar shows it.
+        Event::JobProgress { job, done, total, .. } if !bar.is_drawn() => {
+            bar.eprintln(&format!("  {job}: {done}/{total}"))
+        }
         Event::TrainingEpoch {
             net,
             epoch,
             train_rmse,
             test_rmse,
             ..
-        } if epoch % 50 == 0 => eprintln!("  {net} epoch {epoch}: train {train_rmse:.5} test {test_rmse:.5}"),
+        } if epoch % 50 == 0 => bar.eprintln(&format!(
+            "  {net} epoch {epoch}: train {train_rmse:.5} test {test_rmse:.5}"
+        )),
         Event::ReachPlanned {
             iteration,
             delta,
             alpha,
             nearest_sample,
             ..
-        } => println!(
-            "plan {iteration}: Δθ {:?} α {:?} (nearest sample {nearest_sample:.3})",
-            delta.map(|d| (d * 1e4).round() / 1e4),
-            alpha.map(|a| (a * 1e4).round() / 1e4)
-        ),
+        } => out_line(
+            bar,
+            &format!(
+                "plan {iteration}: Δθ {:?} α {:?} (nearest sample {nearest_sample:.3})",
+                delta.map(|d| (d * 1e4).round() / 1e4),
+                alpha.map(|a| (a * 1e4).round() / 1e4)
+            ),
+        )?,
         Event::ReachResult {
             iteration, error_cm, ..
-        } => println!(
-            "result {iteration}: camera error {}",
-            error_cm
-                .map(|e| format!("{e:.3} cm"))
-                .unwrap_or_else(|| "hand cube not seen".into())
-        ),
-        Event::JobFinished { job, detail, .. } => println!("{job}: done {detail}"),
-        Event::JobFailed { job, reason, .. } => eprintln!("{job}: FAILED {reason}"),
-        Event::Warning { message, .. } => eprintln!("warning: {message}"),
+        } => out_line(
+            bar,
+            &format!(
+                "result {iteration}: camera error {}",
+                error_cm
+                    .map(|e| format!("{e:.3} cm"))
+                    .unwrap_or_else(|| "hand cube not seen".into())
+            ),
+        )?,
+        Event::JobFinished { job, detail, .. } => out_line(bar, &format!("{job}: done {detail}"))?,
+        Event::JobFailed { job, reason, .. } => bar.eprintln(&format!("{job}: FAILED {reason}")),
+        Event::Warning { message, .. } => bar.eprintln(&format!("warning: {message}")),
         _ => {}
     }
     Ok(())
 }
 
-fn run_one(engine: &mut Engine, cmd: Command, json: bool) -> Result<()> {
+/// The bar and runner of a learning command (`babble`, `train`, `reach`); `--json` gets paced
+/// `job_progress` events.
+fn learning_live(json: bool) -> Live {
+    Live::new(Bar::on_stderr(), json)
+}
+
+/// Run `cmd` to its end, its events printed as they come.
+fn run_one(engine: &mut Engine, live: &mut Live, cmd: Command, json: bool) -> Result<()> {
     let line = cmd.to_string();
-    let mut failed = None;
-    let mut sink = |e: &Event| {
-        if let Err(err) = print_event(e, json) {
-            failed = Some(err);
-        }
-    };
-    let r = eval::run_command(engine, cmd, &mut sink);
-    if let Some(e) = failed {
-        return Err(e);
-    }
+    let bar = live.bar.clone();
+    let r = live.run_command(engine, cmd, MAX_COMMAND_SECONDS, &mut |events| {
+        events.iter().try_for_each(|e| print_event(e, json, &bar))
+    })?;
     r.map(|_| ()).map_err(|e| anyhow::anyhow!("`{line}`: {e}"))
 }
 
-fn open_session(engine: &mut Engine, dir: &Path, json: bool) -> Result<()> {
+fn open_session(engine: &mut Engine, live: &mut Live, dir: &Path, json: bool) -> Result<()> {
     let d = dir.display().to_string();
     if dir.join("models").is_dir() || dir.join("data").is_dir() {
-        run_one(engine, Command::Load { dir: d }, json)
+        run_one(engine, live, Command::Load { dir: d }, json)
     } else {
         // A new session: create it, so every sample lands on disk as it is taken.
-        run_one(engine, Command::Save { dir: d }, json)
+        run_one(engine, live, Command::Save { dir: d }, json)
     }
 }
 
 pub fn run_babble(devices: &DeviceArgs, args: &BabbleArgs) -> Result<ExitCode> {
     let mut engine = build_engine(devices, Pace::AsFastAsPossible)?;
-    open_session(&mut engine, &args.session, args.json)?;
+    let mut live = learning_live(args.json);
+    open_session(&mut engine, &mut live, &args.session, args.json)?;
     let kind = if args.kind == "ik" {
         BabbleKind::Ik
     } else {
@@ -493,14 +592,16 @@ pub fn run_babble(devices: &DeviceArgs, args: &BabbleArgs) -> Result<ExitCode> {
         samples: args.samples,
         seed: Some(devices.seed),
     };
-    run_one(&mut engine, cmd, args.json)?;
+    run_one(&mut engine, &mut live, cmd, args.json)?;
     run_one(
         &mut engine,
+        &mut live,
         Command::Save {
             dir: args.session.display().to_string(),
         },
         args.json,
     )?;
+    live.bar.clear();
     engine.shutdown()?;
     Ok(ExitCode::SUCCESS)
 }
@@ -513,7 +614,8 @@ pub fn run_train(devices: &DeviceArgs, args: &TrainArgs) -> Result<ExitCode> {
         );
     }
     let mut engine = build_engine(devices, Pace::AsFastAsPossible)?;
-    open_session(&mut engine, &args.session, args.json)?;
+    let mut live = learning_live(args.json);
+    open_session(&mut engine, &mut live, &args.session, args.json)?;
     let net = if args.net == "ik" {
         NetKind::Ik
     } else {
@@ -521,6 +623,7 @@ pub fn run_train(devices: &DeviceArgs, args: &TrainArgs) -> Result<ExitCode> {
     };
     run_one(
         &mut engine,
+        &mut live,
         Command::Train {
             net,
             epochs: args.epochs,
@@ -529,11 +632,13 @@ pub fn run_train(devices: &DeviceArgs, args: &TrainArgs) -> Result<ExitCode> {
     )?;
     run_one(
         &mut engine,
+        &mut live,
         Command::Save {
             dir: args.session.display().to_string(),
         },
         args.json,
     )?;
+    live.bar.clear();
     engine.shutdown()?;
     Ok(ExitCode::SUCCESS)
 }
@@ -555,8 +660,10 @@ pub fn run_reach(devices: &DeviceArgs, args: &ReachArgs) -> Result<ExitCode> {
         bail!("--session {}: no such folder", args.session.display());
     }
     let mut engine = build_engine(devices, Pace::AsFastAsPossible)?;
+    let mut live = learning_live(args.json);
     run_one(
         &mut engine,
+        &mut live,
         Command::Load {
             dir: args.session.display().to_string(),
         },
@@ -564,12 +671,14 @@ pub fn run_reach(devices: &DeviceArgs, args: &ReachArgs) -> Result<ExitCode> {
     )?;
     run_one(
         &mut engine,
+        &mut live,
         Command::Reach {
             target,
             refine: args.refine,
         },
         args.json,
     )?;
+    live.bar.clear();
     engine.shutdown()?;
     Ok(ExitCode::SUCCESS)
 }

@@ -5,12 +5,13 @@
 //! with the global `--seed` (the `eval` commands' own helper, [`crate::cli_eval::prepared`]).
 
 use crate::cli_eval::Models;
+use crate::live::{Bar, Live};
 use crate::setup::{build_engine, DeviceArgs, Pace};
 use anyhow::{bail, Context, Result};
 use softgrasp_engine::eval_grasp::{self, GraspEval, GraspReport, ServoReport};
 use softgrasp_engine::learned::Learned;
 use softgrasp_engine::tactile::SensorLayout;
-use softgrasp_engine::{Command, Engine, Event};
+use softgrasp_engine::{Command, Event};
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -64,22 +65,31 @@ fn layout(path: &Option<PathBuf>) -> Result<SensorLayout> {
 
 /// The models of `--session`, or babbled and trained first (the `eval` commands' own helper), handed
 /// back out of that engine.
-fn trained_models(devices: &DeviceArgs, models: &Models) -> Result<Learned> {
-    let (mut engine, _handle) = crate::cli_eval::prepared(devices, models)?;
+fn trained_models(devices: &DeviceArgs, models: &Models, live: &mut Live) -> Result<Learned> {
+    let (mut engine, _handle) = crate::cli_eval::prepared(devices, models, live)?;
     Ok(std::mem::take(engine.learned_mut()))
 }
 
-fn print_events(engine: &mut Engine, json: bool, quiet: bool) -> Result<()> {
+fn print_events(events: &[Event], json: bool, bar: &Bar) -> Result<()> {
+    let mut text = Vec::new();
+    write_events(events, json, &mut text)?;
+    if text.is_empty() {
+        // Nothing to print: the bar stays where it is.
+        return Ok(());
+    }
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    for e in engine.drain_events() {
+    bar.above_stdout(|| out.write_all(&text).and_then(|()| out.flush()))?;
+    Ok(())
+}
+
+fn write_events(events: &[Event], json: bool, out: &mut impl Write) -> Result<()> {
+    for e in events {
         if json {
-            if !quiet {
-                writeln!(out, "{}", serde_json::to_string(&e)?)?;
-            }
+            writeln!(out, "{}", serde_json::to_string(e)?)?;
             continue;
         }
-        let text = match &e {
+        let text = match e {
             Event::TaskPhase { time, phase, .. } => format!("[{time:9.3}] grasp: phase {phase}"),
             Event::TaskPlanned {
                 time,
@@ -109,7 +119,7 @@ fn print_events(engine: &mut Engine, json: bool, quiet: bool) -> Result<()> {
                 }
                 s
             }
-            Event::JobFinished { time, job, detail } if !quiet => {
+            Event::JobFinished { time, job, detail } => {
                 let brief = serde_json::json!({
                     "phase": detail["phase"], "servo_steps": detail["servo_steps"], "reaches": detail["reaches"],
                     "aligned": detail["aligned"], "alignment_cm": detail["alignment_cm"], "seconds": detail["seconds"],
@@ -117,20 +127,23 @@ fn print_events(engine: &mut Engine, json: bool, quiet: bool) -> Result<()> {
                 format!("[{time:9.3}] {job}: done {brief}")
             }
             Event::JobFailed { time, job, reason } => format!("[{time:9.3}] {job}: FAILED {reason}"),
-            Event::Warning { time, message } if !quiet => format!("[{time:9.3}] warning: {message}"),
+            Event::Warning { time, message } => format!("[{time:9.3}] warning: {message}"),
             Event::EStop { time, reason } => format!("[{time:9.3}] E-STOP: {reason}"),
             _ => continue,
         };
         writeln!(out, "{text}")?;
     }
-    out.flush()?;
     Ok(())
 }
 
 /// `softgrasp grasp`.
 pub fn run_grasp(devices: &DeviceArgs, args: &GraspArgs) -> Result<ExitCode> {
     let _ = layout(&args.layout)?;
-    let learned = trained_models(devices, &args.models)?;
+    let json = args.models.json;
+    // Paced progress for the training first (a line on stderr off a terminal) and the task's JSON.
+    let mut live = Live::new(Bar::on_stderr(), true);
+    live.label = "grasp:".into();
+    let learned = trained_models(devices, &args.models, &mut live)?;
     // The recording (--record) starts once the models are in: the session keeps them as what was
     // learned before it, and a rerun starts from them.
     let unrecorded = DeviceArgs {
@@ -145,7 +158,6 @@ pub fn run_grasp(devices: &DeviceArgs, args: &GraspArgs) -> Result<ExitCode> {
             .submit(Command::Record { name: name.clone() })
             .with_context(|| format!("--record {name}"))?;
     }
-    let json = args.models.json;
     let grasp = Command::Grasp {
         target: args.target,
         step: args.step,
@@ -153,13 +165,16 @@ pub fn run_grasp(devices: &DeviceArgs, args: &GraspArgs) -> Result<ExitCode> {
     engine.submit(grasp)?;
     let stdin = std::io::stdin();
     let mut lines = stdin.lock().lines();
+    let bar = live.bar.clone();
+    let mut print = |events: &[Event]| print_events(events, json, &bar);
     loop {
-        let r = engine.run_until_idle(600.0);
-        print_events(&mut engine, json, false)?;
-        r?;
+        print(&engine.drain_events())?;
+        live.run_until_idle(&mut engine, 600.0, &mut print)??;
+        print(&engine.drain_events())?;
         let state = engine.state();
         let Some(job) = state.job else { break };
         // The task waits for the operator: its plan is printed above.
+        live.bar.clear();
         if !json {
             eprint!("step / run / abort / release > ");
         }
@@ -185,6 +200,7 @@ pub fn run_grasp(devices: &DeviceArgs, args: &GraspArgs) -> Result<ExitCode> {
             eprintln!("softgrasp: {e}");
         }
     }
+    live.bar.clear();
     let last = engine.state().last;
     engine.shutdown()?;
     Ok(if last["phase"] == "holding" {
@@ -200,7 +216,8 @@ pub fn run_eval_grasp(devices: &DeviceArgs, args: &EvalGraspArgs) -> Result<Exit
         bail!("--trials must be at least 1");
     }
     let layout = layout(&args.layout)?;
-    let mut learned = trained_models(devices, &args.models)?;
+    let mut live = crate::cli_eval::eval_live("grasp", args.models.json);
+    let mut learned = trained_models(devices, &args.models, &mut live)?;
     let mut eval = GraspEval::new(args.trials, devices.seed);
     eval.layout = layout;
     eval.camera = crate::cli_camera::eval_camera(devices)?;
@@ -209,9 +226,12 @@ pub fn run_eval_grasp(devices: &DeviceArgs, args: &EvalGraspArgs) -> Result<Exit
             .with_context(|| format!("--sim-config {}", p.display()))?;
     }
     let json = args.models.json;
+    let (bar, total) = (&live.bar, args.trials as u64);
+    bar.show("eval grasp: trials", 0, total);
     let report = eval_grasp::eval_grasp(&mut learned, &eval, |t| {
+        bar.show("eval grasp: trials", t.index as u64 + 1, total);
         if !json {
-            eprintln!(
+            bar.eprintln(&format!(
                 "trial {:3}: {} phase {:8} servo steps {} reaches {} alignment {} {}",
                 t.index,
                 if t.success { "ok  " } else { "FAIL" },
@@ -222,9 +242,10 @@ pub fn run_eval_grasp(devices: &DeviceArgs, args: &EvalGraspArgs) -> Result<Exit
                     .map(|a| format!("{a:.2} cm"))
                     .unwrap_or_else(|| "-".into()),
                 t.error.as_deref().unwrap_or("")
-            );
+            ));
         }
     });
+    bar.clear();
     print_grasp_report(&report, json)?;
     Ok(ExitCode::SUCCESS)
 }
@@ -271,16 +292,22 @@ pub fn run_eval_servo(devices: &DeviceArgs, args: &EvalServoArgs) -> Result<Exit
         );
     }
     let layout = layout(&args.layout)?;
-    let mut learned = trained_models(devices, &args.models)?;
+    let mut live = crate::cli_eval::eval_live("servo", args.models.json);
+    let mut learned = trained_models(devices, &args.models, &mut live)?;
     let sim = match &devices.sim_config {
         Some(p) => softgrasp_engine::sim::SimConfig::load(p)
             .with_context(|| format!("--sim-config {}", p.display()))?,
         None => softgrasp_engine::sim::SimConfig::default(),
     };
     let json = args.models.json;
+    let bar = &live.bar;
+    let (mut done, total) = (0, (eval_grasp::STIMULI.len() * args.runs) as u64);
+    bar.show("eval servo: runs", 0, total);
     let report = eval_grasp::eval_servo(&mut learned, &sim, &layout, args.runs, devices.seed, |r| {
+        done += 1;
+        bar.show("eval servo: runs", done, total);
         if !json {
-            eprintln!(
+            bar.eprintln(&format!(
                 "{:5} run {:2}: {} toward {:+.1} mm cos {:.2} steps {} {}",
                 r.direction,
                 r.run,
@@ -289,9 +316,10 @@ pub fn run_eval_servo(devices: &DeviceArgs, args: &EvalServoArgs) -> Result<Exit
                 r.cosine,
                 r.servo_steps,
                 r.error.as_deref().unwrap_or("")
-            );
+            ));
         }
     });
+    bar.clear();
     print_servo_report(&report, json)?;
     Ok(ExitCode::SUCCESS)
 }

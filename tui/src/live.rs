@@ -17,6 +17,10 @@ pub const PROGRESS_EVERY: Duration = Duration::from_secs(1);
 /// How often the bar's spinner turns and its elapsed time is redrawn while nothing else changes.
 const TICK: Duration = Duration::from_millis(200);
 
+/// Longest clock time one command of an evaluation or a learning command may keep the engine busy (a
+/// day, as `softgrasp_engine::eval::run_command` allows).
+pub const MAX_COMMAND_SECONDS: f64 = 24.0 * 3600.0;
+
 /// The progress bar of a headless command: drawn on stderr when stderr is a terminal, hidden (drawing, and
 /// writing nothing to stderr by itself) otherwise. Clones show the same bar.
 #[derive(Clone)]
