@@ -55,7 +55,14 @@ fn main() -> Result<(), String> {
                 std::thread::sleep(Duration::from_secs_f64(*gap));
                 let mut img = Mat::default();
                 plain.read(&mut img).map_err(|e| e.to_string())?;
-                let n = frame_counter(&img).ok_or("no counter in a frame")?;
+                let Some(n) = frame_counter(&img) else {
+                    let _ = opencv::imgcodecs::imwrite_def("/tmp/capture_age_bad.png", &img);
+                    return Err(format!(
+                        "no counter in a {}x{} frame read by OpenCV",
+                        img.cols(),
+                        img.rows()
+                    ));
+                };
                 let newest = *server.captures_since(n).keys().last().ok_or("empty log")?;
                 behind[g].push((newest - n) as f64);
             }

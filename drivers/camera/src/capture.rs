@@ -541,7 +541,6 @@ fn grab_frames(
         if shared.stop.load(Ordering::SeqCst) {
             return None;
         }
-        let started = clock.now();
         match cap.grab() {
             Ok(true) => {}
             Ok(false) => return Some("stopped delivering frames (end of stream or device gone)".into()),
@@ -557,7 +556,7 @@ fn grab_frames(
         let kernel = matches!(source, Source::Device(_))
             .then(|| device_capture_time(cap, clock, rate))
             .flatten();
-        let stamp = timing.frame(started, arrived, kernel);
+        let stamp = timing.frame(arrived, kernel);
         seq += 1;
         let mut s = lock(shared);
         s.frames += 1;
