@@ -735,3 +735,44 @@ fn detected_cubes_are_outlined_on_the_camera_image_in_their_colours() {
         "the hand cube's outline is not on the screen"
     );
 }
+
+#[test]
+fn the_header_shows_a_live_cameras_rate_age_and_drops_and_a_missing_or_lost_camera_in_red() {
+    use ratatui::style::Color;
+    use softgrasp_engine::devices::{CameraStatus, LinkState};
+    let keys = KeyMap::default();
+    let mut m = live_model(&[]);
+    let row_with = |m: &UiModel, what: &str| -> (String, Option<Color>) {
+        let buf = render_to_buffer(m, &keys, 160, 48).unwrap();
+        for y in 0..buf.area.height {
+            let line: String = (0..buf.area.width).map(|x| buf[(x, y)].symbol()).collect();
+            if let Some(col) = line.find(what) {
+                let x = line[..col].chars().count() as u16;
+                return (line, buf[(x, y)].bg.into());
+            }
+        }
+        panic!("no {what:?} on screen:\n{}", text(&buf));
+    };
+    let state = m.state.as_mut().unwrap();
+    state.devices.camera_status = CameraStatus {
+        live: true,
+        fps: Some(19.9),
+        frames: 400,
+        dropped: 3,
+        age_in_use: Some(0.042),
+        ..CameraStatus::default()
+    };
+    let (line, _) = row_with(&m, "19.9 fps");
+    assert!(line.contains("age 42 ms") && line.contains("3 dropped"), "{line}");
+    let state = m.state.as_mut().unwrap();
+    state.devices.camera_status.link = LinkState::Reconnecting;
+    state.devices.camera_status.error = Some("stopped delivering frames".into());
+    let (line, bg) = row_with(&m, "RECONNECTING");
+    assert!(line.contains("stopped delivering frames"), "{line}");
+    assert_eq!(bg, Some(Color::Red), "{line}");
+    let state = m.state.as_mut().unwrap();
+    state.devices.camera_watches_arm = false;
+    let (line, bg) = row_with(&m, "NO CAMERA");
+    assert!(line.contains("--camera"), "{line}");
+    assert_eq!(bg, Some(Color::Red), "{line}");
+}
