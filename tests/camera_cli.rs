@@ -6,10 +6,10 @@
 use softgrasp_camera::calibrate::{render_board_view, CharucoSpec};
 use softgrasp_camera::detect::save_image;
 use softgrasp_camera::{render_cubes, CubeSet, Intrinsics};
-use softgrasp_engine::eval::{hand_cube_at, sim_engine};
 use softgrasp_engine::joints::JointAngles;
-use softgrasp_engine::sim::SimConfig;
 use softgrasp_engine::Pose;
+use softgrasp_eval::{hand_cube_at, sim_engine};
+use softgrasp_sim::SimConfig;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::sync::OnceLock;
@@ -134,9 +134,15 @@ fn image_sequence_camera_feeds_a_reach_then_ends_with_a_clear_error() {
     let session = trained_session();
     let dir = tempfile::tempdir().expect("tempdir");
     let sim = SimConfig::default();
-    let intr = softgrasp_camera::sim::sim_intrinsics(&sim.camera);
+    // The simulator camera's intrinsics, as a user gets them for its stream.
     let cam = dir.path().join("cam.yml");
-    intr.save(&cam, &[]).expect("intrinsics");
+    let o = bin()
+        .args(["sim", "intrinsics", "--out"])
+        .arg(&cam)
+        .output()
+        .expect("sim intrinsics");
+    assert!(o.status.success(), "{}", text(&o));
+    let intr = Intrinsics::load(&cam).expect("the written intrinsics load");
     let set = CubeSet::builtin();
     let (_engine, handle) = sim_engine(&sim, 1);
     let target = hand_cube_at(&handle, &JointAngles([0.5, -0.2, 1.2, 0.6, 0.0]));

@@ -3,9 +3,9 @@
 //! `--sim-stream-listen` + `--camera http://...`), babbling and reaching on it, and a stream that dies
 //! mid-babble (a relay in between is cut) pausing the babble, which goes on when the stream is back.
 
-use softgrasp_engine::eval::{hand_cube_at, sim_engine};
 use softgrasp_engine::joints::JointAngles;
-use softgrasp_engine::sim::SimConfig;
+use softgrasp_eval::{hand_cube_at, sim_engine};
+use softgrasp_sim::SimConfig;
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
 use std::process::{Output, Stdio};

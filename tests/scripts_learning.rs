@@ -2,9 +2,9 @@
 //! session folders, and the failures an operator can run into (corrupt or wrong-shaped model files, a
 //! torn data file, a target outside the trained workspace).
 
-use softgrasp_engine::eval::{hand_cube_at, sim_engine};
 use softgrasp_engine::joints::JointAngles;
-use softgrasp_engine::sim::SimConfig;
+use softgrasp_eval::{hand_cube_at, sim_engine};
+use softgrasp_sim::SimConfig;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::sync::OnceLock;

@@ -16,7 +16,6 @@ use crate::cpg::{CpgAction, CpgParams};
 use crate::dataset::{IkSample, ModulationSample};
 use crate::devices::{Arm, ArmState, DeviceError, HAND_CUBE_ID};
 use crate::engine::{EngineError, FrameRequest, Job, JobCtx, JobStatus};
-use crate::eval::joint_error;
 use crate::event::Event;
 use crate::joints::{Joint, JointAngles, LEARNED_JOINTS, RIGHT_ARM};
 use crate::learned::{
@@ -24,6 +23,7 @@ use crate::learned::{
 };
 use crate::mlp::{ModelShape, TrainConfig, Trainer};
 use crate::pose::Pose;
+use crate::stats::joint_error;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -759,7 +759,7 @@ impl TrainJob {
                         "joint": s.joint, "samples": s.samples, "epochs": s.epochs,
                         "test_rmse_alpha": s.test_rmse, "delta_mean_abs_rad": s.delta_error.mean_abs_rad,
                     })).collect::<Vec<_>>(),
-                    "delta_mean_abs_rad": crate::eval::stats(
+                    "delta_mean_abs_rad": crate::stats::stats(
                         &summaries.iter().map(|s| s.delta_error.mean_abs_rad).collect::<Vec<_>>()).0,
                 });
                 learned.modulation_summaries = summaries;
@@ -854,11 +854,11 @@ impl Job for TrainJob {
 mod tests {
     use super::RESOLVE_MIN_SAMPLES;
     use crate::command::{BabbleKind, Command};
-    use crate::devices::test_cameras::WrongBranchHand;
-    use crate::eval::{run_command, sim_engine_with};
     use crate::learned::AmbiguousSamples;
     use crate::pose::Pose;
-    use crate::sim::SimConfig;
+    use crate::test_cameras::WrongBranchHand;
+    use crate::test_support::{run_command, sim_engine_with};
+    use softgrasp_sim::SimConfig;
 
     /// Frames the test camera passes through untouched: enough for the data set to pass
     /// `RESOLVE_MIN_SAMPLES` (about a fifth of the moves leave the hand unseen or unsettled).
@@ -870,7 +870,7 @@ mod tests {
         policy: AmbiguousSamples,
     ) -> (Vec<Pose>, Vec<(Pose, Pose)>, serde_json::Value) {
         let mut marked = None;
-        let (mut engine, _) = sim_engine_with(&SimConfig::default(), 5, |_, ideal| {
+        let (mut engine, _) = sim_engine_with(&SimConfig::default(), 5, |ideal| {
             let camera = WrongBranchHand::new(ideal, CLEAN_FRAMES, 2);
             marked = Some(camera.marked.clone());
             Box::new(camera)

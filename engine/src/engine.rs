@@ -14,9 +14,9 @@ use crate::devices::{
 };
 use crate::event::Event;
 use crate::joints::JointAngles;
-use crate::pose::Pose;
 use crate::safety::EStop;
 use serde::Serialize;
+pub use softgrasp_hal::scene::SceneControl;
 use std::sync::Arc;
 
 #[derive(Debug, thiserror::Error)]
@@ -198,16 +198,6 @@ pub trait Job: Send {
     }
 }
 
-/// Scene control that only a simulator offers (placing cubes, poking the gripper).
-pub trait SceneControl: Send {
-    fn place_cube(&mut self, id: u32, pose: Pose) -> Result<(), String>;
-    fn remove_cube(&mut self, id: u32) -> Result<(), String>;
-    fn poke(&mut self, position_in_hand: [f64; 3]) -> Result<(), String>;
-    fn unpoke(&mut self) -> Result<(), String>;
-    /// Inject a device fault, or end one (`fault camera freeze` ...), at clock time `at`.
-    fn fault(&mut self, fault: crate::command::SimFault, at: f64) -> Result<(), String>;
-}
-
 /// Where a front end sends what should be recorded. Implemented by the session recorder.
 pub trait Recorder: Send {
     /// Record one message on `stream` at clock time `time`.
@@ -333,8 +323,7 @@ impl Monitor {
     }
 }
 
-/// The rest pose: arm down along the body, elbow slightly bent, inside every margin.
-pub const REST_POSE: JointAngles = JointAngles([1.4, -0.15, 1.2, 0.5, 0.0]);
+pub use softgrasp_hal::joints::REST_POSE;
 
 impl Engine {
     /// `devices.arm` must already be wrapped by [`crate::safety::safe_arm`] with the same `estop`.
@@ -1544,7 +1533,7 @@ mod stop_tests {
     //! The e-stop and the deadman on the simulator clock (issue #10 goals: halt within one control
     //! period; deadman stop within 200 ms). The wall-clock figures come from `examples/safety_bench.rs`.
     use super::*;
-    use crate::eval::sim_engine;
+    use crate::test_support::sim_engine;
 
     const FAR: JointAngles = JointAngles([0.3, -0.9, 0.8, 1.2, 0.0]);
 

@@ -24,9 +24,9 @@ use crate::command::{BabbleKind, Command, NetKind};
 use crate::cpg::{plateau_delta_joint, CpgParams, ALPHA_RANGE};
 use crate::dataset::{self, Appender, IkSample, ModulationSample};
 use crate::engine::{EngineError, Job, JobCtx, JobStatus};
-use crate::eval::JointError;
 use crate::joints::{Joint, LEARNED_JOINTS};
 use crate::mlp::{Model, Optimizer, TrainConfig};
+use crate::stats::JointError;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 

@@ -1,32 +1,35 @@
 //! The softgrasp engine: the whole method of the paper (MLMP-CPG, modulation and inverse-model networks,
-//! tactile servoing, the grasp task), the embedded simulator and session recording, with no terminal and
-//! no device I/O. Front ends (the TUI and the headless runner) speak to it only through [`Command`]s and
-//! read back [`Event`]s and [`EngineState`] snapshots.
+//! tactile servoing, the grasp task) and session recording, with no terminal and no device I/O. Front
+//! ends (the TUI and the headless runner) speak to it only through [`Command`]s and read back [`Event`]s
+//! and [`EngineState`] snapshots.
 //!
-//! Rule of the house: this crate never depends on ratatui, crossterm, opencv or serialport.
+//! Rule of the house: this crate never depends on ratatui, crossterm, opencv or serialport, nor on the
+//! simulator or the arm's kinematics: it learns the arm from the camera and the encoders, through the
+//! device traits of softgrasp-hal.
 
 pub mod babble;
-pub mod clock;
-pub mod collision;
 pub mod command;
-pub mod cpg;
 pub mod dataset;
-pub mod devices;
 pub mod engine;
-pub mod eval;
-pub mod eval_grasp;
 pub mod event;
-pub mod joints;
 pub mod learned;
-pub mod mlp;
-pub mod pose;
 pub mod reach;
-pub mod safety;
 pub mod servo;
 pub mod session;
-pub mod sim;
+pub mod stats;
 pub mod tactile;
 pub mod task;
+
+#[cfg(test)]
+mod test_cameras;
+#[cfg(test)]
+mod test_support;
+
+// The seams this crate speaks in, under their old paths.
+pub use softgrasp_cpg as cpg;
+pub use softgrasp_hal::{clock, devices, joints, pose};
+pub use softgrasp_mlp as mlp;
+pub use softgrasp_safety as safety;
 
 pub use clock::{Clock, ScaledClock, SimClock, WallClock};
 pub use command::{Command, CommandParseError};

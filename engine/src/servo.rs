@@ -43,7 +43,7 @@ pub struct Mount {
 }
 
 impl Default for Mount {
-    /// The simulator's default hand assembly (checked by a test against `sim::kinematics::HandMount`).
+    /// The simulator's default hand assembly (checked by a test against the simulator's hand mount).
     fn default() -> Self {
         Mount {
             gripper_centre_in_cube: DEFAULT_GRIPPER_CENTRE_IN_CUBE,
@@ -533,7 +533,7 @@ mod tests {
     /// The default mount (and the shipped layout's `[mount]`) describe the simulator's default hand.
     #[test]
     fn default_mount_matches_the_simulated_hand() {
-        let sim = crate::sim::kinematics::HandMount::default();
+        let sim = softgrasp_sim::SimConfig::default().hand_mount();
         let cube_from_hand = sim.hand_from_cube.inverse();
         let centre = cube_from_hand * sim.gripper_centre;
         let rot = cube_from_hand.rotation.scaled_axis();

@@ -1250,15 +1250,18 @@ pub fn job_for(
 pub(crate) mod tests_support {
     pub use super::*;
     use crate::command::{BabbleKind, NetKind};
-    use crate::eval_grasp::{cube_pose_at, sim_engine, TARGET_ID};
-    use crate::sim::{SimConfig, SimHandle};
+    use crate::test_support::sim_engine;
+    use softgrasp_sim::{SimConfig, SimHandle};
+
+    /// Id the tests give their target cube.
+    pub const TARGET_ID: u32 = 1;
     pub use crate::Engine;
     use std::sync::OnceLock;
 
     /// The default simulator with the arm starting in front of the robot, in the trained workspace.
     pub fn ready_arm() -> SimConfig {
         let mut sim = SimConfig::default();
-        sim.arm.initial_joints = crate::sim::kinematics::workspace_centre().0;
+        sim.arm.initial_joints = softgrasp_body::kinematics::workspace_centre().0;
         sim
     }
 
@@ -1297,6 +1300,21 @@ pub(crate) mod tests_support {
         })
     }
 
+    /// A random configuration inside the trained workspace, `inset` (fraction) in from every edge.
+    pub fn random_configuration(
+        learned: &Learned,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        inset: f64,
+    ) -> JointAngles {
+        use rand::Rng;
+        let mut q = JointAngles([0.0, 0.0, 0.0, 0.0, learned.config.wrist_yaw]);
+        for (j, (lo, hi)) in LEARNED_JOINTS.iter().zip(learned.config.ranges) {
+            let span = hi - lo;
+            q[*j] = rng.random_range((lo + inset * span)..=(hi - inset * span));
+        }
+        q
+    }
+
     /// A fresh simulated world with the test models and one cube at a reachable pose near the middle of
     /// the workspace, gripper at rest.
     pub fn setup(seed: u64) -> (Engine, SimHandle) {
@@ -1310,12 +1328,12 @@ pub(crate) mod tests_support {
     ) -> (Engine, SimHandle) {
         let mut sim = ready_arm();
         sim.scene.cubes.clear();
-        let (mut e, h) = crate::eval::sim_engine_with(&sim, seed, |_, ideal| wrap(ideal));
+        let (mut e, h) = crate::test_support::sim_engine_with(&sim, seed, wrap);
         e.learned_mut().load(models()).unwrap();
-        let mut q = crate::sim::kinematics::workspace_centre();
+        let mut q = softgrasp_body::kinematics::workspace_centre();
         q[Joint::RShoulderPitch] += 0.1;
         q[Joint::RElbowRoll] -= 0.1;
-        let cube = cube_pose_at(&h, &q);
+        let cube = h.grasp_pose_at(&q);
         e.submit(Command::Place {
             id: TARGET_ID,
             pose: cube,
@@ -1328,10 +1346,9 @@ pub(crate) mod tests_support {
 #[cfg(test)]
 mod tests {
     use super::tests_support::*;
-    use crate::devices::test_cameras::WrongBranchHand;
     use crate::devices::{Tactile, TactileFrame};
-    use crate::eval_grasp::TARGET_ID;
-    use crate::sim::SimHandle;
+    use crate::test_cameras::WrongBranchHand;
+    use softgrasp_sim::SimHandle;
 
     fn events(e: &mut Engine) -> Vec<Event> {
         e.drain_events()
@@ -1350,8 +1367,8 @@ mod tests {
         let radius = learned.workspace.radius(&learned.config);
         let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(25);
         for _ in 0..20 {
-            let q = crate::eval_grasp::random_configuration(learned, &mut rng, 0.15);
-            let cube = crate::eval_grasp::cube_pose_at(&h, &q);
+            let q = random_configuration(learned, &mut rng, 0.15);
+            let cube = h.grasp_pose_at(&q);
             let goal = task.reach_goal(learned, &cube);
             let (nearest, _) = learned.workspace.nearest(ik, &goal.features());
             assert!(
@@ -1634,8 +1651,8 @@ mod tests {
 
 #[cfg(test)]
 mod diagnose {
+    use super::tests_support::TARGET_ID;
     use super::tests_support::*;
-    use crate::eval_grasp::{true_offset_in_hand, TARGET_ID};
 
     /// Prints, for each planned action, what the task saw and the true offset of the cube from the
     /// gripper centre (hand frame). `cargo test -p softgrasp-engine --lib diagnose -- --ignored --nocapture`
@@ -1658,7 +1675,7 @@ mod diagnose {
                         Event::TaskPlanned {
                             step, action, plan, ..
                         } => {
-                            let d = true_offset_in_hand(&h, TARGET_ID).unwrap() * 1000.0;
+                            let d = h.offset_in_hand(TARGET_ID).unwrap() * 1000.0;
                             println!(
                                 "seed {seed} step {step} {action}: true offset (mm, hand) [{:+.1} {:+.1} {:+.1}] alignment {} move {}",
                                 d.x, d.y, d.z, plan["alignment"], plan["translation_gripper"]

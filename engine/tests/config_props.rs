@@ -4,8 +4,8 @@
 //! finite numbers.
 
 use proptest::prelude::*;
-use softgrasp_engine::sim::SimConfig;
 use softgrasp_engine::tactile::{SensorLayout, TactileProcessor};
+use softgrasp_sim::SimConfig;
 
 const LAYOUT: &str = include_str!("../../config/gripper_layout.toml");
 

@@ -43,7 +43,7 @@ use softgrasp_engine::engine::Monitor;
 use softgrasp_engine::Command;
 
 fn live_model() -> UiModel {
-    let (mut engine, _world) = softgrasp_engine::eval::sim_engine(&Default::default(), 3);
+    let (mut engine, _world) = softgrasp_eval::sim_engine(&Default::default(), 3);
     engine.set_monitor(Some(Monitor::new(0.1, 0.05)));
     let mut m = UiModel::default();
     let script = [

@@ -4,8 +4,8 @@ use crate::setup::DeviceArgs;
 use anyhow::{bail, Context, Result};
 use softgrasp_camera::{Capture, CaptureConfig, CubeCamera, CubeSet, Detector, Intrinsics, Source};
 use softgrasp_engine::clock::Clock;
-use softgrasp_engine::sim::SimHandle;
 use softgrasp_engine::{DeviceError, TargetCamera};
+use softgrasp_sim::SimHandle;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -95,7 +95,7 @@ pub fn capture_camera(
     cubes: &[PathBuf],
     clock: Arc<dyn Clock>,
     args: &DeviceArgs,
-    sim_camera: Option<&softgrasp_engine::sim::CameraConfig>,
+    sim_camera: Option<&softgrasp_sim::CameraConfig>,
 ) -> Result<Box<dyn TargetCamera>> {
     let Some(path) = intrinsics else {
         bail!(
@@ -107,7 +107,7 @@ pub fn capture_camera(
     let intr = Intrinsics::load(path)?;
     let mut set = load_cubes(cubes)?;
     if let Some(camera) = sim_camera {
-        set = softgrasp_camera::sim::sim_cubes(camera, &set);
+        set = crate::sim_camera::sim_cubes(camera, &set);
     }
     let detector = Detector::new(&intr, &set)?;
     let capture = Capture::open(source.clone(), clock, capture_config(args)?)
@@ -118,15 +118,15 @@ pub fn capture_camera(
 /// A served stream of the simulator's scene: the server, and the world it shows (swapped by `eval`).
 pub struct SimStream {
     pub server: softgrasp_camera::stream::MjpegServer,
-    pub scene: softgrasp_camera::sim::StreamScene,
+    pub scene: crate::sim_camera::StreamScene,
 }
 
 /// Serve the simulator's rendered scene at `listen` (`--sim-stream-listen`, or a free loopback port
 /// for `--camera sim-stream`).
 pub fn serve_sim_stream(handle: SimHandle, listen: &str, args: &DeviceArgs) -> Result<SimStream> {
-    let scene = softgrasp_camera::sim::StreamScene::new(handle.clone());
+    let scene = crate::sim_camera::StreamScene::new(handle.clone());
     let set = load_cubes(&args.cubes)?;
-    let server = softgrasp_camera::sim::sim_stream(
+    let server = crate::sim_camera::sim_stream(
         scene.clone(),
         &handle.config().camera,
         &set,
@@ -142,11 +142,8 @@ pub fn serve_sim_stream(handle: SimHandle, listen: &str, args: &DeviceArgs) -> R
 /// The detector of the simulator's stream: the simulator camera's intrinsics and cube size.
 fn sim_stream_detector(handle: &SimHandle, cubes: &[PathBuf]) -> Result<Detector> {
     let camera = handle.config().camera;
-    let set = softgrasp_camera::sim::sim_cubes(&camera, &load_cubes(cubes)?);
-    Ok(Detector::new(
-        &softgrasp_camera::sim::sim_intrinsics(&camera),
-        &set,
-    )?)
+    let set = crate::sim_camera::sim_cubes(&camera, &load_cubes(cubes)?);
+    Ok(Detector::new(&crate::sim_camera::sim_intrinsics(&camera), &set)?)
 }
 
 /// The TargetCamera for `choice` with a simulated arm; None keeps the simulator's own camera.
@@ -178,7 +175,7 @@ pub fn build_camera(
             }
             if *choice == CameraChoice::SimRender {
                 let set = load_cubes(cubes)?;
-                let cam = softgrasp_camera::sim::sim_render_camera(sim, &set, args.seed)
+                let cam = crate::sim_camera::sim_render_camera(sim, &set, args.seed)
                     .context("--camera sim-render")?;
                 return Ok(Some(Box::new(cam)));
             }
@@ -205,9 +202,7 @@ pub fn build_camera(
 /// sim` (the simulator's ideal detector), rendered images detected with OpenCV for `sim-render`. A real
 /// capture source cannot see those worlds. The cube files are checked here, once, so a bad one is an
 /// error before any trial runs.
-pub fn eval_camera(
-    devices: &crate::setup::DeviceArgs,
-) -> Result<Option<softgrasp_engine::eval::CameraFactory>> {
+pub fn eval_camera(devices: &crate::setup::DeviceArgs) -> Result<Option<softgrasp_eval::CameraFactory>> {
     let (intrinsics, cubes) = (devices.intrinsics.as_ref(), &devices.cubes[..]);
     match CameraChoice::parse(&devices.camera)? {
         CameraChoice::Sim => {
@@ -226,9 +221,9 @@ pub fn eval_camera(
             let set = load_cubes(cubes)?;
             // The cube set's dictionaries load (any intrinsics do for that).
             Detector::new(&Intrinsics::pinhole(640, 480, 554.0), &set).context("--camera sim-render")?;
-            Ok(Some(softgrasp_engine::eval::CameraFactory::on_demand(
+            Ok(Some(softgrasp_eval::CameraFactory::on_demand(
                 move |handle: SimHandle, seed: u64| -> Box<dyn TargetCamera> {
-                    match softgrasp_camera::sim::sim_render_camera(handle, &set, seed) {
+                    match crate::sim_camera::sim_render_camera(handle, &set, seed) {
                         Ok(cam) => Box::new(cam),
                         Err(e) => Box::new(FailedCamera(format!("--camera sim-render: {e}"))),
                     }
@@ -246,11 +241,11 @@ pub fn eval_camera(
             // shown on the stream when its camera is made, so the capture's stamps keep the frames of
             // the world before it out of every observation.
             let config = match &devices.sim_config {
-                Some(p) => softgrasp_engine::sim::SimConfig::load(p)
+                Some(p) => softgrasp_sim::SimConfig::load(p)
                     .with_context(|| format!("--sim-config {}", p.display()))?,
-                None => softgrasp_engine::sim::SimConfig::default(),
+                None => softgrasp_sim::SimConfig::default(),
             };
-            let placeholder = softgrasp_engine::sim::Simulator::new(
+            let placeholder = softgrasp_sim::Simulator::new(
                 config,
                 devices.seed,
                 Arc::new(softgrasp_engine::clock::WallClock::new()),
@@ -267,12 +262,12 @@ pub fn eval_camera(
                 Arc::new(softgrasp_engine::clock::WallClock::new())
             };
             let capture = Arc::new(
-                Capture::open(Source::parse(&url)?, clock, capture_config(devices)?)
+                Capture::open(Source::parse(&url)?, clock.clone(), capture_config(devices)?)
                     .with_context(|| format!("--camera sim-stream ({url})"))?,
             );
             let cubes = cubes.to_vec();
             let stream = Arc::new(stream);
-            Ok(Some(softgrasp_engine::eval::CameraFactory {
+            Ok(Some(softgrasp_eval::CameraFactory {
                 make: Arc::new(move |handle: SimHandle, _seed: u64| -> Box<dyn TargetCamera> {
                     stream.scene.show(handle.clone());
                     match sim_stream_detector(&handle, &cubes) {
@@ -283,7 +278,7 @@ pub fn eval_camera(
                         Err(e) => Box::new(FailedCamera(format!("--camera sim-stream: {e}"))),
                     }
                 }),
-                wall_speed: Some(devices.sim_speed),
+                clock: Some(clock),
             }))
         }
         CameraChoice::Capture(source) => bail!(
@@ -471,4 +466,35 @@ pub fn run(cmd: &CameraCmd) -> Result<std::process::ExitCode> {
         }
     }
     Ok(std::process::ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `eval --camera sim-stream`: one capture stamps the frames of every world on its clock, so every
+    /// world must run on that same clock; a world on a clock of its own (started at another instant)
+    /// would take frames from before the arm settled for fresh ones.
+    #[test]
+    fn every_world_of_a_sim_stream_eval_runs_on_the_captures_clock() {
+        let devices = DeviceArgs {
+            camera: "sim-stream".into(),
+            sim_speed: 4.0,
+            sim_stream_fps: 20.0,
+            ..DeviceArgs::default()
+        };
+        let factory = eval_camera(&devices).unwrap().expect("a camera factory");
+        let shared = factory.clock.clone().expect("a live camera's clock");
+        for seed in [1, 2] {
+            let (engine, _) = softgrasp_eval::sim_engine_with_camera(
+                &softgrasp_sim::SimConfig::default(),
+                seed,
+                Some(&factory),
+            );
+            assert!(
+                Arc::ptr_eq(engine.clock(), &shared),
+                "world {seed} has a clock of its own"
+            );
+        }
+    }
 }

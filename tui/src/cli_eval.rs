@@ -10,9 +10,9 @@ use crate::live::{Bar, Live, MAX_COMMAND_SECONDS};
 use crate::setup::{build_engine, DeviceArgs, Pace};
 use anyhow::{bail, Context, Result};
 use softgrasp_engine::command::{BabbleKind, NetKind, ReachTarget};
-use softgrasp_engine::eval::{self, ModulationReport, ReachReport, Shape, TrainPlan, TrajectoryReport};
-use softgrasp_engine::sim::{SimConfig, SimHandle};
 use softgrasp_engine::{Command, Engine, Event, Pose};
+use softgrasp_eval::{self as eval, ModulationReport, ReachReport, Shape, TrainPlan, TrajectoryReport};
+use softgrasp_sim::{SimConfig, SimHandle};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -113,7 +113,7 @@ fn progress_printer(json: bool, bar: &Bar) -> impl FnMut(&Event) {
     }
 }
 
-/// `softgrasp_engine::eval::babble_and_train` (babble modulation, train modulation, babble ik, train ik,
+/// `softgrasp_eval::babble_and_train` (babble modulation, train modulation, babble ik, train ik,
 /// as an operator would), with each command's events handed out while it runs: the bar follows the
 /// babbling and the training, the longest phases of an evaluation.
 fn babble_and_train(

@@ -8,10 +8,10 @@ use crate::cli_eval::Models;
 use crate::live::{Bar, Live};
 use crate::setup::{build_engine, DeviceArgs, Pace};
 use anyhow::{bail, Context, Result};
-use softgrasp_engine::eval_grasp::{self, GraspEval, GraspReport, ServoReport};
 use softgrasp_engine::learned::Learned;
 use softgrasp_engine::tactile::SensorLayout;
 use softgrasp_engine::{Command, Event};
+use softgrasp_eval::grasp::{self as eval_grasp, GraspEval, GraspReport, ServoReport};
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -222,8 +222,8 @@ pub fn run_eval_grasp(devices: &DeviceArgs, args: &EvalGraspArgs) -> Result<Exit
     eval.layout = layout;
     eval.camera = crate::cli_camera::eval_camera(devices)?;
     if let Some(p) = &devices.sim_config {
-        eval.sim = softgrasp_engine::sim::SimConfig::load(p)
-            .with_context(|| format!("--sim-config {}", p.display()))?;
+        eval.sim =
+            softgrasp_sim::SimConfig::load(p).with_context(|| format!("--sim-config {}", p.display()))?;
     }
     let json = args.models.json;
     let (bar, total) = (&live.bar, args.trials as u64);
@@ -295,9 +295,10 @@ pub fn run_eval_servo(devices: &DeviceArgs, args: &EvalServoArgs) -> Result<Exit
     let mut live = crate::cli_eval::eval_live("servo", args.models.json);
     let mut learned = trained_models(devices, &args.models, &mut live)?;
     let sim = match &devices.sim_config {
-        Some(p) => softgrasp_engine::sim::SimConfig::load(p)
-            .with_context(|| format!("--sim-config {}", p.display()))?,
-        None => softgrasp_engine::sim::SimConfig::default(),
+        Some(p) => {
+            softgrasp_sim::SimConfig::load(p).with_context(|| format!("--sim-config {}", p.display()))?
+        }
+        None => softgrasp_sim::SimConfig::default(),
     };
     let json = args.models.json;
     let bar = &live.bar;

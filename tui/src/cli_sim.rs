@@ -14,7 +14,7 @@ use softgrasp_engine::clock::{Clock, SimClock};
 use softgrasp_engine::devices::{CameraObservation, GripperState, TactileFrame};
 use softgrasp_engine::joints::{Joint, JointAngles};
 use softgrasp_engine::pose::Pose;
-use softgrasp_engine::sim::{kinematics, SimConfig, Simulator};
+use softgrasp_sim::{kinematics, SimConfig, Simulator};
 use std::process::ExitCode;
 use std::sync::Arc;
 
@@ -109,7 +109,7 @@ pub fn run(devices: &DeviceArgs, args: &SimArgs) -> Result<ExitCode> {
         SimCmd::Observe { joints, after, json } => observe(devices, joints.as_deref(), *after, *json),
         SimCmd::Intrinsics { out } => {
             let config = load_config(devices)?;
-            let intr = softgrasp_camera::sim::sim_intrinsics(&config.camera);
+            let intr = crate::sim_camera::sim_intrinsics(&config.camera);
             intr.save(out, &[])
                 .with_context(|| format!("--out {}", out.display()))?;
             println!(

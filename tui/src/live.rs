@@ -18,7 +18,7 @@ pub const PROGRESS_EVERY: Duration = Duration::from_secs(1);
 const TICK: Duration = Duration::from_millis(200);
 
 /// Longest clock time one command of an evaluation or a learning command may keep the engine busy (a
-/// day, as `softgrasp_engine::eval::run_command` allows).
+/// day, as `softgrasp_eval::run_command` allows).
 pub const MAX_COMMAND_SECONDS: f64 = 24.0 * 3600.0;
 
 /// The progress bar of a headless command: drawn on stderr when stderr is a terminal, hidden (drawing, and
@@ -184,7 +184,7 @@ impl Live {
 
     /// Submit `cmd`, run it to idle (for at most `max_seconds` of clock time) as [`Live::run_until_idle`]
     /// does and hand out what is left; the finished job's summary (`last`), as
-    /// `softgrasp_engine::eval::run_command` gives it.
+    /// `softgrasp_eval::run_command` gives it.
     pub fn run_command(
         &mut self,
         engine: &mut Engine,

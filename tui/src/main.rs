@@ -13,6 +13,7 @@ mod cli_vision;
 mod headless;
 mod live;
 mod setup;
+mod sim_camera;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};

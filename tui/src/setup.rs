@@ -192,15 +192,11 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
         Some(_) => None,
         None => {
             let config = match &args.sim_config {
-                Some(p) => softgrasp_engine::sim::SimConfig::load(p)
+                Some(p) => softgrasp_sim::SimConfig::load(p)
                     .with_context(|| format!("--sim-config {}", p.display()))?,
-                None => softgrasp_engine::sim::SimConfig::default(),
+                None => softgrasp_sim::SimConfig::default(),
             };
-            Some(softgrasp_engine::sim::Simulator::new(
-                config,
-                args.seed,
-                clock.clone(),
-            ))
+            Some(softgrasp_sim::Simulator::new(config, args.seed, clock.clone()))
         }
     };
     // `--camera sim-stream` serves the scene on a free loopback port unless told where.

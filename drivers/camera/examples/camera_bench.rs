@@ -11,7 +11,7 @@ use opencv::core::Size;
 use opencv::prelude::*;
 use opencv::videoio::{VideoWriter, VideoWriterTrait};
 use softgrasp_camera::{detect::read_image, render_cubes, CubeSet, Detector, Intrinsics};
-use softgrasp_engine::Pose;
+use softgrasp_hal::Pose;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -168,7 +168,7 @@ fn run(args: &[String]) -> Result<(), String> {
                 writer.write(&scene(&set, i)?).map_err(|e| e.to_string())?;
             }
             writer.release().map_err(|e| e.to_string())?;
-            let clock = std::sync::Arc::new(softgrasp_engine::WallClock::new());
+            let clock = std::sync::Arc::new(softgrasp_hal::WallClock::new());
             let source = softgrasp_camera::Source::parse(video).map_err(|e| e.to_string())?;
             let config = softgrasp_camera::CaptureConfig {
                 read_timeout: std::time::Duration::from_secs(2),

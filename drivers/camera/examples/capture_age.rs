@@ -16,7 +16,7 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
 use softgrasp_camera::{Capture, CaptureConfig, Source};
-use softgrasp_engine::{Clock, WallClock};
+use softgrasp_hal::{Clock, WallClock};
 use std::sync::Arc;
 use std::time::Duration;
 

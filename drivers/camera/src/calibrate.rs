@@ -9,7 +9,7 @@ use opencv::aruco::{self, CharucoBoard};
 use opencv::core::{self, Mat, Point2f, Ptr, Scalar, Size, Vector};
 use opencv::imgproc;
 use opencv::prelude::*;
-use softgrasp_engine::Pose;
+use softgrasp_hal::Pose;
 
 /// A ChArUco board: `squares_x` x `squares_y` chessboard squares, markers in the white ones.
 #[derive(Debug, Clone, PartialEq)]

@@ -11,8 +11,8 @@ use crate::render::{RenderOptions, Renderer};
 use opencv::core::Mat;
 use opencv::imgproc;
 use opencv::prelude::*;
-use softgrasp_engine::devices::{CameraObservation, CameraStatus, CubeDetection, Frame, Sighting};
-use softgrasp_engine::{DeviceError, Pose, TargetCamera};
+use softgrasp_hal::devices::{CameraObservation, CameraStatus, CubeDetection, Frame, Sighting};
+use softgrasp_hal::{DeviceError, Pose, TargetCamera};
 use std::sync::Arc;
 
 /// A BGR Mat as the engine's RGB8 frame.

@@ -488,7 +488,7 @@ mod tests {
         let hand = CubeSet::parse(HAND_TOML, "hand").expect("hand.toml");
         let target = CubeSet::parse(TARGET_TOML, "target").expect("target.toml");
         assert_eq!(hand.cubes.len(), 1);
-        assert_eq!(hand.cubes[0].id, softgrasp_engine::devices::HAND_CUBE_ID);
+        assert_eq!(hand.cubes[0].id, softgrasp_hal::devices::HAND_CUBE_ID);
         assert!(target.cubes.iter().all(|c| c.id >= 1));
         let all = CubeSet::builtin();
         assert_eq!(all.cubes.len(), hand.cubes.len() + target.cubes.len());

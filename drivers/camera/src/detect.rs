@@ -17,7 +17,7 @@ use opencv::core::{self, Mat, Point2d, Point2f, Point3d, Ptr, Vector};
 use opencv::imgproc;
 use opencv::prelude::*;
 use serde::Serialize;
-use softgrasp_engine::Pose;
+use softgrasp_hal::Pose;
 use std::collections::HashMap;
 
 /// One pose hypothesis: rotation vector, translation (metres), RMS reprojection error (pixels).

@@ -1,6 +1,6 @@
 //! The crate's typed errors. Every variant names what was wrong and where (file, field, source).
 
-use softgrasp_engine::DeviceError;
+use softgrasp_hal::DeviceError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CameraError {

@@ -1,7 +1,7 @@
 //! Camera capture and ArUco cube pose with OpenCV: capture through videoio, intrinsics in OpenCV's
 //! FileStorage format, ChArUco calibration, cube description files, marker and cube pose detection, a
-//! [`softgrasp_engine::TargetCamera`] on top, and a renderer of synthetic cube images so the whole
-//! pipeline runs on real detection in tests.
+//! [`softgrasp_hal::TargetCamera`] on top, a renderer of synthetic cube images so the whole pipeline runs
+//! on real detection in tests, and a live MJPEG server ([`stream`]) for a rendered scene.
 
 pub mod arrival;
 pub mod calibrate;
@@ -16,7 +16,6 @@ pub mod intrinsics;
 pub mod refine;
 pub mod render;
 pub mod sheets;
-pub mod sim;
 pub mod stream;
 
 pub use camera::{CubeCamera, RenderedCamera};

@@ -13,7 +13,7 @@ use opencv::calib3d;
 use opencv::core::{self, Mat, Point2f, Rect, Scalar, Size, Vector};
 use opencv::imgproc;
 use opencv::prelude::*;
-use softgrasp_engine::Pose;
+use softgrasp_hal::Pose;
 use std::collections::HashMap;
 
 /// Supersampling factor of the scene before area-averaging down to the output size.

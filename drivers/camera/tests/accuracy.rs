@@ -5,7 +5,7 @@
 mod common;
 
 use softgrasp_camera::{detect::read_image, render_cubes, Detector};
-use softgrasp_engine::Pose;
+use softgrasp_hal::Pose;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -6,7 +6,7 @@ mod common;
 
 use softgrasp_camera::calibrate::{calibrate, calibrate_to_file, render_board_view, CharucoSpec};
 use softgrasp_camera::Intrinsics;
-use softgrasp_engine::Pose;
+use softgrasp_hal::Pose;
 
 fn truth() -> Intrinsics {
     Intrinsics {

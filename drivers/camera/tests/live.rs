@@ -7,8 +7,8 @@ mod common;
 
 use common::live::{frame_counter, monotonic, MjpegServer};
 use softgrasp_camera::{Capture, CaptureConfig, Source};
-use softgrasp_engine::devices::LinkState;
-use softgrasp_engine::{Clock, DeviceError, WallClock};
+use softgrasp_hal::devices::LinkState;
+use softgrasp_hal::{Clock, DeviceError, WallClock};
 use std::sync::Arc;
 use std::time::Duration;
 

@@ -9,7 +9,7 @@ mod common;
 use opencv::core::{Rect, Scalar};
 use opencv::imgproc;
 use softgrasp_camera::{render_cubes, CubeSpec, Detector, Intrinsics};
-use softgrasp_engine::Pose;
+use softgrasp_hal::Pose;
 
 fn setup() -> (Intrinsics, CubeSpec, Detector) {
     let intr = common::camera();

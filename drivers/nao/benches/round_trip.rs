@@ -14,9 +14,9 @@
 #[path = "../tests/common/mod.rs"]
 mod common;
 
-use softgrasp_engine::clock::WallClock;
-use softgrasp_engine::devices::Arm;
-use softgrasp_engine::joints::JointAngles;
+use softgrasp_hal::clock::WallClock;
+use softgrasp_hal::devices::Arm;
+use softgrasp_hal::joints::JointAngles;
 use softgrasp_nao::client::{parse_url, ConnectOptions, Session};
 use softgrasp_nao::message::Address;
 use softgrasp_nao::signature::Sig;

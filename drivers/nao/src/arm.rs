@@ -30,9 +30,9 @@ use crate::client::{
 use crate::message::{Address, Message};
 use crate::signature::Sig;
 use crate::value::Value;
-use softgrasp_engine::clock::Clock;
-use softgrasp_engine::devices::{Arm, ArmState, DeviceError, LinkState};
-use softgrasp_engine::joints::{Joint, JointAngles};
+use softgrasp_hal::clock::Clock;
+use softgrasp_hal::devices::{Arm, ArmState, DeviceError, LinkState};
+use softgrasp_hal::joints::{Joint, JointAngles};
 use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;

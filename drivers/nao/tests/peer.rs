@@ -5,9 +5,9 @@ mod common;
 
 use common::{free_port, Peer};
 use serde_json::json;
-use softgrasp_engine::clock::WallClock;
-use softgrasp_engine::devices::{Arm, DeviceError, LinkState};
-use softgrasp_engine::joints::JointAngles;
+use softgrasp_hal::clock::WallClock;
+use softgrasp_hal::devices::{Arm, DeviceError, LinkState};
+use softgrasp_hal::joints::JointAngles;
 use softgrasp_nao::client::{parse_url, ClientError, ConnectOptions, Session};
 use softgrasp_nao::message::Address;
 use softgrasp_nao::signature::Sig;

@@ -9,7 +9,7 @@
 #[path = "../tests/common/mod.rs"]
 mod common;
 
-use softgrasp_engine::clock::{Clock, WallClock};
+use softgrasp_hal::clock::{Clock, WallClock};
 use softgrasp_tactile::{BoardConfig, SerialTactile, TactileBoard};
 use std::io::BufRead;
 use std::path::Path;

@@ -7,8 +7,8 @@ use crate::protocol::{
     PumpAction, PumpCommand, PumpStatus, TactileData, Version, CHANNELS, PROTOCOL_VERSION,
 };
 use serialport::TTYPort;
-use softgrasp_engine::clock::Clock;
-use softgrasp_engine::devices::{
+use softgrasp_hal::clock::Clock;
+use softgrasp_hal::devices::{
     DeviceError, Gripper, GripperCommand, GripperState, LinkState, Tactile, TactileFrame,
 };
 use std::collections::VecDeque;
@@ -556,10 +556,10 @@ impl Gripper for SerialGripper {
                     return Ok(GripperState {
                         time,
                         pump: match s.pump {
-                            PumpStatus::Idle => softgrasp_engine::devices::PumpState::Idle,
-                            PumpStatus::Inflating => softgrasp_engine::devices::PumpState::Inflating,
-                            PumpStatus::Deflating => softgrasp_engine::devices::PumpState::Deflating,
-                            PumpStatus::Holding => softgrasp_engine::devices::PumpState::Holding,
+                            PumpStatus::Idle => softgrasp_hal::devices::PumpState::Idle,
+                            PumpStatus::Inflating => softgrasp_hal::devices::PumpState::Inflating,
+                            PumpStatus::Deflating => softgrasp_hal::devices::PumpState::Deflating,
+                            PumpStatus::Holding => softgrasp_hal::devices::PumpState::Holding,
                         },
                         inflation: s.inflation as f64 / 255.0,
                     });

@@ -5,8 +5,8 @@
 mod common;
 
 use common::wait_for;
-use softgrasp_engine::clock::WallClock;
-use softgrasp_engine::devices::{Gripper, GripperCommand, PumpState};
+use softgrasp_hal::clock::WallClock;
+use softgrasp_hal::devices::{Gripper, GripperCommand, PumpState};
 use softgrasp_tactile::protocol::{
     self, encode, error_code, Ack, AckStatus, BoardStatus, Decoder, Message, PumpAction, PumpCommand,
     PumpStatus, TactileData, Version, CHANNELS, NO_PRESSURE,

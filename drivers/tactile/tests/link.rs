@@ -3,8 +3,8 @@
 mod common;
 
 use common::{reading, wait_for, Behaviour, Emulator};
-use softgrasp_engine::clock::{Clock, WallClock};
-use softgrasp_engine::devices::{
+use softgrasp_hal::clock::{Clock, WallClock};
+use softgrasp_hal::devices::{
     DeviceError, Gripper, GripperCommand, LinkState, PumpState, Tactile, TactileFrame,
 };
 use softgrasp_tactile::protocol::{AckStatus, PumpAction};

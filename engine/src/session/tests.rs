@@ -7,8 +7,8 @@ use super::{SessionError, SessionSettings, SESSION_FILE};
 use crate::clock::{Clock, SimClock};
 use crate::devices::Devices;
 use crate::safety::{safe_arm, EStop, SafetyConfig};
-use crate::sim::{SimConfig, Simulator};
 use crate::{Command, Engine};
+use softgrasp_sim::{SimConfig, Simulator};
 use std::path::Path;
 use std::sync::Arc;
 

@@ -19,7 +19,7 @@ pub fn test_panic(thread: &str) -> bool {
 
 /// A heartbeat older than this stops motion. The issue asks for a stop within 200 ms of the front end's
 /// last heartbeat; the engine sees a heartbeat up to one control period after it was sent and stops at
-/// the deadline (`cargo run --release -p softgrasp-engine --example safety_bench`), so the limit is a
+/// the deadline (`cargo run --release -p softgrasp-eval --example safety_bench`), so the limit is a
 /// period and some scheduling slack inside 200 ms.
 pub const DEADMAN_TIMEOUT: Duration = Duration::from_millis(180);
 /// How often snapshots are published at most.

@@ -7,7 +7,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use softgrasp_camera::{CubeSet, Intrinsics};
-use softgrasp_engine::Pose;
+use softgrasp_hal::Pose;
 
 /// A 640x480 camera with a 60 degree horizontal field of view (fx = 554 px).
 pub fn camera() -> Intrinsics {

@@ -11,15 +11,14 @@
 //! - [`SpeedLimit`] bounds the change of target per control period to `speed_fraction × max speed × period`
 //!   for each joint, so a far target becomes a ramp, never a jump.
 //! - [`SelfCollisionGuard`] refuses a step whose straight joint-space path would bring an arm link into
-//!   the torso, head or thighs ([`crate::collision`]).
+//!   the torso, head or thighs ([`softgrasp_body::collision`]).
 //! - [`EStopLatch`] refuses every command while the shared [`EStop`] is latched; the first command after it
 //!   latches is replaced by a hold at the arm's *measured* position, so the arm stops where it is.
 
-use crate::devices::{Arm, ArmState, DeviceError, LinkState};
-use crate::joints::{JointAngles, RIGHT_ARM};
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use softgrasp_hal::devices::{Arm, ArmState, DeviceError, LinkState};
+use softgrasp_hal::joints::{JointAngles, RIGHT_ARM};
+pub use softgrasp_hal::EStop;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -36,67 +35,6 @@ impl Default for SafetyConfig {
             margin: 2f64.to_radians(),
             speed_fraction: 0.5,
         }
-    }
-}
-
-/// The e-stop latch shared by every front end and decorator. Cloning shares the latch.
-#[derive(Debug, Clone, Default)]
-pub struct EStop {
-    latched: Arc<AtomicBool>,
-    reason: Arc<Mutex<Option<String>>>,
-    /// Wakes a control loop sleeping to its next period when the latch closes, so the hold goes out at
-    /// once rather than at the period's end.
-    wake: Arc<(Mutex<()>, std::sync::Condvar)>,
-}
-
-impl EStop {
-    pub fn new() -> EStop {
-        EStop::default()
-    }
-    /// Latch the e-stop. Safe to call from a signal-watching thread.
-    pub fn trigger(&self, reason: &str) {
-        if let Ok(mut r) = self.reason.lock() {
-            if r.is_none() {
-                *r = Some(reason.to_string());
-            }
-        }
-        self.latched.store(true, Ordering::SeqCst);
-        // Taking the lock orders this notify after a sleeper's check of the latch (no lost wake-up).
-        let (lock, cv) = &*self.wake;
-        let _guard = lock.lock();
-        cv.notify_all();
-    }
-
-    /// Sleep up to `limit`, returning early (true) when the e-stop latches.
-    pub fn sleep_unless_latched(&self, limit: std::time::Duration) -> bool {
-        let deadline = std::time::Instant::now() + limit;
-        let (lock, cv) = &*self.wake;
-        let mut guard = lock.lock().unwrap_or_else(|p| p.into_inner());
-        loop {
-            if self.is_latched() {
-                return true;
-            }
-            let left = deadline.saturating_duration_since(std::time::Instant::now());
-            if left.is_zero() {
-                return false;
-            }
-            guard = match cv.wait_timeout(guard, left) {
-                Ok((g, _)) => g,
-                Err(p) => p.into_inner().0,
-            };
-        }
-    }
-    pub fn reset(&self) {
-        if let Ok(mut r) = self.reason.lock() {
-            *r = None;
-        }
-        self.latched.store(false, Ordering::SeqCst);
-    }
-    pub fn is_latched(&self) -> bool {
-        self.latched.load(Ordering::SeqCst)
-    }
-    pub fn reason(&self) -> Option<String> {
-        self.reason.lock().ok().and_then(|r| r.clone())
     }
 }
 
@@ -232,7 +170,7 @@ impl<A: Arm> Arm for SelfCollisionGuard<A> {
             Some(l) => l,
             None => self.inner.read()?.measured,
         };
-        if let Err(c) = crate::collision::check_path(&from, target) {
+        if let Err(c) = softgrasp_body::collision::check_path(&from, target) {
             tracing::warn!(%c, "self-collision decorator refused a command");
             self.last = None;
             return Err(DeviceError::Refused {
@@ -312,28 +250,6 @@ impl<A: Arm> Arm for EStopLatch<A> {
     }
     fn link(&self) -> LinkState {
         self.inner.link()
-    }
-}
-
-/// Boxed arms compose too.
-impl Arm for Box<dyn Arm> {
-    fn read(&mut self) -> Result<ArmState, DeviceError> {
-        (**self).read()
-    }
-    fn command(&mut self, target: &JointAngles) -> Result<(), DeviceError> {
-        (**self).command(target)
-    }
-    fn set_stiffness(&mut self, stiffness: f64) -> Result<(), DeviceError> {
-        (**self).set_stiffness(stiffness)
-    }
-    fn control_period(&self) -> f64 {
-        (**self).control_period()
-    }
-    fn describe(&self) -> String {
-        (**self).describe()
-    }
-    fn link(&self) -> LinkState {
-        (**self).link()
     }
 }
 
@@ -483,7 +399,7 @@ mod tests {
             seen.lock().unwrap().last()
         );
         for q in seen.lock().unwrap().iter() {
-            crate::collision::check_pose(q).unwrap();
+            softgrasp_body::collision::check_pose(q).unwrap();
         }
     }
 

@@ -3,9 +3,9 @@
 //! whose straight path in joint space would bring an arm link into the body, so random babbling on a real
 //! NAO cannot strike its own torso. Coarse on purpose: boxes are a little larger than the robot.
 
-use crate::joints::JointAngles;
-use crate::sim::kinematics::forward;
+use crate::kinematics::forward;
 use nalgebra::{Point3, Vector3};
+use softgrasp_hal::joints::JointAngles;
 
 /// An axis-aligned box in the torso frame (metres).
 #[derive(Debug, Clone, Copy)]
@@ -52,7 +52,7 @@ const GRIPPER_REACH: f64 = 0.06;
 const PATH_STEP: f64 = 0.05;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("the {link} would hit the {body} at {}", crate::joints::JointAngles(*at).to_list())]
+#[error("the {link} would hit the {body} at {}", JointAngles(*at).to_list())]
 pub struct Collision {
     pub link: &'static str,
     pub body: &'static str,
@@ -148,7 +148,7 @@ mod tests {
 
     #[test]
     fn rest_and_forward_poses_are_free() {
-        check_pose(&crate::engine::REST_POSE).unwrap();
+        check_pose(&softgrasp_hal::joints::REST_POSE).unwrap();
         check_pose(&JointAngles([0.0, -0.3, 0.0, 0.5, 0.0])).unwrap();
         check_pose(&JointAngles([0.3, -0.5, 1.0, 1.0, 0.0])).unwrap();
     }

@@ -19,7 +19,7 @@
 //! [`SimHandle`] is the ground truth, for evaluation and test setup only: never hand it to a learner.
 
 pub mod config;
-pub mod kinematics;
+pub use softgrasp_body::kinematics;
 pub mod world;
 
 pub use config::{
@@ -28,17 +28,17 @@ pub use config::{
 };
 pub use world::World;
 
-use crate::clock::Clock;
-use crate::command::SimFault;
-use crate::devices::{
+use nalgebra::{Isometry3, Point3};
+use softgrasp_body::kinematics::ArmPoses;
+use softgrasp_hal::clock::Clock;
+use softgrasp_hal::devices::{
     Arm, ArmState, CameraObservation, CameraStatus, DeviceError, Gripper, GripperCommand, GripperState,
     LinkState, Tactile, TactileFrame, TargetCamera, HAND_CUBE_ID, TACTILE_CHANNELS,
 };
-use crate::engine::SceneControl;
-use crate::joints::JointAngles;
-use crate::pose::Pose;
-use kinematics::ArmPoses;
-use nalgebra::{Isometry3, Point3};
+use softgrasp_hal::joints::JointAngles;
+use softgrasp_hal::pose::Pose;
+use softgrasp_hal::scene::SceneControl;
+use softgrasp_hal::scene::SimFault;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 /// The simulator: owns the shared world, hands out devices and the ground-truth handle.
@@ -162,6 +162,26 @@ impl SimHandle {
         [p.x, p.y, p.z]
     }
     /// The gripper centre in the torso frame, metres.
+    /// Where a cube must sit (camera frame) to lie centred in the gripper, faces along the fingers, with
+    /// the arm at `q` (the world itself is not touched).
+    pub fn grasp_pose_at(&self, q: &JointAngles) -> Pose {
+        let config = self.config();
+        let poses = softgrasp_body::kinematics::forward_with(q, &config.hand_mount());
+        let camera_from_torso = self.torso_from_camera().inverse();
+        let p = camera_from_torso * poses.gripper_centre;
+        let r = (camera_from_torso.rotation * poses.hand.rotation).scaled_axis();
+        Pose::new([p.x, p.y, p.z], [r.x, r.y, r.z])
+    }
+    /// The offset of cube `id`'s centre from the gripper centre, in the hand frame, metres.
+    pub fn offset_in_hand(&self, id: u32) -> Option<nalgebra::Vector3<f64>> {
+        let cube = self.cube_in_camera(id)?;
+        let cube_torso = self.camera_to_torso(cube.position);
+        let centre = self.gripper_centre_in_torso();
+        let hand = self.hand_pose();
+        Some(
+            hand.rotation.inverse() * (nalgebra::Vector3::from(cube_torso) - nalgebra::Vector3::from(centre)),
+        )
+    }
     pub fn gripper_centre_in_torso(&self) -> [f64; 3] {
         let p = self.arm_poses().gripper_centre;
         [p.x, p.y, p.z]

@@ -3,15 +3,12 @@
 //! OpenCV ([`crate::detect`]), so the engine sees what a detector makes of a picture, not the
 //! simulator's ideal pose plus Gaussian noise.
 
-use crate::camera::RenderedCamera;
-use crate::cube::CubeSet;
-use crate::detect::Detector;
-use crate::error::Result;
-use crate::intrinsics::Intrinsics;
-use crate::render::RenderOptions;
-use softgrasp_engine::devices::{CameraObservation, CubeDetection, HAND_CUBE_ID};
-use softgrasp_engine::sim::{CameraConfig, SimHandle};
-use softgrasp_engine::{DeviceError, TargetCamera};
+use softgrasp_camera::camera::{RenderedCamera, SceneRenderer};
+use softgrasp_camera::error::Result;
+use softgrasp_camera::{CubeSet, Detector, Intrinsics, RenderOptions};
+use softgrasp_hal::devices::{CameraObservation, CubeDetection, HAND_CUBE_ID};
+use softgrasp_hal::{DeviceError, TargetCamera};
+use softgrasp_sim::{CameraConfig, SimHandle};
 
 /// The simulator camera's intrinsics: square pixels, principal point at the image centre, the focal
 /// length of its horizontal field of view. The simulator projects with `u = w/2 + f x/z` (pixel edges at
@@ -123,17 +120,17 @@ pub fn sim_stream(
     listen: &str,
     fps: f64,
     seed: u64,
-) -> Result<crate::stream::MjpegServer> {
+) -> Result<softgrasp_camera::stream::MjpegServer> {
     let intr = sim_intrinsics(camera);
     let cubes = sim_cubes(camera, cubes);
-    let mut drawn: Option<(SimHandle, crate::camera::SceneRenderer)> = None;
+    let mut drawn: Option<(SimHandle, SceneRenderer)> = None;
     let mut seed = seed;
     let produce = move || -> std::result::Result<opencv::core::Mat, String> {
         let handle = scene.current().ok_or("no simulated world to show yet")?;
         // A new world (an evaluation's next trial): a renderer of its own.
         if !drawn.as_ref().is_some_and(|(h, _)| h.same_world(&handle)) {
             seed = seed.wrapping_add(1_000_003);
-            let r = crate::camera::SceneRenderer::new(
+            let r = SceneRenderer::new(
                 Box::new(SimTruthCamera::new(handle.clone())),
                 &intr,
                 cubes.clone(),
@@ -146,5 +143,69 @@ pub fn sim_stream(
         let (_, renderer) = drawn.as_mut().ok_or("no renderer")?;
         renderer.render().map(|(img, _)| img).map_err(|e| e.to_string())
     };
-    crate::stream::MjpegServer::start(listen, fps, Box::new(produce))
+    softgrasp_camera::stream::MjpegServer::start(listen, fps, Box::new(produce))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opencv::prelude::*;
+
+    /// `--camera sim-render` draws the simulator's cubes at the simulator's own edge (4 cm; the shipped
+    /// files describe the printed 6 cm cubes) and detects them at that size: the detected hand cube is where
+    /// the simulator has it, and the same picture read with the files' 6 cm cubes comes out 1.5 times as far.
+    #[test]
+    fn sim_render_draws_and_detects_the_simulators_cube_size() {
+        use softgrasp_hal::joints::JointAngles;
+        let (_engine, handle) = softgrasp_eval::sim_engine(&softgrasp_sim::SimConfig::default(), 1);
+        let config = handle.config();
+        assert!(
+            (config.camera.cube_edge - 0.06).abs() > 1e-3,
+            "the simulator's cubes are the files' size now: this test no longer tells the sizes apart"
+        );
+        handle.set_joints(&JointAngles([0.3, -0.4, 0.9, 0.8, 0.0]));
+        assert!(
+            handle.cube_visible(0),
+            "the hand cube is in view at the test configuration"
+        );
+        let files = CubeSet::builtin();
+        let scaled = sim_cubes(&config.camera, &files);
+        for c in &scaled.cubes {
+            assert_eq!(c.edge, config.camera.cube_edge, "cube {}", c.id);
+        }
+        let mut cam = sim_render_camera(handle.clone(), &files, 5).expect("sim-render camera");
+        let obs = cam.observe().expect("observe");
+        let truth = handle.hand_cube_in_camera();
+        let seen = obs.cube(0).expect("the hand cube is detected");
+        let off_mm = seen.pose.distance_to(&truth) * 1000.0;
+        // One pose of a 4 cm cube seen on the arm: sim-render's errors over 60 random arm poses have a
+        // median of 4.5 mm and a 90th percentile of 18 mm (partly hidden and edge-on faces); this one is
+        // 11 mm. Read at the files' 6 cm, the same picture is hundreds of millimetres off (below).
+        assert!(
+            off_mm < 15.0,
+            "detected {off_mm:.1} mm from the simulator's hand cube"
+        );
+        // The same picture with the files' (unscaled) cubes.
+        let frame = obs.frame.expect("a frame");
+        let rgb = opencv::core::Mat::from_slice(&frame.rgb[..]).expect("bytes");
+        let rgb = rgb
+            .reshape(3, frame.height as i32)
+            .and_then(|m| m.try_clone())
+            .expect("reshape");
+        let mut bgr = opencv::core::Mat::default();
+        opencv::imgproc::cvt_color_def(&rgb, &mut bgr, opencv::imgproc::COLOR_RGB2BGR).expect("bgr");
+        let files_detector = Detector::new(&sim_intrinsics(&config.camera), &files).expect("detector");
+        let det = files_detector.detect(&bgr).expect("detect");
+        let as_files = det
+            .cubes
+            .iter()
+            .find(|c| c.id == 0)
+            .expect("hand cube with the files' size");
+        let ratio = as_files.position[2] / truth.position[2];
+        let expected = files.get(0).expect("hand").edge / config.camera.cube_edge;
+        assert!(
+            (ratio - expected).abs() < 0.05 * expected,
+            "distance ratio {ratio:.3}, expected {expected:.3}: the picture is not drawn at the simulator's size"
+        );
+    }
 }

@@ -5,9 +5,9 @@
 //! cargo run --release -p softgrasp-engine --example learn_bench -- [IK_SAMPLES] [MODULATION_ACTIONS] [SEED]
 //! ```
 
-use softgrasp_engine::eval::{self, ReachSpec, Shape, TrainPlan};
 use softgrasp_engine::event::Event;
-use softgrasp_engine::sim::SimConfig;
+use softgrasp_eval::{self as eval, ReachSpec, Shape, TrainPlan};
+use softgrasp_sim::SimConfig;
 use std::time::Instant;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -1,10 +1,19 @@
-//! Evaluation reports: pure functions from measured errors to serde report structs, with the paper's
-//! figures beside ours. The runs that produce the errors (on the simulator, with its ground truth for
-//! measuring only) live in the `softgrasp eval` front end; nothing here touches a device.
+//! The paper's experiments on the embedded simulator, with its figures beside ours: reaching (Sec. V.A),
+//! the line and square trajectories (V.B, Figs. 6-7), the modulation error (II.B), the grasp and the
+//! tactile servo ([`grasp`]: V.C-D, Fig. 8).
+//!
+//! The learner is the engine, which sees only the arm's encoders and the camera; the evaluator alone
+//! holds the simulator's ground truth (`SimHandle`, the body's kinematics), to draw reachable targets and
+//! to measure where the hand really went. That is why this is a crate of its own: the engine does not
+//! depend on the simulator or the kinematics, so no learner can reach them.
 
-use crate::joints::{Joint, LEARNED_JOINTS};
-use crate::pose::Pose;
+pub mod grasp;
+
+pub use softgrasp_engine::stats::{histogram, joint_error, stats, Histogram, JointError};
+
 use serde::{Deserialize, Serialize};
+use softgrasp_hal::joints::{Joint, LEARNED_JOINTS};
+use softgrasp_hal::pose::Pose;
 
 /// Paper, section V.A: 30 reaching trials in simulation.
 pub const PAPER_REACH_MEAN_CM: f64 = 0.43;
@@ -53,23 +62,6 @@ pub struct ReachReport {
     pub seed: u64,
     pub summary: ReachSummary,
     pub trials: Vec<ReachTrial>,
-}
-
-/// Mean, median, max and min of a list; zeros for an empty list.
-pub fn stats(values: &[f64]) -> (f64, f64, f64, f64) {
-    if values.is_empty() {
-        return (0.0, 0.0, 0.0, 0.0);
-    }
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    let mean = v.iter().sum::<f64>() / n as f64;
-    let median = if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    };
-    (mean, median, v[n - 1], v[0])
 }
 
 pub fn reach_report(refine: bool, seed: u64, trials: Vec<ReachTrial>) -> ReachReport {
@@ -199,74 +191,6 @@ pub fn square_offsets() -> Vec<[f64; 3]> {
     out
 }
 
-/// A histogram over `[lo, hi)` with `bins` equal bins; values outside land in the end bins' overflow
-/// counters so nothing is silently lost.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Histogram {
-    pub lo: f64,
-    pub hi: f64,
-    pub counts: Vec<u64>,
-    pub below: u64,
-    pub above: u64,
-}
-
-pub fn histogram(values: &[f64], lo: f64, hi: f64, bins: usize) -> Histogram {
-    let bins = bins.max(1);
-    let mut counts = vec![0u64; bins];
-    let (mut below, mut above) = (0, 0);
-    let width = (hi - lo) / bins as f64;
-    for &v in values {
-        if v < lo {
-            below += 1;
-        } else if v >= hi || width <= 0.0 {
-            above += 1;
-        } else {
-            let i = (((v - lo) / width) as usize).min(bins - 1);
-            counts[i] += 1;
-        }
-    }
-    Histogram {
-        lo,
-        hi,
-        counts,
-        below,
-        above,
-    }
-}
-
-/// Per-joint error of a network's output on held-out samples (radians).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct JointError {
-    pub joint: Joint,
-    pub samples: usize,
-    pub mean_abs_rad: f64,
-    pub rmse_rad: f64,
-    pub max_abs_rad: f64,
-    /// Histogram of the signed error, symmetric around 0.
-    pub histogram: Histogram,
-}
-
-pub fn joint_error(joint: Joint, errors: &[f64], bins: usize) -> JointError {
-    let n = errors.len();
-    let abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
-    let (mean_abs, _, max_abs, _) = stats(&abs);
-    let rmse = if n == 0 {
-        0.0
-    } else {
-        (errors.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt()
-    };
-    // Symmetric range covering all but outliers: 3 RMSE, at least a milliradian.
-    let half = (3.0 * rmse).max(1e-3);
-    JointError {
-        joint,
-        samples: n,
-        mean_abs_rad: mean_abs,
-        rmse_rad: rmse,
-        max_abs_rad: max_abs,
-        histogram: histogram(errors, -half, half, bins),
-    }
-}
-
 /// `softgrasp eval modulation`: how far a commanded Δθ lands from the wanted one, per joint, and the IK
 /// net's error per joint on its test split.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -314,17 +238,17 @@ pub fn modulation_report(
 // the evaluator uses the simulator's ground truth (SimHandle) to pick reachable targets and to measure.
 // ---------------------------------------------------------------------------------------------------
 
-use crate::clock::{Clock, SimClock};
-use crate::command::{BabbleKind, Command, NetKind, ReachTarget};
-use crate::devices::Devices;
-use crate::engine::{Engine, EngineError};
-use crate::event::Event;
-use crate::joints::JointAngles;
-use crate::learned::Learned;
-use crate::safety::{safe_arm, EStop, SafetyConfig};
-use crate::sim::{kinematics, SimConfig, SimHandle, Simulator};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use softgrasp_engine::command::{BabbleKind, Command, NetKind, ReachTarget};
+use softgrasp_engine::engine::{Engine, EngineError};
+use softgrasp_engine::event::Event;
+use softgrasp_engine::learned::Learned;
+use softgrasp_hal::clock::{Clock, SimClock};
+use softgrasp_hal::devices::Devices;
+use softgrasp_hal::joints::JointAngles;
+use softgrasp_safety::{safe_arm, EStop, SafetyConfig};
+use softgrasp_sim::{SimConfig, SimHandle, Simulator};
 use std::sync::Arc;
 
 /// Longest clock time one evaluation command may take (simulated seconds).
@@ -341,20 +265,21 @@ pub fn sim_engine(config: &SimConfig, seed: u64) -> (Engine, SimHandle) {
 /// (`--camera sim-render`, drivers/camera). A camera that cannot be built fails its observations.
 #[derive(Clone)]
 pub struct CameraFactory {
-    pub make: Arc<dyn Fn(SimHandle, u64) -> Box<dyn crate::TargetCamera> + Send + Sync>,
-    /// A live camera (a stream of the world) delivers in wall time: the worlds then run on the wall
-    /// clock sped up this many times instead of as fast as they can.
-    pub wall_speed: Option<f64>,
+    pub make: Arc<dyn Fn(SimHandle, u64) -> Box<dyn softgrasp_hal::TargetCamera> + Send + Sync>,
+    /// A live camera (a stream of the world) delivers in wall time and stamps its frames on its own
+    /// clock: the worlds then run on that clock (the wall clock, or one sped up), all of them, so that
+    /// the stamps and the worlds' times agree, instead of as fast as they can.
+    pub clock: Option<Arc<dyn Clock>>,
 }
 
 impl CameraFactory {
     /// A camera that answers when asked (rendered images): the worlds keep simulated time.
     pub fn on_demand(
-        make: impl Fn(SimHandle, u64) -> Box<dyn crate::TargetCamera> + Send + Sync + 'static,
+        make: impl Fn(SimHandle, u64) -> Box<dyn softgrasp_hal::TargetCamera> + Send + Sync + 'static,
     ) -> CameraFactory {
         CameraFactory {
             make: Arc::new(make),
-            wall_speed: None,
+            clock: None,
         }
     }
 }
@@ -371,9 +296,8 @@ pub fn sim_engine_with_camera(
     seed: u64,
     camera: Option<&CameraFactory>,
 ) -> (Engine, SimHandle) {
-    let clock: Arc<dyn Clock> = match camera.and_then(|c| c.wall_speed) {
-        Some(k) if (k - 1.0).abs() > f64::EPSILON => Arc::new(crate::clock::ScaledClock::new(k)),
-        Some(_) => Arc::new(crate::clock::WallClock::new()),
+    let clock: Arc<dyn Clock> = match camera.and_then(|c| c.clock.clone()) {
+        Some(shared) => shared,
         None => Arc::new(SimClock::new()),
     };
     sim_engine_on(config, seed, clock, |handle, ideal| match camera {
@@ -387,7 +311,7 @@ pub fn sim_engine_with_camera(
 pub fn sim_engine_with(
     config: &SimConfig,
     seed: u64,
-    camera: impl FnOnce(SimHandle, Box<dyn crate::TargetCamera>) -> Box<dyn crate::TargetCamera>,
+    camera: impl FnOnce(SimHandle, Box<dyn softgrasp_hal::TargetCamera>) -> Box<dyn softgrasp_hal::TargetCamera>,
 ) -> (Engine, SimHandle) {
     sim_engine_on(config, seed, Arc::new(SimClock::new()), camera)
 }
@@ -397,7 +321,7 @@ fn sim_engine_on(
     config: &SimConfig,
     seed: u64,
     clock: Arc<dyn Clock>,
-    camera: impl FnOnce(SimHandle, Box<dyn crate::TargetCamera>) -> Box<dyn crate::TargetCamera>,
+    camera: impl FnOnce(SimHandle, Box<dyn softgrasp_hal::TargetCamera>) -> Box<dyn softgrasp_hal::TargetCamera>,
 ) -> (Engine, SimHandle) {
     let estop = EStop::new();
     let sim = Simulator::new(config.clone(), seed, clock.clone());
@@ -489,7 +413,7 @@ pub fn random_joints(learned: &Learned, rng: &mut ChaCha8Rng, inset: f64, cleara
             let m = inset * (hi - lo);
             q[*j] = rng.random_range((lo + m)..(hi - m));
         }
-        if crate::collision::clearance(&q).0 >= clearance {
+        if softgrasp_body::collision::clearance(&q).0 >= clearance {
             break;
         }
     }
@@ -523,7 +447,7 @@ pub fn workspace_centre(learned: &Learned) -> JointAngles {
 /// Ground truth: the hand cube's pose in the camera frame with the arm at `q` (no motion).
 pub fn hand_cube_at(handle: &SimHandle, q: &JointAngles) -> Pose {
     let config = handle.config();
-    let poses = kinematics::forward_with(q, &config.hand_mount());
+    let poses = softgrasp_body::kinematics::forward_with(q, &config.hand_mount());
     Pose::from_isometry(&(handle.torso_from_camera().inverse() * poses.hand_cube))
 }
 
@@ -689,7 +613,7 @@ pub fn trajectory_run_on(
     // Way-points off the trained workspace are reached with a warning and marked in the report
     // (restored afterwards, whatever happens).
     let policy = engine.learned().config.out_of_workspace;
-    engine.learned_mut().config.out_of_workspace = crate::learned::OutOfWorkspace::Warn;
+    engine.learned_mut().config.out_of_workspace = softgrasp_engine::learned::OutOfWorkspace::Warn;
     let result = (|| -> Result<(), EngineError> {
         for (k, off) in shape.offsets().iter().enumerate() {
             let desired = [
@@ -701,8 +625,10 @@ pub fn trajectory_run_on(
             // Run B: the orientation the arm can hold at the next way-point, from the camera's last view
             // of the hand and the babbling data (reach::consistent_goal); A keeps the start orientation.
             let target = match (update_orientation, last_seen) {
-                (true, Some(seen)) => crate::reach::consistent_goal(engine.learned(), &seen, position)
-                    .unwrap_or(Pose::new(position, orientation)),
+                (true, Some(seen)) => {
+                    softgrasp_engine::reach::consistent_goal(engine.learned(), &seen, position)
+                        .unwrap_or(Pose::new(position, orientation))
+                }
                 _ => Pose::new(position, orientation),
             };
             let (summary, refused) = reach_measured(engine, target, refine, sink)?;
@@ -744,7 +670,7 @@ pub fn eval_modulation(
     seed: u64,
     sink: &mut dyn FnMut(&Event),
 ) -> Result<ModulationReport, EngineError> {
-    use crate::babble::CpgMotion;
+    use softgrasp_engine::babble::CpgMotion;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6d6f_6465);
     let centre = workspace_centre(engine.learned());
     run_command(
@@ -777,7 +703,7 @@ pub fn eval_modulation(
                 Ok(Some(s)) => break Some(s),
                 Ok(None) => {}
                 // The self-collision check refused the path: not a modulation error, skip the action.
-                Err(crate::devices::DeviceError::Refused { .. }) => break None,
+                Err(softgrasp_hal::devices::DeviceError::Refused { .. }) => break None,
                 Err(e) => return Err(e.into()),
             }
         };
@@ -838,7 +764,9 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let near = |rng: &mut ChaCha8Rng, clearance| {
             (0..2000)
-                .map(|_| crate::collision::clearance(&random_joints(&learned, rng, 0.05, clearance)).0)
+                .map(|_| {
+                    softgrasp_body::collision::clearance(&random_joints(&learned, rng, 0.05, clearance)).0
+                })
                 .filter(|&c| c < TARGET_CLEARANCE)
                 .count()
         };

@@ -11,11 +11,11 @@
 //! position = [0.05, 0.10, 0.60]
 //! ```
 
-use super::kinematics::{self, HandMount};
-use crate::engine::REST_POSE;
-use crate::joints::JointAngles;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
+use softgrasp_body::kinematics::{self, HandMount};
+use softgrasp_hal::joints::JointAngles;
+use softgrasp_hal::joints::REST_POSE;
 use std::path::Path;
 
 /// Why a simulator configuration was refused. Each variant names the file; parse errors carry the
@@ -48,7 +48,7 @@ pub struct SimConfig {
 }
 
 /// The right arm's servos. Joint limits and max speeds are NAO's published ones
-/// ([`crate::joints::RIGHT_ARM`]); the joints stop hard at the limits.
+/// ([`softgrasp_hal::joints::RIGHT_ARM`]); the joints stop hard at the limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ArmConfig {
@@ -463,7 +463,7 @@ impl SimConfig {
         let mut seen = std::collections::BTreeSet::new();
         for (i, c) in self.scene.cubes.iter().enumerate() {
             let field = format!("scene.cubes[{i}]");
-            if c.id == crate::devices::HAND_CUBE_ID {
+            if c.id == softgrasp_hal::devices::HAND_CUBE_ID {
                 return bad(&format!("{field}.id"), c.id.to_string(), "id 0 is the hand cube");
             }
             if !seen.insert(c.id) {

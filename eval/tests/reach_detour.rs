@@ -8,11 +8,11 @@
 //! tests), the `reach` command. Test code only uses the simulator's ground truth (to pose targets and to
 //! score where the hand ended); the reach itself sees only the camera and its nets.
 
-use softgrasp_engine::collision::clearance;
+use softgrasp_body::collision::clearance;
 use softgrasp_engine::command::ReachTarget;
-use softgrasp_engine::eval::{self, run_command, TrainPlan};
-use softgrasp_engine::sim::{SimConfig, SimHandle};
 use softgrasp_engine::{Command, Engine, EngineError, Event, JointAngles};
+use softgrasp_eval::{self as eval, run_command, TrainPlan};
+use softgrasp_sim::{SimConfig, SimHandle};
 use std::path::PathBuf;
 use std::sync::OnceLock;
 

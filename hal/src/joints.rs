@@ -219,6 +219,9 @@ impl JointAngles {
     }
 }
 
+/// The rest pose: arm down along the body, elbow slightly bent, inside every margin.
+pub const REST_POSE: JointAngles = JointAngles([1.4, -0.15, 1.2, 0.5, 0.0]);
+
 #[cfg(test)]
 mod tests {
     use super::*;

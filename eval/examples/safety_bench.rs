@@ -12,9 +12,9 @@ use rand::{Rng, SeedableRng};
 use softgrasp_engine::clock::{Clock, WallClock};
 use softgrasp_engine::devices::{Arm, ArmState, DeviceError, Devices, LinkState};
 use softgrasp_engine::joints::JointAngles;
-use softgrasp_engine::safety::{safe_arm, EStop, SafetyConfig};
-use softgrasp_engine::sim::{SimConfig, Simulator};
 use softgrasp_engine::{Command, Engine};
+use softgrasp_safety::{safe_arm, EStop, SafetyConfig};
+use softgrasp_sim::{SimConfig, Simulator};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 

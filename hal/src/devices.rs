@@ -1,4 +1,4 @@
-//! The device seams: one small trait per device, each with a simulated implementation in [`crate::sim`]
+//! The device seams: one small trait per device, each with a simulated implementation in softgrasp-sim
 //! and a real one in the driver crates. A recording replays through the same traits.
 
 use crate::joints::JointAngles;
@@ -77,6 +77,28 @@ pub trait Arm: Send {
     /// Link state, for the header.
     fn link(&self) -> LinkState {
         LinkState::Connected
+    }
+}
+
+/// Boxed arms compose too (the safety decorators wrap any arm, boxed or not).
+impl Arm for Box<dyn Arm> {
+    fn read(&mut self) -> Result<ArmState, DeviceError> {
+        (**self).read()
+    }
+    fn command(&mut self, target: &JointAngles) -> Result<(), DeviceError> {
+        (**self).command(target)
+    }
+    fn set_stiffness(&mut self, stiffness: f64) -> Result<(), DeviceError> {
+        (**self).set_stiffness(stiffness)
+    }
+    fn control_period(&self) -> f64 {
+        (**self).control_period()
+    }
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+    fn link(&self) -> LinkState {
+        (**self).link()
     }
 }
 
@@ -193,7 +215,7 @@ pub trait TargetCamera: Send {
     fn observe(&mut self) -> Result<CameraObservation, DeviceError>;
     /// An observation of an image taken at or after `not_before` (clock seconds), or
     /// [`Sighting::NotYet`] while the camera has none: the caller asks again in a later control period, and gives up after a
-    /// bounded wait ([`crate::engine::JobCtx::look`]). A live camera answers from the newest frame its
+    /// bounded wait (the engine's `JobCtx::look`). A live camera answers from the newest frame its
     /// capture thread holds, without detecting anything in older ones. The default suits a camera that
     /// takes its image when asked.
     fn observe_since(&mut self, not_before: f64) -> Result<Sighting, DeviceError> {
@@ -357,56 +379,6 @@ pub struct Devices {
     pub camera: Box<dyn TargetCamera>,
     pub tactile: Box<dyn Tactile>,
     pub gripper: Box<dyn Gripper>,
-}
-
-/// Cameras for tests of how the engine copes with a detector's faults.
-#[cfg(test)]
-pub(crate) mod test_cameras {
-    use super::*;
-    use std::sync::Mutex;
-
-    /// A camera (the simulator's, in the tests) whose hand cube, on every `every`-th frame after the
-    /// first `after`, is reported on the wrong branch of an ambiguous single-face fit, the way the OpenCV
-    /// detector can: the pose it reports is turned 0.7 rad away and the true one is the alternative.
-    /// `marked` logs each (reported, true) pair.
-    pub struct WrongBranchHand {
-        inner: Box<dyn TargetCamera>,
-        after: usize,
-        every: usize,
-        frames: usize,
-        pub marked: Arc<Mutex<Vec<(Pose, Pose)>>>,
-    }
-
-    impl WrongBranchHand {
-        pub fn new(inner: Box<dyn TargetCamera>, after: usize, every: usize) -> WrongBranchHand {
-            WrongBranchHand {
-                inner,
-                after,
-                every: every.max(1),
-                frames: 0,
-                marked: Arc::default(),
-            }
-        }
-    }
-
-    impl TargetCamera for WrongBranchHand {
-        fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
-            let mut obs = self.inner.observe()?;
-            self.frames += 1;
-            if self.frames > self.after && self.frames % self.every == 0 {
-                for c in obs.cubes.iter_mut().filter(|c| c.id == HAND_CUBE_ID) {
-                    let truth = c.pose;
-                    c.pose.rotvec[0] += 0.7;
-                    c.alternative = Some(truth);
-                    self.marked.lock().unwrap().push((c.pose, truth));
-                }
-            }
-            Ok(obs)
-        }
-        fn describe(&self) -> String {
-            "test camera: the hand cube on the wrong ambiguous branch".into()
-        }
-    }
 }
 
 #[cfg(test)]

@@ -13,25 +13,25 @@
 //!   move toward the stimulus: the gripper centre's displacement along the stimulus direction at least
 //!   2 mm, and within 60° of it.
 
-use crate::command::Command;
-use crate::engine::{Engine, EngineError};
-use crate::event::Event;
-use crate::joints::{JointAngles, LEARNED_JOINTS};
-use crate::learned::Learned;
-use crate::pose::Pose;
-use crate::sim::{kinematics, SimConfig, SimHandle};
-use crate::tactile::SensorLayout;
-use crate::task::{GraspTask, TaskConfig};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use softgrasp_engine::command::Command;
+use softgrasp_engine::engine::{Engine, EngineError};
+use softgrasp_engine::event::Event;
+use softgrasp_engine::learned::Learned;
+use softgrasp_engine::tactile::SensorLayout;
+use softgrasp_engine::task::{GraspTask, TaskConfig};
+use softgrasp_hal::joints::{JointAngles, LEARNED_JOINTS};
+use softgrasp_hal::pose::Pose;
+use softgrasp_sim::{SimConfig, SimHandle};
 
 /// Id the evaluation gives its target cube.
 pub const TARGET_ID: u32 = 1;
 
 /// The evaluation engine on a fresh simulated world (babble's helper, shared by every eval).
-pub use crate::eval::sim_engine;
+pub use crate::sim_engine;
 
 /// A random configuration inside the trained workspace, `inset` (fraction) in from every edge.
 pub fn random_configuration(learned: &Learned, rng: &mut ChaCha8Rng, inset: f64) -> JointAngles {
@@ -53,27 +53,7 @@ pub fn visible_configuration(
     rng: &mut ChaCha8Rng,
     inset: f64,
 ) -> JointAngles {
-    crate::eval::draw_visible(handle, || random_configuration(learned, rng, inset))
-}
-
-/// Where a cube must sit (camera frame) to lie centred in the gripper, faces along the fingers, with the
-/// arm at `q`: ground truth, from the simulator's kinematics.
-pub fn cube_pose_at(handle: &SimHandle, q: &JointAngles) -> Pose {
-    let config = handle.config();
-    let poses = kinematics::forward_with(q, &config.hand_mount());
-    let camera_from_torso = handle.torso_from_camera().inverse();
-    let p = camera_from_torso * poses.gripper_centre;
-    let r = (camera_from_torso.rotation * poses.hand.rotation).scaled_axis();
-    Pose::new([p.x, p.y, p.z], [r.x, r.y, r.z])
-}
-
-/// True offset of a cube's centre from the gripper centre, in the hand frame, metres.
-pub fn true_offset_in_hand(handle: &SimHandle, id: u32) -> Option<Vector3<f64>> {
-    let cube = handle.cube_in_camera(id)?;
-    let cube_torso = handle.camera_to_torso(cube.position);
-    let centre = handle.gripper_centre_in_torso();
-    let hand = handle.hand_pose();
-    Some(hand.rotation.inverse() * (Vector3::from(cube_torso) - Vector3::from(centre)))
+    crate::draw_visible(handle, || random_configuration(learned, rng, inset))
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -147,7 +127,7 @@ pub struct GraspEval {
     /// Fraction of each babbling range kept clear at both ends when placing cubes.
     pub inset: f64,
     /// The camera of each trial's world (None: the simulator's ideal camera).
-    pub camera: Option<crate::eval::CameraFactory>,
+    pub camera: Option<crate::CameraFactory>,
 }
 
 impl GraspEval {
@@ -195,10 +175,10 @@ pub fn grasp_trial(learned: &mut Learned, eval: &GraspEval, index: usize) -> Gra
     let seed = trial_seed(eval.seed, index);
     let mut sim = eval.sim.clone();
     sim.scene.cubes.clear();
-    let (mut engine, handle) = crate::eval::sim_engine_with_camera(&sim, seed, eval.camera.as_ref());
+    let (mut engine, handle) = crate::sim_engine_with_camera(&sim, seed, eval.camera.as_ref());
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let q = visible_configuration(learned, &handle, &mut rng, eval.inset);
-    let cube = cube_pose_at(&handle, &q);
+    let cube = handle.grasp_pose_at(&q);
     std::mem::swap(engine.learned_mut(), learned);
     let mut trial = GraspTrial {
         index,
@@ -256,7 +236,7 @@ fn run_grasp(
         for e in engine.drain_events() {
             match e {
                 Event::TaskPhase { phase, .. } if phase == "grasp" => {
-                    if let Some(d) = true_offset_in_hand(handle, TARGET_ID) {
+                    if let Some(d) = handle.offset_in_hand(TARGET_ID) {
                         trial.alignment_cm = Some(100.0 * d.norm());
                         trial.lateral_cm = Some(100.0 * d.y.hypot(d.z));
                         trial.depth_cm = Some(100.0 * d.x);
@@ -496,19 +476,28 @@ pub fn eval_servo(
 mod tests {
     use super::*;
 
-    /// The evaluations on the small test models (trained once by the task tests' helper). Prints the
-    /// reports; `cargo test -p softgrasp-engine --lib measure_small -- --ignored --nocapture`.
+    /// The evaluations on small models (80 modulation actions, 1500 IK samples, as the task's tests
+    /// train), the arm starting in the trained workspace. Prints the reports;
+    /// `cargo test -p softgrasp-eval --lib measure_small -- --ignored --nocapture`.
     #[test]
     #[ignore]
     fn measure_small() {
-        let mut learned = Learned::default();
-        learned.load(crate::task::tests_support::models()).unwrap();
+        let mut sim = SimConfig::default();
+        sim.arm.initial_joints = softgrasp_body::kinematics::workspace_centre().0;
+        let (mut engine, _) = sim_engine(&sim, 11);
+        let plan = crate::TrainPlan {
+            modulation_actions: 80,
+            ik_samples: 1500,
+            seed: 11,
+        };
+        crate::babble_and_train(&mut engine, &plan, &mut |_| {}).unwrap();
+        let mut learned = std::mem::take(engine.learned_mut());
         let trials: usize = std::env::var("GRASP_TRIALS")
             .ok()
             .and_then(|t| t.parse().ok())
             .unwrap_or(20);
         let mut eval = GraspEval::new(trials, 1);
-        eval.sim = crate::task::tests_support::ready_arm();
+        eval.sim = sim;
         let r = eval_grasp(&mut learned, &eval, |t| {
             println!(
                 "trial {} ok {} phase {} steps {} reaches {} align {:?} lateral {:?} tactile {:?} err {:?}",

@@ -1,10 +1,10 @@
 //! Tests of the simulator as a whole (the kinematics' hand derivations are in kinematics.rs).
 
 use super::*;
-use crate::clock::SimClock;
-use crate::devices::{GripperCommand, PumpState};
-use crate::joints::{Joint, RIGHT_ARM};
 use nalgebra::Vector3;
+use softgrasp_hal::clock::SimClock;
+use softgrasp_hal::devices::{GripperCommand, PumpState};
+use softgrasp_hal::joints::{Joint, RIGHT_ARM};
 
 fn sim(config: SimConfig, seed: u64) -> (Simulator, Arc<SimClock>) {
     let clock = Arc::new(SimClock::new());

@@ -18,11 +18,11 @@
 //! inwards (+y).
 //!
 //! On the hand sit two simulator-only points: the hand cube (the ArUco cube the camera tracks, id
-//! [`crate::devices::HAND_CUBE_ID`]) and the gripper centre (where a grasped object sits). Their offsets in
+//! [`softgrasp_hal::devices::HAND_CUBE_ID`]) and the gripper centre (where a grasped object sits). Their offsets in
 //! the hand frame are a [`HandMount`].
 
-use crate::joints::{Joint, JointAngles};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use softgrasp_hal::joints::{Joint, JointAngles};
 
 /// Shoulder offset from the torso origin along -y (right), metres.
 pub const SHOULDER_OFFSET_Y: f64 = 0.098;
@@ -40,7 +40,7 @@ pub const HAND_OFFSET_X: f64 = 0.05775;
 pub const HAND_OFFSET_Z: f64 = 0.01231;
 
 /// The joint ranges the learners babble in (and that the hand cube's frame is tuned for, see
-/// [`HandMount::default`]), radians, chain order. RWristYaw stays at 0.
+/// [`HandMount::centre_aligned_rotation`]), radians, chain order. RWristYaw stays at 0.
 pub const TRAINED_WORKSPACE: [(f64, f64); 5] =
     [(-0.6, 1.2), (-1.0, 0.2), (-0.2, 2.0), (0.2, 1.5), (0.0, 0.0)];
 
@@ -90,19 +90,6 @@ impl HandMount {
         // camera_from_cube = camera_from_torso · torso_from_hand · hand_from_cube = I
         //   => hand_from_cube = hand_from_torso · torso_from_camera
         hand.inverse() * torso_from_camera
-    }
-}
-
-impl Default for HandMount {
-    /// Default offsets, cube rotation aligned for the default camera (see
-    /// [`HandMount::centre_aligned_rotation`]).
-    fn default() -> Self {
-        let camera = super::config::CameraConfig::default().torso_from_camera();
-        HandMount::new(
-            DEFAULT_CUBE_OFFSET,
-            HandMount::centre_aligned_rotation(&camera.rotation),
-            DEFAULT_GRIPPER_CENTRE,
-        )
     }
 }
 
@@ -156,9 +143,10 @@ fn forward_chain(q: &JointAngles) -> ArmPoses {
     }
 }
 
-/// Forward kinematics with the default [`HandMount`].
+/// Forward kinematics of the chain alone: the hand cube and the gripper centre are put at the hand
+/// frame (what the self-collision check needs; [`forward_with`] places them for a mount).
 pub fn forward(q: &JointAngles) -> ArmPoses {
-    forward_with(q, &HandMount::default())
+    forward_chain(q)
 }
 
 /// Forward kinematics with a given [`HandMount`].

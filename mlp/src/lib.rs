@@ -1763,7 +1763,7 @@ fn gather_feature_major<F: batched::Real>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cpg::{plateau_delta_joint, CpgParams};
+    use softgrasp_cpg::{plateau_delta_joint, CpgParams};
 
     fn rows(n: usize, dim: usize, seed: u64) -> Vec<Vec<f64>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);

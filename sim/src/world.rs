@@ -1,18 +1,18 @@
 //! The simulated world all the simulated devices share: the arm's servos, the pump, the cubes, the
 //! poking fingertip, and one seeded noise stream per sensor. It advances lazily: whenever a device or the
 //! [`super::SimHandle`] touches it, it first integrates in whole fixed steps up to the injected clock's
-//! `now()`, so a run on a [`crate::SimClock`] is the same, bit for bit, for the same seed and calls.
+//! `now()`, so a run on a [`softgrasp_hal::SimClock`] is the same, bit for bit, for the same seed and calls.
 
 use super::config::SimConfig;
-use super::kinematics::{self, ArmPoses, HandMount};
-use crate::clock::Clock;
-use crate::devices::{GripperCommand, PumpState, TACTILE_CHANNELS};
-use crate::joints::{JointAngles, RIGHT_ARM};
-use crate::pose::Pose;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+use softgrasp_body::kinematics::{self, ArmPoses, HandMount};
+use softgrasp_hal::clock::Clock;
+use softgrasp_hal::devices::{GripperCommand, PumpState, TACTILE_CHANNELS};
+use softgrasp_hal::joints::{JointAngles, RIGHT_ARM};
+use softgrasp_hal::pose::Pose;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
@@ -88,7 +88,7 @@ pub struct World {
 #[derive(Debug, Default)]
 pub(super) struct Faults {
     /// The image a frozen camera keeps answering with (what it saw when it froze), `None` while it works.
-    pub frozen_observation: Option<crate::devices::CameraObservation>,
+    pub frozen_observation: Option<softgrasp_hal::devices::CameraObservation>,
     /// The arm's link is gone.
     pub arm_lost: bool,
     /// The camera's link is down (`fault camera lose`).
@@ -96,7 +96,7 @@ pub(super) struct Faults {
     /// The tactile board sends garbage frames.
     pub tactile_garbage: bool,
     /// Faults to inject once the world's time reaches theirs.
-    pub scheduled: Vec<(f64, crate::command::SimFault)>,
+    pub scheduled: Vec<(f64, softgrasp_hal::scene::SimFault)>,
 }
 
 impl World {
@@ -154,7 +154,7 @@ impl World {
 
     /// Inject the scheduled faults now due, in the order they were asked for.
     pub fn apply_due_faults(&mut self) {
-        use crate::command::SimFault;
+        use softgrasp_hal::scene::SimFault;
         if self.faults.scheduled.is_empty() {
             return;
         }
@@ -183,8 +183,8 @@ impl World {
 
     /// What the simulated camera sees now: the hand cube and the target cubes in view, with detection
     /// noise, stamped with the clock time.
-    pub fn camera_observation(&mut self) -> crate::devices::CameraObservation {
-        use crate::devices::{CubeDetection, HAND_CUBE_ID};
+    pub fn camera_observation(&mut self) -> softgrasp_hal::devices::CameraObservation {
+        use softgrasp_hal::devices::{CubeDetection, HAND_CUBE_ID};
         let mut cubes = Vec::new();
         let ids = std::iter::once(HAND_CUBE_ID).chain(self.cube_ids());
         let hand_face = self.hand_cube_mount_face();
@@ -204,7 +204,7 @@ impl World {
                 });
             }
         }
-        crate::devices::CameraObservation {
+        softgrasp_hal::devices::CameraObservation {
             time: self.now(),
             cubes,
             frame: None,
@@ -393,7 +393,7 @@ impl World {
     }
 
     pub fn place_cube(&mut self, id: u32, pose: Pose) -> Result<(), String> {
-        if id == crate::devices::HAND_CUBE_ID {
+        if id == softgrasp_hal::devices::HAND_CUBE_ID {
             return Err("cube id 0 is the hand cube, fixed to the hand; target cubes use ids >= 1".into());
         }
         if !pose.is_finite() {
@@ -455,7 +455,7 @@ impl World {
 
     /// True pose in the camera frame of a cube (0 = the hand cube).
     pub fn cube_in_camera(&self, id: u32) -> Option<Isometry3<f64>> {
-        let torso = if id == crate::devices::HAND_CUBE_ID {
+        let torso = if id == softgrasp_hal::devices::HAND_CUBE_ID {
             Some(self.arm_poses().hand_cube)
         } else {
             self.cube_torso_pose(id)
@@ -493,7 +493,7 @@ impl World {
     /// Would the camera see cube `id` (0 = the hand cube, whose face against the hand is unmarked) where
     /// it is now, ignoring noise?
     pub fn cube_visible(&self, id: u32) -> bool {
-        let unmarked = if id == crate::devices::HAND_CUBE_ID {
+        let unmarked = if id == softgrasp_hal::devices::HAND_CUBE_ID {
             self.hand_cube_mount_face()
         } else {
             None
