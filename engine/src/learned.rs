@@ -20,10 +20,10 @@
 //! loaded; a corrupt, wrong-shaped or other-version model is an error naming the file) and attaches
 //! `DIR/data/` the same way, so babbling in a later session appends to the same data set.
 
-use crate::command::{BabbleKind, Command, NetKind};
 use crate::cpg::{plateau_delta_joint, CpgParams, ALPHA_RANGE};
 use crate::dataset::{self, Appender, IkSample, ModulationSample};
-use crate::engine::{EngineError, Job, JobCtx, JobStatus};
+use crate::error::EngineError;
+
 use crate::joints::{Joint, LEARNED_JOINTS};
 use crate::mlp::{Model, Optimizer, TrainConfig};
 use crate::stats::JointError;
@@ -602,89 +602,6 @@ pub fn invert_plateau(delta: f64, joint: usize, params: &CpgParams) -> f64 {
         }
     }
     0.5 * (lo + hi)
-}
-
-/// Saves or loads a session folder: one step, no motion.
-struct FolderJob {
-    save: bool,
-    dir: PathBuf,
-}
-
-impl Job for FolderJob {
-    fn name(&self) -> String {
-        if self.save { "save" } else { "load" }.into()
-    }
-    fn moves_arm(&self) -> bool {
-        false
-    }
-    fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {
-        let warnings = if self.save {
-            ctx.learned.save(&self.dir)?
-        } else {
-            ctx.learned.load(&self.dir)?
-        };
-        let now = ctx.now();
-        for w in &warnings {
-            ctx.emit(crate::event::Event::Warning {
-                time: now,
-                message: w.clone(),
-            });
-        }
-        let s = ctx.learned.summary();
-        Ok(JobStatus::Done(serde_json::json!({
-            "dir": self.dir.display().to_string(),
-            "modulation_samples": s.modulation_samples,
-            "ik_samples": s.ik_samples,
-            "modulation_trained": s.modulation_trained,
-            "ik_trained": s.ik_trained,
-            "warnings": warnings,
-        })))
-    }
-}
-
-/// The job a learning, reaching or task command starts, or None when this build has no such job.
-pub fn job_for(
-    cmd: &Command,
-    selected_target: Option<u32>,
-    learned: &Learned,
-) -> Result<Option<Box<dyn Job>>, EngineError> {
-    match cmd {
-        Command::Babble { kind, samples, seed } => {
-            learned.config.validate().map_err(EngineError::Invalid)?;
-            let seed = seed.unwrap_or(1);
-            Ok(Some(match kind {
-                BabbleKind::Modulation => Box::new(crate::babble::ModulationBabble::new(
-                    samples.unwrap_or(learned.config.modulation_samples),
-                    seed,
-                )),
-                BabbleKind::Ik => Box::new(crate::babble::IkBabble::new(
-                    samples.unwrap_or(learned.config.ik_samples),
-                    seed,
-                )),
-            }))
-        }
-        Command::Train { net, epochs } => Ok(Some(match net {
-            NetKind::Modulation => Box::new(crate::babble::TrainJob::modulation(learned, *epochs)?),
-            NetKind::Ik => Box::new(crate::babble::TrainJob::ik(learned, *epochs)?),
-        })),
-        Command::Reach { target, refine } => Ok(Some(Box::new(crate::reach::ReachJob::new(
-            learned,
-            target.clone(),
-            *refine,
-        )?))),
-        Command::Save { dir } => Ok(Some(Box::new(FolderJob {
-            save: true,
-            dir: PathBuf::from(dir),
-        }))),
-        Command::Load { dir } => Ok(Some(Box::new(FolderJob {
-            save: false,
-            dir: PathBuf::from(dir),
-        }))),
-        // ---- the grasp task (owned by the "grasp" engineer) ----
-        Command::Grasp { .. } | Command::Release => crate::task::job_for(cmd, selected_target, learned),
-        // ---- end of the grasp task ----
-        _ => Ok(None),
-    }
 }
 
 #[cfg(test)]

@@ -7,18 +7,20 @@
 //! simulator or the arm's kinematics: it learns the arm from the camera and the encoders, through the
 //! device traits of softgrasp-hal.
 
-pub mod babble;
 pub mod command;
 pub mod dataset;
 pub mod engine;
+pub mod error;
 pub mod event;
+pub mod job;
+pub mod jobs;
 pub mod learned;
+pub mod motion;
 pub mod reach;
 pub mod servo;
 pub mod session;
 pub mod stats;
 pub mod tactile;
-pub mod task;
 
 #[cfg(test)]
 mod test_cameras;
@@ -34,7 +36,8 @@ pub use softgrasp_safety as safety;
 pub use clock::{Clock, ScaledClock, SimClock, WallClock};
 pub use command::{Command, CommandParseError};
 pub use devices::{Arm, ArmState, DeviceError, Gripper, Tactile, TargetCamera};
-pub use engine::{Engine, EngineError, EngineState};
+pub use engine::{Engine, EngineState};
+pub use error::EngineError;
 pub use event::Event;
 pub use joints::{Joint, JointAngles, JointSpec, RIGHT_ARM};
 pub use pose::Pose;

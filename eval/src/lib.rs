@@ -670,7 +670,7 @@ pub fn eval_modulation(
     seed: u64,
     sink: &mut dyn FnMut(&Event),
 ) -> Result<ModulationReport, EngineError> {
-    use softgrasp_engine::babble::CpgMotion;
+    use softgrasp_engine::motion::CpgMotion;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6d6f_6465);
     let centre = workspace_centre(engine.learned());
     run_command(

@@ -59,8 +59,7 @@ pub struct EvalServoArgs {
 }
 
 fn layout(path: &Option<PathBuf>) -> Result<SensorLayout> {
-    softgrasp_engine::task::set_layout_path(path.clone());
-    softgrasp_engine::task::current_layout().map_err(|e| anyhow::anyhow!("{e}"))
+    crate::setup::gripper_layout(path.as_deref())
 }
 
 /// The models of `--session`, or babbled and trained first (the `eval` commands' own helper), handed
@@ -138,7 +137,7 @@ fn write_events(events: &[Event], json: bool, out: &mut impl Write) -> Result<()
 
 /// `softgrasp grasp`.
 pub fn run_grasp(devices: &DeviceArgs, args: &GraspArgs) -> Result<ExitCode> {
-    let _ = layout(&args.layout)?;
+    let gripper_layout = layout(&args.layout)?;
     let json = args.models.json;
     // Paced progress for the training first (a line on stderr off a terminal) and the task's JSON.
     let mut live = Live::new(Bar::on_stderr(), true);
@@ -151,6 +150,10 @@ pub fn run_grasp(devices: &DeviceArgs, args: &GraspArgs) -> Result<ExitCode> {
         ..devices.clone()
     };
     let mut engine = build_engine(&unrecorded, Pace::AsFastAsPossible)?;
+    engine.set_config(softgrasp_engine::jobs::EngineConfig {
+        gripper_layout,
+        ..engine.config().clone()
+    });
     let _quit = crate::setup::watch_signals(engine.estop_handle())?;
     *engine.learned_mut() = learned;
     if let Some(name) = &devices.record {

@@ -173,6 +173,8 @@ pub fn replay(root: &Path, args: &ReplayArgs, app: &crate::app::AppArgs) -> Resu
         return Ok(ExitCode::SUCCESS);
     }
     let mut engine = src.build_engine(false).context("building the replay engine")?;
+    // A rerun's grasp uses the layout a live run here would.
+    crate::setup::configure(&mut engine)?;
     if args.speed > 0.0 {
         src.set_speed(args.speed)?;
     }

@@ -306,6 +306,7 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
         gripper: tap.gripper(gripper),
     };
     let mut engine = Engine::new(clock, devices, estop, scene);
+    configure(&mut engine)?;
     engine.set_device_tap(tap);
     if let Some(stream) = stream {
         // The stream's server lives as long as the engine that watches it.
@@ -326,6 +327,29 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
         engine.submit(cmd).with_context(|| format!("--record {name}"))?;
     }
     Ok(engine)
+}
+
+/// What the engine's jobs are configured with from the working directory: the gripper layout of
+/// [`gripper_layout`] (the grasp subcommand's `--layout` overrides it).
+pub fn configure(engine: &mut Engine) -> Result<()> {
+    engine.set_config(softgrasp_engine::jobs::EngineConfig {
+        gripper_layout: gripper_layout(None)?,
+        ..softgrasp_engine::jobs::EngineConfig::default()
+    });
+    Ok(())
+}
+
+/// The gripper layout (sensors, mount, servo gains): the file `path`, else `config/gripper_layout.toml`
+/// in the working directory when there is one (the operator's edited copy), else the built-in default.
+pub fn gripper_layout(path: Option<&std::path::Path>) -> Result<softgrasp_engine::tactile::SensorLayout> {
+    use softgrasp_engine::tactile::{SensorLayout, DEFAULT_LAYOUT_PATH};
+    let chosen = path
+        .map(PathBuf::from)
+        .or_else(|| Some(PathBuf::from(DEFAULT_LAYOUT_PATH)).filter(|p| p.is_file()));
+    match chosen {
+        Some(p) => SensorLayout::load(&p).with_context(|| format!("gripper layout {}", p.display())),
+        None => Ok(SensorLayout::default_layout()),
+    }
 }
 
 /// The wall clock, or one `speed` times faster (the simulator only).

@@ -3,7 +3,7 @@
 //! one), read back with a recovery path for truncated or damaged files, summarised, and replayed through
 //! the engine's device traits.
 //!
-//! - [`record`]: the [`record::McapRecorder`] behind [`crate::engine::Recorder`].
+//! - [`record`]: the [`record::McapRecorder`] behind [`Recorder`].
 //! - [`tap`]: decorators around the devices that record every read and command, so a replay can serve
 //!   exactly what the devices answered.
 //! - [`reader`]: opening a recording (summary and chunk indexes; a linear scan when the file is not
@@ -52,6 +52,46 @@ impl SessionError {
             path: path.display().to_string(),
             reason: e.to_string(),
         }
+    }
+}
+
+/// Where a front end sends what should be recorded. Implemented by the session recorder.
+pub trait Recorder: Send {
+    /// Record one message on `stream` at clock time `time`.
+    fn record(&mut self, stream: &str, time: f64, message: &serde_json::Value);
+    /// Close the recording cleanly.
+    fn finish(&mut self) -> Result<(), String>;
+    fn name(&self) -> String;
+}
+
+/// Makes the recorder of `record NAME`: the engine starts every recording through this, so a front end
+/// (or a test) decides where and how sessions are written. [`McapStore`] unless told otherwise.
+pub trait SessionStore: Send {
+    /// A recorder writing the session folder `dir`, whose metadata names `devices` and the `clock`.
+    fn create(
+        &self,
+        dir: &Path,
+        settings: &SessionSettings,
+        devices: &[(String, String)],
+        clock: &str,
+    ) -> Result<Box<dyn Recorder>, SessionError>;
+}
+
+/// Sessions as MCAP files ([`record::McapRecorder`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct McapStore;
+
+impl SessionStore for McapStore {
+    fn create(
+        &self,
+        dir: &Path,
+        settings: &SessionSettings,
+        devices: &[(String, String)],
+        clock: &str,
+    ) -> Result<Box<dyn Recorder>, SessionError> {
+        Ok(Box::new(record::McapRecorder::create(
+            dir, settings, devices, clock,
+        )?))
     }
 }
 

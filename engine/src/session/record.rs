@@ -6,7 +6,7 @@
 
 use super::schemas::schema_for;
 use super::{to_ns, SessionError, SessionSettings, CHUNK_SECONDS, METADATA_NAME, SESSION_FILE};
-use crate::engine::Recorder;
+use crate::session::Recorder;
 use serde_json::Value;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;

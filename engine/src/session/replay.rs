@@ -23,7 +23,8 @@ use crate::devices::{
     Arm, ArmState, CameraObservation, CubeDetection, DeviceError, Devices, Gripper, GripperCommand,
     GripperState, LinkState, Sighting, Tactile, TactileFrame, TargetCamera,
 };
-use crate::engine::{Engine, EngineError, Recorder, SceneControl};
+use crate::engine::{Engine, Recorder, SceneControl};
+use crate::error::EngineError;
 use crate::joints::JointAngles;
 use crate::pose::Pose;
 use crate::safety::{safe_arm, EStop, SafetyConfig};

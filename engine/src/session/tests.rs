@@ -395,7 +395,7 @@ fn cpg_state(v: f64) -> crate::cpg::CpgState {
 
 #[test]
 fn the_cpg_stream_holds_the_state_only_and_only_when_it_changes() {
-    use crate::engine::Recorder;
+    use crate::session::Recorder;
     let dir = tempfile::tempdir().unwrap();
     let mut rec =
         super::record::McapRecorder::create(&dir.path().join("cpg"), &SessionSettings::default(), &[], "x")
@@ -447,7 +447,7 @@ fn the_cpg_stream_holds_the_state_only_and_only_when_it_changes() {
 fn format_1_messages_still_replay() {
     // Sessions written before format 2: full f64 encoder angles and the old cpg message with pf,
     // delta_theta and target. The replay serves the readings as they are.
-    use crate::engine::Recorder;
+    use crate::session::Recorder;
     let dir = tempfile::tempdir().unwrap();
     // The metadata says format 1, as every session before format 2 (which had no `format` key).
     let settings = SessionSettings {

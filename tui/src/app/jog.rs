@@ -1,6 +1,6 @@
 //! Hold-to-move teleoperation from the keyboard. A jog key (`ui:jog +`, or a binding that names a joint,
 //! `jog RShoulderPitch -`) sends `jog JOINT +|-` on its press and on each auto-repeat; every one renews the
-//! engine's short lease ([`softgrasp_engine::engine::JOG_LEASE`]), so the joint moves while the key is held.
+//! engine's short lease ([`softgrasp_engine::jobs::JOG_LEASE`]), so the joint moves while the key is held.
 //! How it stops depends on the terminal:
 //! - one that reports key releases (crossterm's keyboard enhancement, kitty's protocol): the release sends
 //!   `jog stop` and the arm stops within a control period;
@@ -30,7 +30,7 @@ pub fn press(k: &KeyEvent, b: &Binding, m: &mut UiModel, send: &mut dyn FnMut(Co
     let name = key_name(k);
     // Only a new hold says so in the status: the repeats (up to 30 a second, which a terminal without
     // enhancement reports as presses) would bury everything else there.
-    let lease = Duration::from_secs_f64(softgrasp_engine::engine::JOG_LEASE);
+    let lease = Duration::from_secs_f64(softgrasp_engine::jobs::JOG_LEASE);
     let fresh = m
         .jog_key
         .as_ref()

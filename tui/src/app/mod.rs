@@ -71,6 +71,7 @@ pub fn run_replay(
     let mut engine = source
         .build_engine(load_models)
         .context("building the replay engine")?;
+    crate::setup::configure(&mut engine)?;
     if speed > 0.0 {
         source.set_speed(speed)?;
     }

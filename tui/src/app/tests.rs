@@ -552,7 +552,7 @@ fn a_jog_key_held_moves_the_joint_and_its_release_stops_it_at_once() {
 
 #[test]
 fn without_key_releases_a_jog_stops_a_lease_after_the_last_repeat() {
-    use softgrasp_engine::engine::JOG_LEASE;
+    use softgrasp_engine::jobs::JOG_LEASE;
     use softgrasp_engine::joints::Joint;
     let mut rig = JogRig::new(false);
     // k twice: from the elbow roll up to the shoulder roll; j back down one: the elbow yaw.
