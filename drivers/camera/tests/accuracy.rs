@@ -6,25 +6,7 @@ mod common;
 
 use softgrasp_camera::{detect::read_image, render_cubes, Detector};
 use softgrasp_hal::Pose;
-use std::path::{Path, PathBuf};
 use std::process::Command;
-
-const VENV_HELP: &str = "python3 -m venv /work/main/.venv && /work/main/.venv/bin/pip install \
-                         \"opencv-contrib-python-headless>=4.7,<5\"";
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn python() -> PathBuf {
-    let py = repo().join(".venv/bin/python");
-    assert!(
-        py.is_file(),
-        "the venv is missing ({}); create it with: {VENV_HELP}",
-        py.display()
-    );
-    py
-}
 
 struct Stats {
     found: usize,
@@ -47,7 +29,7 @@ impl Stats {
 
 #[test]
 fn fifty_rendered_poses_beat_opencv_reference() {
-    let py = python();
+    let py = softgrasp_testkit::python();
     let intr = common::camera();
     let set = common::cubes();
     let hand = set.get(0).expect("hand cube").clone();
@@ -80,7 +62,7 @@ fn fifty_rendered_poses_beat_opencv_reference() {
     let out_path = dir.path().join("out.json");
     std::fs::write(&job_path, job.to_string()).expect("job");
     let run = Command::new(&py)
-        .arg(repo().join("bench/camera_compare.py"))
+        .arg(softgrasp_testkit::workspace_root().join("bench/camera_compare.py"))
         .arg("reference")
         .arg(&job_path)
         .arg(&out_path)
@@ -88,8 +70,9 @@ fn fifty_rendered_poses_beat_opencv_reference() {
         .expect("run python");
     assert!(
         run.status.success(),
-        "the Python reference failed ({}); if cv2 is missing: {VENV_HELP}\n{}",
+        "the Python reference failed ({}); if cv2 is missing: {}\n{}",
         run.status,
+        common::VENV_HELP,
         String::from_utf8_lossy(&run.stderr)
     );
     let out: serde_json::Value =

@@ -9,6 +9,10 @@ use rand_chacha::ChaCha8Rng;
 use softgrasp_camera::{CubeSet, Intrinsics};
 use softgrasp_hal::Pose;
 
+/// What to do when the venv's python has no cv2 (softgrasp_testkit::python finds the python).
+pub const VENV_HELP: &str = "run scripts/install-deps.sh at the workspace root (it makes .venv with \
+                             opencv-contrib-python-headless>=4.7 and numpy), or set SOFTGRASP_PYTHON";
+
 /// A 640x480 camera with a 60 degree horizontal field of view (fx = 554 px).
 pub fn camera() -> Intrinsics {
     let f = 320.0 / (30f64.to_radians()).tan();
