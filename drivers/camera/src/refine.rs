@@ -1,8 +1,9 @@
 //! Sub-pixel marker corners from the marker's four outer edges, in two stages.
 //!
 //! 1. Lines: each edge is located along perpendicular intensity profiles (the gradient peak of the
-//!    black-to-white step, parabola-fitted), a line is fitted to each edge, and the corners are the
-//!    lines' intersections. OpenCV 4.6's contour corners sit about 0.7 px inside the true square on small
+//!    black-to-white step nearest the contour, parabola-fitted), a line is fitted to each edge's points
+//!    robustly (the innermost run of them, see `fit_line_robust`), and the corners are the lines'
+//!    intersections. OpenCV 4.6's contour corners sit about 0.7 px inside the true square on small
 //!    markers, and `cornerSubPix` with its fixed window is pulled by the neighbouring bits and the face
 //!    edge (its window is wider than a module at 80 cm); that inward bias shrinks every marker and pushes
 //!    the cube ~2 cm too far.
@@ -20,16 +21,32 @@ use crate::error::{CvContext, Result};
 use opencv::core::{self, Mat};
 use opencv::prelude::*;
 
-/// Profile step of the final edge search, pixels. A tenth of a pixel: at a fifth the median cube
-/// position error grows from 3 to 4 mm (the gradient of the bilinear profile is piecewise constant, so
-/// a coarse step biases the parabola fit).
-const FINE_STEP: f64 = 0.1;
-/// Profile samples kept on the stack (a reach up to 3.15 px, a module up to 5 px; beyond, the profile
+/// Profile step of stage 1's edge search, pixels. A fifth of a pixel: stage 2 moves each line to the
+/// edge its model fits, so stage 1 has to give the line's direction more than its exact offset. With
+/// the final detector the accuracy test's median cube position error is 1.55 mm at 0.2 px and 1.70 mm at
+/// 0.1 px (other poses, seeds 11 and 12: 1.54 / 1.69 mm against 1.92 / 1.60 mm), for half the samples.
+/// (Before stage 2 existed, 0.2 px cost a millimetre: the bilinear profile's gradient is piecewise
+/// constant, and the parabola fit's offset alone then decided the line.)
+const FINE_STEP: f64 = 0.2;
+/// Profile samples kept on the stack (a reach up to 6.3 px, a module up to 10 px; beyond, the profile
 /// is allocated).
 const MAX_PROFILE: usize = 64;
 /// The farthest an edge is searched from the contour's edge, pixels (0.6 of a 20-px module: a marker
 /// filling a third of the image).
 const MAX_REACH: f64 = 12.0;
+/// The nearest an edge is searched, pixels: OpenCV's contour corners sit up to a pixel inside the edge,
+/// and a corner off by a pixel or two more tilts the sampling line. With 1 px (the bound before) small
+/// or foreshortened markers (module 1.7-2.4 px across the edge) lost most of their profiles, failed, and
+/// kept OpenCV's corners, 1-2.5 px off (on the recall test's images and on the accuracy test's steep
+/// faces); at 1.5 px the accuracy test's corners' mean inward bias went from 0.069 to 0.050 px (2 px:
+/// 0.045 px, for a longer search on every small marker).
+const MIN_REACH: f64 = 1.5;
+/// A gradient hill counts as an edge when it rises above this fraction of the profile's strongest; of
+/// those, stage 1 takes the one nearest the contour's line (see `fine_peak`). Over 540 images of the
+/// recall fixture (the test's 60 and 480 of seeds 101-104; 2183 markers) the markers with a corner more
+/// than 2 px off both OpenCV 4.7+'s and the drawn one: 9 at 0.3 (none of the test's), 10 at 0.5, 12
+/// taking the strongest hill as before (2 of the test's).
+const HILL_FRACTION: f64 = 0.3;
 
 /// Profile step of the edge model's mean profile, pixels (about: a whole number of steps spans the
 /// window). The mean over an edge's samples is a smooth edge spread
@@ -92,8 +109,16 @@ impl<'a> Sampler<'a> {
         if let Some(moved) = self.refine_offsets(&c, cells) {
             c = moved;
         }
-        // A refinement that moves a corner by more than a module is not a refinement.
-        let side = ((corners[0][0] - corners[2][0]).hypot(corners[0][1] - corners[2][1])) / 2f64.sqrt();
+        // A refinement that moves a corner by more than a module is not a refinement. The module from the
+        // mean side: one diagonal is short on a marker foreshortened along the other, and the contour's
+        // corners there sit 2 px and more inside the true ones (blur rounds the acute corners).
+        let side = (0..4)
+            .map(|k| {
+                let (a, b) = (corners[k], corners[(k + 1) % 4]);
+                (a[0] - b[0]).hypot(a[1] - b[1])
+            })
+            .sum::<f64>()
+            / 4.0;
         let module = side / cells;
         for k in 0..4 {
             if (c[k][0] - corners[k][0]).hypot(c[k][1] - corners[k][1]) > module.max(1.0) {
@@ -175,10 +200,28 @@ impl<'a> Sampler<'a> {
         // profile sample k + 1.
         let g = |k: usize| (prof[k + 2] - prof[k]) / (2.0 * FINE_STEP);
         let glen = count - 2;
-        let (kmax, gmax) =
-            (0..glen)
-                .map(|k| (k, g(k)))
-                .fold((0, f64::MIN), |acc, (k, v)| if v > acc.1 { (k, v) } else { acc });
+        // The peak of the hill nearest the contour's line (offset 0) among those above HILL_FRACTION of
+        // the strongest: outside a marker's edge the next dark-to-bright step (a shaded face's edge on a
+        // brighter table, 0.6 module out) can be the stronger one, and took up to half an edge's
+        // profiles at close range.
+        let top = (0..glen).map(g).fold(f64::MIN, f64::max);
+        let hill = top * HILL_FRACTION;
+        let offset = |k: usize| from + (k as f64 + 1.0) * FINE_STEP;
+        let mut best: Option<(usize, f64)> = None;
+        let mut run: Option<(usize, f64)> = None;
+        for k in 0..=glen {
+            let v = if k < glen { g(k) } else { f64::MIN };
+            if v > hill {
+                if run.is_none_or(|(_, r)| v > r) {
+                    run = Some((k, v));
+                }
+            } else if let Some((kr, vr)) = run.take() {
+                if best.is_none_or(|(kb, _)| offset(kr).abs() < offset(kb).abs()) {
+                    best = Some((kr, vr));
+                }
+            }
+        }
+        let (kmax, gmax) = best?;
         // A peak at the window's end is not located (at the reach's end it is no edge of this marker).
         if gmax <= 5.0 || kmax == 0 || kmax + 1 >= glen {
             return None;
@@ -202,8 +245,8 @@ impl<'a> Sampler<'a> {
         let mut mean = [0.0; MAX_MODEL_PROFILE];
         for (i, line) in lines.iter_mut().enumerate() {
             let edge = Edge::of(c, i)?;
-            let Edge { len, d, n, mid, .. } = edge;
-            let module = len / cells;
+            let Edge { d, n, mid, .. } = edge;
+            let module = module_across(c, i, cells);
             let from = -MODEL_INSIDE_MODULES * module;
             let window = (MODEL_INSIDE_MODULES + MODEL_OUTSIDE_MODULES) * module;
             let count = (window / MODEL_STEP) as usize + 1;
@@ -243,11 +286,11 @@ impl<'a> Sampler<'a> {
         let mut lines = [([0.0; 2], [0.0; 2]); 4];
         for (i, line) in lines.iter_mut().enumerate() {
             let edge = Edge::of(c, i)?;
-            let Edge { len, n, .. } = edge;
-            let module = len / cells;
+            let n = edge.n;
+            let module = module_across(c, i, cells);
             // Search within about half a module either side: inside is the black border (one module),
             // outside the white quiet zone.
-            let reach = (0.6 * module).clamp(1.0, MAX_REACH);
+            let reach = (0.6 * module).clamp(MIN_REACH, MAX_REACH);
             pts.clear();
             for p in edge.sample_points() {
                 if let Some((off, g)) = self.edge_offset(p, n, reach) {
@@ -257,7 +300,7 @@ impl<'a> Sampler<'a> {
             if pts.len() < 4 {
                 return None;
             }
-            *line = fit_line(pts)?;
+            *line = fit_line_robust(pts, n)?;
         }
         corners_of(&lines)
     }
@@ -265,6 +308,35 @@ impl<'a> Sampler<'a> {
 
 /// exp(-z²/2) and Φ(z), the standard normal CDF, from one exponential (Abramowitz & Stegun 7.1.26 erf,
 /// |error| < 1.5e-7; the profile is 8-bit, so this is exact for the fit).
+/// [`gauss_and_cdf`] from a table, linearly interpolated: within 3.1e-5 of it (1/64 steps over
+/// |z| <= 8, the Gaussian's h²/8 bound; beyond, 0 and 0 or 1), under 0.01 grey level of the model. It
+/// took 5.5 % off `detect_markers` on the bench frame (paired runs in one process) and moved no result
+/// of the accuracy test by 0.01 mm.
+fn gauss_and_cdf_fast(z: f64) -> (f64, f64) {
+    let table = CDF_TABLE.get_or_init(|| {
+        (0..=CDF_STEPS)
+            .map(|k| gauss_and_cdf(-CDF_RANGE + k as f64 / CDF_PER_UNIT))
+            .collect()
+    });
+    let u = (z + CDF_RANGE) * CDF_PER_UNIT;
+    if u.is_nan() || u < 0.0 {
+        return (0.0, 0.0);
+    }
+    // u >= 0 and finite here, so the truncation is floor.
+    let k = u as usize;
+    if k >= CDF_STEPS {
+        return (0.0, 1.0);
+    }
+    let f = u - k as f64;
+    let (a, b) = (table[k], table[k + 1]);
+    (a.0 + (b.0 - a.0) * f, a.1 + (b.1 - a.1) * f)
+}
+
+const CDF_RANGE: f64 = 8.0;
+const CDF_PER_UNIT: f64 = 64.0;
+const CDF_STEPS: usize = (2.0 * CDF_RANGE * CDF_PER_UNIT) as usize;
+static CDF_TABLE: std::sync::OnceLock<Vec<(f64, f64)>> = std::sync::OnceLock::new();
+
 fn gauss_and_cdf(z: f64) -> (f64, f64) {
     let g = (-0.5 * z * z).exp();
     let t = 1.0 / (1.0 + 0.3275911 * z.abs() * std::f64::consts::FRAC_1_SQRT_2);
@@ -313,7 +385,7 @@ impl EdgeModel<'_> {
             let x = self.from + k as f64 * self.step;
             for j in 0..3 {
                 let zz = (x - shape[j]) / blur;
-                let (g, c) = gauss_and_cdf(zz);
+                let (g, c) = gauss_and_cdf_fast(zz);
                 z[k][j] = zz;
                 cdf[k][j] = c;
                 // d/dz Φ = exp(-z²/2) / √(2π).
@@ -418,6 +490,18 @@ fn fit_marker_edge(from: f64, step: f64, ys: &[f64], module: f64) -> Option<f64>
 const MODEL_ITERATIONS: usize = 5;
 const MODEL_TOLERANCE_PX: f64 = 2e-3;
 
+/// The module of a marker with corners `c` (TL, TR, BR, BL) and `cells` modules a side, across its
+/// edge `i`: the mean length of the two edges beside it over `cells`. Along an edge's normal the black
+/// border is a module of those edges, not of the edge itself: on a marker foreshortened to 10 x 15 px
+/// the short edges' own length gave a 1-px search that missed their blurred edges.
+fn module_across(c: &[[f64; 2]; 4], i: usize, cells: f64) -> f64 {
+    let len = |k: usize| {
+        let (a, b) = (c[k % 4], c[(k + 1) % 4]);
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    };
+    (len(i + 1) + len(i + 3)) / (2.0 * cells)
+}
+
 /// Edge `i` of a marker with corners `c` (TL, TR, BR, BL): from corner i to corner i + 1.
 struct Edge {
     a: [f64; 2],
@@ -489,6 +573,51 @@ fn fit_line(pts: &[([f64; 2], f64)]) -> Option<([f64; 2], [f64; 2])> {
     (mx.is_finite() && my.is_finite()).then_some(([mx, my], d))
 }
 
+/// Stage 1's points farther than this many times their median distance from the line of the inner
+/// points (and more than [`MIN_OUTLIER_PX`]) are not on the edge.
+const OUTLIER_MEDIANS: f64 = 4.0;
+const MIN_OUTLIER_PX: f64 = 0.5;
+
+/// The edge line through stage 1's points (offsets along the outward normal `n`), robust to points on
+/// another edge outside: a stronger dark-to-bright step within the search's reach (a shaded face's
+/// edge on a brighter table 0.6 module out, a dark line on the table beside a narrow quiet zone) takes
+/// some profiles' peaks, up to half of an edge's at close range, and one such run tilted a line 4
+/// degrees, a corner 9 px. The marker's edge is the innermost such step (inside is its black border),
+/// so: a first fit; a fit to the points on or inside it; then a fit to every point near that line.
+fn fit_line_robust(pts: &mut Vec<([f64; 2], f64)>, n: [f64; 2]) -> Option<([f64; 2], [f64; 2])> {
+    let signed = |p: &[f64; 2], (q, _): &([f64; 2], [f64; 2])| (p[0] - q[0]) * n[0] + (p[1] - q[1]) * n[1];
+    let first = fit_line(pts)?;
+    let count = pts.len().min(MAX_PROFILE);
+    let mut off = [0.0; MAX_PROFILE];
+    for (slot, (p, _)) in off.iter_mut().zip(pts.iter()) {
+        *slot = signed(p, &first);
+    }
+    let mut sorted = off;
+    let (_, &mut mid, _) = sorted[..count].select_nth_unstable_by(count / 2, f64::total_cmp);
+    let inner: Vec<([f64; 2], f64)> = pts
+        .iter()
+        .zip(off.iter())
+        .filter(|(_, &o)| o <= mid)
+        .map(|(p, _)| *p)
+        .collect();
+    if inner.len() < 4 {
+        return Some(first);
+    }
+    let line = fit_line(&inner)?;
+    let mut spread = [0.0; MAX_PROFILE];
+    for (slot, (p, _)) in spread.iter_mut().zip(inner.iter()) {
+        *slot = signed(p, &line).abs();
+    }
+    let m = inner.len().min(MAX_PROFILE);
+    let (_, &mut median, _) = spread[..m].select_nth_unstable_by(m / 2, f64::total_cmp);
+    let limit = (OUTLIER_MEDIANS * median).max(MIN_OUTLIER_PX);
+    pts.retain(|(p, _)| signed(p, &line).abs() <= limit);
+    if pts.len() < 4 {
+        return None;
+    }
+    fit_line(pts)
+}
+
 /// The corners (TL, TR, BR, BL) where the four edge lines (point, direction) meet: corner k joins edge
 /// k-1 (into it) and edge k (out of it). None if two neighbouring lines are parallel.
 fn corners_of(lines: &[([f64; 2], [f64; 2]); 4]) -> Option<[[f64; 2]; 4]> {
@@ -513,6 +642,21 @@ fn intersect(l1: ([f64; 2], [f64; 2]), l2: ([f64; 2], [f64; 2])) -> Option<[f64;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_normal_table_matches_the_formula() {
+        let mut worst: f64 = 0.0;
+        for k in -1000..=1000 {
+            let z = k as f64 * 0.0097;
+            let (g, c) = gauss_and_cdf(z);
+            let (tg, tc) = gauss_and_cdf_fast(z);
+            worst = worst.max((g - tg).abs()).max((c - tc).abs());
+        }
+        assert!(worst < 3.1e-5, "table off by {worst}");
+        assert_eq!(gauss_and_cdf_fast(-9.0), (0.0, 0.0));
+        assert_eq!(gauss_and_cdf_fast(9.0), (0.0, 1.0));
+        assert_eq!(gauss_and_cdf_fast(f64::NAN), (0.0, 0.0));
+    }
 
     #[test]
     fn a_non_grey_image_is_refused_with_its_type() {
