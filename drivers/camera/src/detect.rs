@@ -5,11 +5,18 @@
 //! cube, refined by `solvePnPRefineLM`; the lower RMS reprojection error wins. With several faces the
 //! points are not coplanar and the wrong seed converges badly or onto the right pose; with one face the
 //! two can fit almost equally, and then the result says `ambiguous`.
+//!
+//! Markers: candidate quads and their bits as OpenCV finds and reads them, grouped as OpenCV 4.7+ does
+//! (`candidates`, on OpenCV 4.6's primitives), then each marker's corners from its edges
+//! ([`crate::refine`]).
+
+mod candidates;
 
 use crate::cube::{CubeSet, CubeSpec, MarkerPlacement, Side};
 use crate::dictionary::ArucoDict;
 use crate::error::{CameraError, CvContext, Result};
 use crate::intrinsics::Intrinsics;
+use candidates::{centre, contains, Candidates, Decoded};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use opencv::aruco;
 use opencv::calib3d;
@@ -31,12 +38,14 @@ pub const AMBIGUITY_RATIO: f64 = 1.5;
 /// cube is fitted again without it.
 const OUTLIER_PX: f64 = 4.0;
 
-/// OpenCV's adaptive-threshold window sizes (min, max, step), pixels: windows 3 and 13. OpenCV's
-/// default (3, 23, 10) thresholds and traces contours three times a frame; the 23-px pass adds nothing
-/// for the cubes' markers (10-50 px a side from 0.3 to 1.3 m: the bench scene's 19 markers are all
-/// found with two passes, and one 7-px pass loses one; tests/views.rs holds the distances) and costs
-/// about a third of OpenCV's time (docs/PERFORMANCE.md, Camera).
-pub const THRESHOLD_WINDOWS: (i32, i32, i32) = (3, 13, 10);
+/// OpenCV's adaptive-threshold window sizes (min, max, step), pixels: windows 3, 13 and 23, OpenCV's
+/// default. Close cube faces need the 23-px pass: with a 13-px window the thin white gaps of a blurred,
+/// foreshortened face go dark and a marker's border joins its neighbour's. On 540 images of the recall
+/// fixture (tests/recall.rs; 2183 markers that OpenCV 4.7+ finds) OpenCV 4.6's candidates from windows 3
+/// and 13 held 2134 of them, from all three windows every one, and no two windows did (3 and 23: 2111;
+/// 5, 7, 9, 11 or 13 with 23: 2002-2084). The bench scene at 0.8 m, rendered crisply, needs only 3 and
+/// 13; the third window costs about 0.35 ms a frame (box filter, comparison, contours).
+pub const THRESHOLD_WINDOWS: (i32, i32, i32) = (3, 23, 10);
 
 /// Smallest marker perimeter OpenCV considers, as a fraction of the image's larger side: 0.04 of 640 px
 /// is a 6.4-px square, about a pixel a module for a 4x4 marker, the least that can be decoded at all
@@ -231,7 +240,9 @@ impl Detector {
         &self.cubes
     }
 
-    /// OpenCV's detector parameters, to tune (the defaults plus sub-pixel corner refinement).
+    /// The detection's parameters, to tune: OpenCV's `DetectorParameters` (threshold windows and
+    /// constant, sizes, polygon accuracy, close-candidate grouping, bit reading), which `candidates`
+    /// reads as OpenCV does, and the corner method used without the edge refinement.
     pub fn params_mut(&mut self) -> &mut Ptr<aruco::DetectorParameters> {
         &mut self.params
     }
@@ -259,39 +270,120 @@ impl Detector {
         } else {
             None
         };
+        let subpix =
+            !self.edge_refine && self.params.corner_refinement_method() == aruco::CORNER_REFINE_SUBPIX;
+        let candidates = Candidates::find(&gray, &self.params)?;
         for (dict, d) in &self.dicts {
             let cells = (d.marker_size() + 2) as f64;
-            let mut corners: Vector<Vector<Point2f>> = Vector::new();
-            let mut ids: Vector<i32> = Vector::new();
-            let mut rejected: Vector<Vector<Point2f>> = Vector::new();
-            aruco::detect_markers(&*gray, d, &mut corners, &mut ids, &self.params, &mut rejected)
-                .cv("detecting markers")?;
-            for (c, id) in corners.iter().zip(ids.iter()) {
-                if c.len() != 4 || id < 0 {
-                    continue;
-                }
-                let mut cs = [[0.0; 2]; 4];
-                for (dst, p) in cs.iter_mut().zip(c.iter()) {
-                    *dst = [p.x as f64, p.y as f64];
-                }
-                if let Some(refined) = sampler.as_ref().and_then(|s| s.refine(&cs, cells)) {
-                    cs = refined;
-                }
+            for m in merge_same_marker(candidates.decode_groups(&gray, d)?) {
+                // The first quad the edge refinement takes, else the decoded one as it is: where one
+                // window's contour runs out along the paper's edge at a corner (its corner 10 px off,
+                // and no edge to refine there) another window's is right.
+                let corners = match &sampler {
+                    Some(s) => std::iter::once(&m.corners)
+                        .chain(&m.alternatives)
+                        .find_map(|q| s.refine(q, cells))
+                        .unwrap_or(m.corners),
+                    None if subpix => self.corner_subpix(&gray, &m.corners)?,
+                    None => m.corners,
+                };
                 out.push(DetectedMarker {
                     dictionary: dict.name,
-                    id: id as u32,
-                    corners: cs,
+                    id: m.id,
+                    corners,
                 });
             }
         }
         Ok(out)
     }
 
+    /// OpenCV's sub-pixel corners (cornerSubPix with the parameters' window and criteria), what
+    /// `detectMarkers` gives with CORNER_REFINE_SUBPIX.
+    fn corner_subpix(&self, gray: &Mat, c: &[[f64; 2]; 4]) -> Result<[[f64; 2]; 4]> {
+        let mut pts: Vector<Point2f> = c.iter().map(|p| Point2f::new(p[0] as f32, p[1] as f32)).collect();
+        let win = self.params.corner_refinement_win_size();
+        let criteria = core::TermCriteria::new(
+            core::TermCriteria_COUNT + core::TermCriteria_EPS,
+            self.params.corner_refinement_max_iterations(),
+            self.params.corner_refinement_min_accuracy(),
+        )
+        .cv("term criteria")?;
+        imgproc::corner_sub_pix(
+            gray,
+            &mut pts,
+            core::Size::new(win, win),
+            core::Size::new(-1, -1),
+            criteria,
+        )
+        .cv("cornerSubPix")?;
+        let mut out = *c;
+        for (o, p) in out.iter_mut().zip(pts.iter()) {
+            *o = [p.x as f64, p.y as f64];
+        }
+        Ok(out)
+    }
+
     /// Markers and cube poses in one image.
     pub fn detect(&self, image: &Mat) -> Result<Detection> {
-        let markers = self.detect_markers(image)?;
+        let markers = self.drop_misread_twins(self.detect_markers(image)?)?;
         let cubes = self.cube_poses(&markers)?;
         Ok(Detection { markers, cubes })
+    }
+
+    /// Every marker of a cube exists once, so one of its ids found at two places is at least one misread
+    /// (a quad across two markers of a grazing face can decode as another marker's id). Each such id
+    /// keeps the detection that the cube's other markers, fitted alone, project best; the others are
+    /// dropped. An id with no other marker of its cube to check it against keeps every detection (the
+    /// fit then takes the largest).
+    fn drop_misread_twins(&self, markers: Vec<DetectedMarker>) -> Result<Vec<DetectedMarker>> {
+        let mut twins: HashMap<(usize, u32), Vec<usize>> = HashMap::new();
+        for (i, m) in markers.iter().enumerate() {
+            if let Some(k) = self.known_marker(m) {
+                twins.entry((k.cube, m.id)).or_default().push(i);
+            }
+        }
+        let mut dropped = vec![false; markers.len()];
+        for ((cube, _), idx) in twins.iter().filter(|(_, v)| v.len() > 1) {
+            // The cube's markers seen once (so not this id).
+            let others: Vec<(&DetectedMarker, &MarkerPlacement)> = markers
+                .iter()
+                .filter_map(|m| self.known_marker(m).map(|k| (m, k)))
+                .filter(|(m, k)| k.cube == *cube && twins.get(&(k.cube, m.id)).is_some_and(|v| v.len() == 1))
+                .map(|(m, k)| (m, &k.placement))
+                .collect();
+            let Some(fit) = self.fit_cube(&self.cubes.cubes[*cube], others)? else {
+                continue;
+            };
+            let Some(placement) = self.known_marker(&markers[idx[0]]).map(|k| &k.placement) else {
+                continue;
+            };
+            let obj: Vec<[f64; 3]> = placement.corners.iter().map(|c| [c.x, c.y, c.z]).collect();
+            let mut best: Option<(usize, f64)> = None;
+            for &i in idx {
+                let e = self.rms(&obj, &markers[i].corners, fit.rotvec, fit.position)?;
+                if best.is_none_or(|(_, b)| e < b) {
+                    best = Some((i, e));
+                }
+            }
+            for &i in idx {
+                dropped[i] = best.is_some_and(|(b, _)| b != i);
+            }
+        }
+        Ok(markers
+            .into_iter()
+            .zip(dropped)
+            .filter_map(|(m, d)| (!d).then_some(m))
+            .collect())
+    }
+
+    /// Where on which cube `m` is; None for a marker on no cube.
+    fn known_marker(&self, m: &DetectedMarker) -> Option<&Known> {
+        let code = self
+            .dicts
+            .iter()
+            .find(|(d, _)| d.name == m.dictionary)
+            .map(|(d, _)| d.code)?;
+        self.known.get(&(code, m.id))
     }
 
     /// Pose of each marker alone (OpenCV's marker frame, side `marker_length` metres), from both IPPE
@@ -412,15 +504,7 @@ impl Detector {
         // Group markers by cube; for a marker id seen twice keep the larger image.
         let mut per_cube: HashMap<usize, Vec<(&DetectedMarker, &MarkerPlacement)>> = HashMap::new();
         for m in markers {
-            let Some(code) = self
-                .dicts
-                .iter()
-                .find(|(d, _)| d.name == m.dictionary)
-                .map(|(d, _)| d.code)
-            else {
-                continue;
-            };
-            if let Some(k) = self.known.get(&(code, m.id)) {
+            if let Some(k) = self.known_marker(m) {
                 let list = per_cube.entry(k.cube).or_default();
                 if let Some(prev) = list.iter_mut().find(|(pm, _)| pm.id == m.id) {
                     if m.area_px() > prev.0.area_px() {
@@ -599,6 +683,28 @@ impl Detector {
             faces: face_names,
         }))
     }
+}
+
+/// One entry per marker: the same marker decoded twice (two windows' outlines that were not close
+/// enough to group, both decoding) is one marker, its first decoding kept and the other's quads added
+/// to its alternatives. Detections of one id apart from each other are separate markers (two prints of a
+/// marker). Order: first appearance.
+fn merge_same_marker(found: Vec<Decoded>) -> Vec<Decoded> {
+    let mut out: Vec<Decoded> = Vec::with_capacity(found.len());
+    for d in found {
+        let same = out.iter_mut().find(|k| {
+            k.id == d.id
+                && (contains(&k.corners, centre(&d.corners)) || contains(&d.corners, centre(&k.corners)))
+        });
+        match same {
+            Some(k) => {
+                k.alternatives.push(d.corners);
+                k.alternatives.extend(d.alternatives);
+            }
+            None => out.push(d),
+        }
+    }
+    out
 }
 
 /// RMS distance between projected and detected points, pixels (0 for none).
