@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """OpenCV's own ArUco pipeline in Python, next to softgrasp's (drivers/camera), on the same images.
 
-Needs the venv with OpenCV's contrib bindings:
-    python3 -m venv /work/main/.venv && /work/main/.venv/bin/pip install "opencv-contrib-python-headless>=4.7,<5"
+Needs the venv with OpenCV's contrib bindings (scripts/install-deps.sh makes it), at the workspace root:
+    python3 -m venv .venv && .venv/bin/pip install "opencv-contrib-python-headless>=4.7,<5" numpy
 
 Two modes:
 
@@ -16,7 +16,8 @@ Two modes:
       venv's pip wheel, and Debian's python3-opencv 4.6 under the system Python: the same OpenCV the
       Rust code links), each with OpenCV's default parameters and with softgrasp's, and by softgrasp (its
       `camera_bench` example, built in release mode), plus softgrasp's capture-to-pose latency from a
-      video file. Prints a table.
+      video file. Prints a table. --clock cpu times each run on its thread's CPU time instead of the
+      wall clock, steadier on a shared machine.
 
   time IMAGE RUNS DICTIONARY [PARAMS_JSON]
       One Python timing (what `bench` runs under the other interpreter): JSON on stdout.
@@ -37,7 +38,7 @@ try:
 except ImportError as e:  # the tests look for this message
     sys.stderr.write(
         "camera_compare.py: %s. Create the venv with:\n"
-        '  python3 -m venv /work/main/.venv && /work/main/.venv/bin/pip install "opencv-contrib-python-headless>=4.7,<5"\n'
+        '  python3 -m venv .venv && .venv/bin/pip install "opencv-contrib-python-headless>=4.7,<5" numpy\n'
         % e
     )
     sys.exit(3)
@@ -123,17 +124,25 @@ def reference(job_path, out_path):
         json.dump({"opencv_version": cv2.__version__, "results": results}, f)
 
 
+def clock():
+    """The clock runs are timed on (SOFTGRASP_BENCH_CLOCK, set by --clock): wall time, or this thread's
+    CPU time, which a loaded machine disturbs far less (a run's wall time is then mostly whether it got a
+    core)."""
+    return time.thread_time if os.environ.get("SOFTGRASP_BENCH_CLOCK") == "cpu" else time.perf_counter
+
+
 def time_python(gray, dictionary_name, runs, params_json=None):
     cv2.setNumThreads(int(os.environ.get("SOFTGRASP_BENCH_THREADS", "-1")))
     detect = make_detector(dictionary_name, params_json=params_json)
     for _ in range(5):
         detect(gray)
+    now = clock()
     times = []
     n = 0
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0 = now()
         corners, ids = detect(gray)
-        times.append(time.perf_counter() - t0)
+        times.append(now() - t0)
         n = 0 if ids is None else len(ids)
     return times, n
 
@@ -244,13 +253,14 @@ def bench(args):
     goal10 = columns[0][5]
     print("ArUco detection on a %dx%d grey frame, %d runs each in %d rounds taken in turn; softgrasp on OpenCV %s" % (
         img.shape[1], img.shape[0], rounds * per_round, rounds, rs.get("opencv_version", "?")))
+    print("clock: %s" % ("each thread's CPU time" if os.environ["SOFTGRASP_BENCH_CLOCK"] == "cpu" else "wall time"))
     print("softgrasp's parameters: %s; OpenCV threads: %s; softgrasp's C heap: %s" % (
         json.dumps(rs["params"]), os.environ["SOFTGRASP_BENCH_THREADS"],
         "kept for reuse, as the binary sets it (softgrasp_camera::heap)" if rs.get("heap_tuned") else "glibc defaults"))
     print("| pipeline | markers | p10 ms | median ms | p90 ms | mean ms | p10 / pip default | median / pip default |")
     print("|---|---|---|---|---|---|---|---|")
     rows = list(columns)
-    rows.append(("OpenCV %s C++ detectMarkers alone, softgrasp's parameters (from Rust)" % rs["opencv_version"],
+    rows.append(("softgrasp candidates and decoding alone, no corner refinement (OpenCV %s thresholds, contours, warps)" % rs["opencv_version"],
                  rs["plain_markers"], rs["plain_median_ms"], rs["plain_p90_ms"], rs["plain_mean_ms"], rs["plain_p10_ms"]))
     rows.append(("softgrasp markers (detect_markers: OpenCV contour corners, edge lines, edge model)", rs["markers"],
                  rs["markers_median_ms"], rs["markers_p90_ms"], rs["markers_mean_ms"], rs["markers_p10_ms"]))
@@ -288,6 +298,8 @@ def main():
     b.add_argument("--no-build", action="store_true", help="use the camera_bench example as built")
     b.add_argument("--skip-latency", action="store_true", help="detection timing only")
     b.add_argument("--rounds", type=int, default=10, help="runs are split into this many rounds taken in turn")
+    b.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                   help="time detection runs on the wall clock or on each thread's CPU time (steadier on a loaded machine)")
     b.add_argument("--system-python", default="/usr/bin/python3",
                    help="interpreter with Debian's python3-opencv (the OpenCV the Rust code links)")
     t = sub.add_parser("time")
@@ -300,6 +312,7 @@ def main():
         # Every pipeline, Python and Rust, in this process and the ones it starts, runs OpenCV on this many
         # threads (cv::setNumThreads; -1 = OpenCV's default, all cores).
         os.environ["SOFTGRASP_BENCH_THREADS"] = str(args.threads)
+        os.environ["SOFTGRASP_BENCH_CLOCK"] = args.clock
     if args.mode == "reference":
         reference(args.job, args.out)
     elif args.mode == "time":

@@ -34,7 +34,8 @@ fn scene(set: &CubeSet, i: u64) -> Result<opencv::core::Mat, String> {
 }
 
 /// Bench-only overrides of the detector's parameters, to try others without a rebuild:
-/// SOFTGRASP_BENCH_WINDOWS=min,max,step and SOFTGRASP_BENCH_PERIMETER=rate.
+/// SOFTGRASP_BENCH_WINDOWS=min,max,step, SOFTGRASP_BENCH_PERIMETER=rate and SOFTGRASP_BENCH_DISTANCE=rate
+/// (OpenCV's minMarkerDistanceRate).
 fn tune(det: &mut Detector) -> Result<(), String> {
     if let Ok(w) = std::env::var("SOFTGRASP_BENCH_WINDOWS") {
         let v: Vec<i32> = w.split(',').filter_map(|x| x.trim().parse().ok()).collect();
@@ -52,7 +53,48 @@ fn tune(det: &mut Detector) -> Result<(), String> {
             .map_err(|_| format!("SOFTGRASP_BENCH_PERIMETER={r}: not a number"))?;
         det.params_mut().set_min_marker_perimeter_rate(rate);
     }
+    if let Ok(r) = std::env::var("SOFTGRASP_BENCH_DISTANCE") {
+        let rate: f64 = r
+            .parse()
+            .map_err(|_| format!("SOFTGRASP_BENCH_DISTANCE={r}: not a number"))?;
+        det.params_mut().set_min_marker_distance_rate(rate);
+    }
     Ok(())
+}
+
+/// The clock the detection runs are timed on: wall time, or with SOFTGRASP_BENCH_CLOCK=cpu this
+/// thread's CPU time (on a shared machine a run's wall time is mostly whether it got a core; its CPU
+/// time is the work, give or take the caches other processes share).
+struct Clock {
+    cpu: bool,
+}
+
+impl Clock {
+    fn from_env() -> Clock {
+        Clock {
+            cpu: std::env::var("SOFTGRASP_BENCH_CLOCK").is_ok_and(|c| c == "cpu"),
+        }
+    }
+
+    /// Now, milliseconds on this clock.
+    fn now_ms(&self) -> f64 {
+        if self.cpu {
+            let mut ts = libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            };
+            // SAFETY: clock_gettime writes one timespec through a valid pointer; the thread CPU-time
+            // clock exists on every Linux (a failure leaves ts zero and the run reads as 0 ms).
+            unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+            ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+        } else {
+            START.with(|s| s.elapsed().as_secs_f64() * 1e3)
+        }
+    }
+}
+
+thread_local! {
+    static START: Instant = Instant::now();
 }
 
 fn stats(ms: &mut [f64]) -> (f64, f64, f64) {
@@ -98,7 +140,7 @@ fn run(args: &[String]) -> Result<(), String> {
             for _ in 0..5 {
                 det.detect(&img).map_err(|e| e.to_string())?;
             }
-            // OpenCV 4.6's detectMarkers alone (no corner refinement at all), to split the time.
+            // Candidates and decoding alone (no corner refinement at all), to split the time.
             let mut plain = Detector::new(&intr, &set).map_err(|e| e.to_string())?;
             tune(&mut plain)?;
             plain.set_edge_refinement(false);
@@ -113,6 +155,7 @@ fn run(args: &[String]) -> Result<(), String> {
                     "adaptiveThreshWinSizeMax": p.adaptive_thresh_win_size_max(),
                     "adaptiveThreshWinSizeStep": p.adaptive_thresh_win_size_step(),
                     "minMarkerPerimeterRate": p.min_marker_perimeter_rate(),
+                    "minMarkerDistanceRate": p.min_marker_distance_rate(),
                     "cornerRefinementMethod": p.corner_refinement_method(),
                 })
             };
@@ -121,17 +164,18 @@ fn run(args: &[String]) -> Result<(), String> {
             let mut full_ms = Vec::with_capacity(runs);
             let mut markers = 0;
             let mut cubes = 0;
+            let clock = Clock::from_env();
             // Interleaved, so both see the same machine load.
             for _ in 0..runs {
-                let t = Instant::now();
+                let t = clock.now_ms();
                 plain.detect_markers(&img).map_err(|e| e.to_string())?;
-                plain_ms.push(t.elapsed().as_secs_f64() * 1e3);
-                let t = Instant::now();
+                plain_ms.push(clock.now_ms() - t);
+                let t = clock.now_ms();
                 markers = det.detect_markers(&img).map_err(|e| e.to_string())?.len();
-                markers_ms.push(t.elapsed().as_secs_f64() * 1e3);
-                let t = Instant::now();
+                markers_ms.push(clock.now_ms() - t);
+                let t = clock.now_ms();
                 cubes = det.detect(&img).map_err(|e| e.to_string())?.cubes.len();
-                full_ms.push(t.elapsed().as_secs_f64() * 1e3);
+                full_ms.push(clock.now_ms() - t);
             }
             // The raw times too: camera_compare.py pools several short runs of every pipeline taken in
             // turn, so that all of them see the same (shared, loaded) machine.
