@@ -32,7 +32,12 @@ pub enum EngineError {
         reason: String,
     },
     #[error("job `{job}` failed: {reason}")]
-    JobFailed { job: String, reason: String },
+    JobFailed {
+        job: String,
+        reason: String,
+        /// What kind of failure, for readers that decide on it (never the reason's words).
+        kind: crate::summary::FailureKind,
+    },
     /// A job that needs a device this engine does not have (a real arm given no camera or no tactile
     /// board), refused before anything moved.
     #[error("`{command}` refused: no {device}: {reason}")]

@@ -1,7 +1,10 @@
 //! What the engine tells its front ends. Every event is serde-tagged by `event`, so `--json` prints one
 //! object per line and a recording stores them as they are.
 
+use crate::dataset::{IkSample, ModulationSample};
 use crate::devices::{ArmState, CubeDetection, GripperState, TactileFrame};
+use crate::jobs::grasp::{Phase, Planned};
+use crate::summary::{FailureKind, JobSummary};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,7 +40,7 @@ pub enum Event {
     JobFinished {
         time: f64,
         job: String,
-        detail: serde_json::Value,
+        detail: JobSummary,
     },
     JobCancelled {
         time: f64,
@@ -47,6 +50,9 @@ pub enum Event {
         time: f64,
         job: String,
         reason: String,
+        /// What kind of failure (recordings from before it was typed read as `other`).
+        #[serde(default)]
+        kind: FailureKind,
     },
     /// One training epoch (RMSE, eq. 7) on the train and test splits.
     TrainingEpoch {
@@ -99,9 +105,9 @@ pub enum Event {
     /// four learned joints' measured angles and the hand cube's observed pose.
     BabbleSample {
         time: f64,
-        kind: String,
+        kind: SampleKind,
         index: u64,
-        sample: serde_json::Value,
+        sample: BabbleSampleData,
     },
     /// A reach plan, emitted before the arm moves: the goal pose given to the IK net, θ_desired, Δθ and α
     /// per learned joint (chain order), and the goal's distance to the nearest training sample.
@@ -125,7 +131,7 @@ pub enum Event {
     /// The grasp task entered a phase (`reach`, `servo`, `grasp`, `holding`, `released`, `aborted` ...).
     TaskPhase {
         time: f64,
-        phase: String,
+        phase: Phase,
         detail: serde_json::Value,
     },
     /// The grasp task's next action, emitted BEFORE it executes (in step mode it waits for `step`):
@@ -133,10 +139,26 @@ pub enum Event {
     TaskPlanned {
         time: f64,
         step: usize,
-        phase: String,
+        phase: Phase,
         action: String,
-        plan: serde_json::Value,
+        plan: Planned,
     },
+}
+
+/// Which babbling a sample came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SampleKind {
+    Modulation,
+    Ik,
+}
+
+/// A babbling sample as recorded (the two kinds have different fields, so untagged is exact).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum BabbleSampleData {
+    Modulation(ModulationSample),
+    Ik(IkSample),
 }
 
 impl Event {

@@ -8,13 +8,16 @@ use crate::command::Command;
 use crate::devices::{DeviceError, Devices, Sighting};
 use crate::error::EngineError;
 use crate::event::Event;
+use crate::summary::{JobSummary, JobView};
 use softgrasp_hal::scene::SceneControl;
 
 /// What a job reports after one step.
+// `Done` comes once per job, and the summary moves straight into the event: boxing it would only add noise.
+#[allow(clippy::large_enum_variant)]
 pub enum JobStatus {
     Running,
     /// Finished, with its summary for the `job_finished` event.
-    Done(serde_json::Value),
+    Done(JobSummary),
 }
 
 /// Everything a job may touch during one step.
@@ -124,9 +127,9 @@ pub trait Job: Send {
     fn handle(&mut self, _cmd: &Command, _ctx: &mut JobCtx<'_>) -> Result<bool, EngineError> {
         Ok(false)
     }
-    /// A JSON snapshot of the job for the state (plans, phases ...).
-    fn snapshot(&self) -> serde_json::Value {
-        serde_json::Value::Null
+    /// What front ends draw of the running job (counts, plans, phases ...).
+    fn snapshot(&self) -> JobView {
+        JobView::None
     }
     /// The CPG action the job is running, if any: recorded on the `cpg` stream every control period.
     fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
@@ -139,7 +142,7 @@ pub trait Job: Send {
     }
     /// A job that ended inside [`Job::handle`] (`abort`, `release`) returns its summary here once; the
     /// engine then finishes it even while it is paused or held by the e-stop.
-    fn take_finished(&mut self) -> Option<serde_json::Value> {
+    fn take_finished(&mut self) -> Option<JobSummary> {
         None
     }
 }

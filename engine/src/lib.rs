@@ -20,6 +20,7 @@ pub mod reach;
 pub mod servo;
 pub mod session;
 pub mod stats;
+pub mod summary;
 pub mod tactile;
 
 #[cfg(test)]

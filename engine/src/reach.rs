@@ -10,13 +10,13 @@ use crate::learned::{Learned, OutOfWorkspace};
 use crate::motion::clamp_command;
 use crate::pose::Pose;
 use nalgebra::Vector3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Camera frames averaged for each observation of the result (the detector's noise is ~1 mm a frame).
 pub const RESULT_FRAMES: usize = 25;
 
 /// One planned move, as shown step by step.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ReachPlan {
     pub iteration: usize,
     pub goal: Pose,

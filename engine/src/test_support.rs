@@ -49,5 +49,5 @@ pub fn run_command(
         sink(&e);
     }
     r?;
-    Ok(engine.state().last)
+    Ok(serde_json::to_value(engine.state().last).unwrap_or_default())
 }

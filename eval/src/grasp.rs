@@ -20,8 +20,9 @@ use serde::Serialize;
 use softgrasp_engine::command::Command;
 use softgrasp_engine::engine::{Engine, EngineError};
 use softgrasp_engine::event::Event;
-use softgrasp_engine::jobs::grasp::{GraspTask, TaskConfig};
+use softgrasp_engine::jobs::grasp::{GraspTask, Phase, TaskConfig};
 use softgrasp_engine::learned::Learned;
+use softgrasp_engine::summary::{FailureKind, JobSummary};
 use softgrasp_engine::tactile::SensorLayout;
 use softgrasp_hal::joints::{JointAngles, LEARNED_JOINTS};
 use softgrasp_hal::pose::Pose;
@@ -231,11 +232,13 @@ fn run_grasp(
     let mut failure = None;
     while engine.is_busy() {
         if let Err(e) = engine.tick() {
-            failure = Some(e.to_string());
+            failure = Some((e.to_string(), FailureKind::of(&e)));
         }
         for e in engine.drain_events() {
             match e {
-                Event::TaskPhase { phase, .. } if phase == "grasp" => {
+                Event::TaskPhase {
+                    phase: Phase::Grasp, ..
+                } => {
                     if let Some(d) = handle.offset_in_hand(TARGET_ID) {
                         trial.alignment_cm = Some(100.0 * d.norm());
                         trial.lateral_cm = Some(100.0 * d.y.hypot(d.z));
@@ -243,40 +246,41 @@ fn run_grasp(
                     }
                 }
                 Event::JobFinished { detail, .. } => read_summary(&detail, trial),
-                Event::JobFailed { reason, .. } => failure = Some(reason),
+                Event::JobFailed { reason, kind, .. } => failure = Some((reason, kind)),
                 _ => {}
             }
         }
         if engine.clock().now() - start > eval.max_seconds {
-            failure = Some(format!("still running after {} s", eval.max_seconds));
+            failure = Some((
+                format!("still running after {} s", eval.max_seconds),
+                FailureKind::Other,
+            ));
             break;
         }
     }
     match failure {
-        Some(f) => Err(EngineError::JobFailed {
+        Some((reason, kind)) => Err(EngineError::JobFailed {
             job: "grasp".into(),
-            reason: f,
+            reason,
+            kind,
         }),
         None => Ok(()),
     }
 }
 
-fn read_summary(detail: &serde_json::Value, trial: &mut GraspTrial) {
-    let num = |path: &[&str]| {
-        let mut v = detail;
-        for p in path {
-            v = &v[*p];
-        }
-        v.as_f64()
+fn read_summary(detail: &JobSummary, trial: &mut GraspTrial) {
+    let Some(g) = detail.as_grasp() else {
+        trial.phase = "unknown".into();
+        return;
     };
-    trial.phase = detail["phase"].as_str().unwrap_or("unknown").to_string();
-    trial.reaches = num(&["reaches"]).unwrap_or(0.0) as usize;
-    trial.servo_steps = num(&["servo_steps"]).unwrap_or(0.0) as usize;
-    trial.tactile_cm = num(&["alignment_cm"]);
+    trial.phase = g.phase.name().to_string();
+    trial.reaches = g.reaches;
+    trial.servo_steps = g.servo_steps;
+    trial.tactile_cm = g.alignment_cm;
     trial.seconds = PhaseSeconds {
-        reach: num(&["seconds", "reach"]).unwrap_or(0.0),
-        servo: num(&["seconds", "servo"]).unwrap_or(0.0),
-        grasp: num(&["seconds", "grasp"]).unwrap_or(0.0),
+        reach: g.seconds.reach,
+        servo: g.seconds.servo,
+        grasp: g.seconds.grasp,
     };
 }
 
@@ -411,7 +415,7 @@ pub fn servo_run(
             engine.tick()?;
             for e in engine.drain_events() {
                 if let Event::JobFinished { detail, .. } = e {
-                    steps = detail["servo_steps"].as_u64().unwrap_or(0) as usize;
+                    steps = detail.as_grasp().map_or(0, |g| g.servo_steps);
                 }
             }
             if engine.clock().now() - start > 30.0 {

@@ -244,6 +244,7 @@ use softgrasp_engine::command::{BabbleKind, Command, NetKind, ReachTarget};
 use softgrasp_engine::engine::{Engine, EngineError};
 use softgrasp_engine::event::Event;
 use softgrasp_engine::learned::Learned;
+use softgrasp_engine::summary::{FailureKind, JobSummary, ReachSummary as ReachJobSummary};
 use softgrasp_hal::clock::{Clock, SimClock};
 use softgrasp_hal::devices::Devices;
 use softgrasp_hal::joints::JointAngles;
@@ -343,7 +344,7 @@ pub fn run_command(
     engine: &mut Engine,
     cmd: Command,
     sink: &mut dyn FnMut(&Event),
-) -> Result<serde_json::Value, EngineError> {
+) -> Result<Option<JobSummary>, EngineError> {
     let r = engine
         .submit(cmd)
         .and_then(|_| engine.run_until_idle(MAX_COMMAND_SECONDS));
@@ -456,33 +457,36 @@ fn hand_cube_in_torso(handle: &SimHandle) -> [f64; 3] {
     [t.x, t.y, t.z]
 }
 
-fn reach_observed(summary: &serde_json::Value) -> Option<(Pose, f64)> {
-    let observed: Pose = serde_json::from_value(summary.get("observed")?.clone()).ok()?;
-    Some((observed, summary.get("error_cm")?.as_f64()?))
+fn reach_observed(summary: Option<&ReachJobSummary>) -> Option<(Pose, f64)> {
+    let s = summary?;
+    Some((s.observed?, s.error_cm?))
 }
 
-/// One evaluation reach to `target`: its summary (Null when it failed) and, when the safety decorators
+/// One evaluation reach to `target`: its summary (None when it failed) and, when the safety decorators
 /// refused a move (self-collision on the way), why. Such a reach is a failed trial or point, measured
-/// where the arm stopped: it stopped short after its detour (an `Ok` summary naming `stopped_short`) or
+/// where the arm stopped: it stopped short after its detour (a summary naming `stopped_short`) or
 /// failed with the refusal. Any other error ends the evaluation.
 fn reach_measured(
     engine: &mut Engine,
     target: Pose,
     refine: bool,
     sink: &mut dyn FnMut(&Event),
-) -> Result<(serde_json::Value, Option<String>), EngineError> {
+) -> Result<(Option<ReachJobSummary>, Option<String>), EngineError> {
     let cmd = Command::Reach {
         target: ReachTarget::Pose(target),
         refine,
     };
     match run_command(engine, cmd, sink) {
         Ok(s) => {
-            let stopped = s["stopped_short"].as_str().map(str::to_string);
+            let s = s.and_then(|s| s.as_reach().cloned());
+            let stopped = s.as_ref().and_then(|s| s.stopped_short.clone());
             Ok((s, stopped))
         }
-        Err(EngineError::JobFailed { reason, .. }) if reason.contains("refused") => {
-            Ok((serde_json::Value::Null, Some(reason)))
-        }
+        Err(EngineError::JobFailed {
+            reason,
+            kind: FailureKind::Refused,
+            ..
+        }) => Ok((None, Some(reason))),
         Err(e) => Err(e),
     }
 }
@@ -543,9 +547,12 @@ pub fn eval_reach(
             reached,
             error_cm: reached.distance_to(&target) * 100.0,
             orientation_error_deg: reached.angle_to(&target).to_degrees(),
-            observed_error_cm: reach_observed(&summary).map(|(_, e)| e),
-            nearest_sample: summary["nearest_sample"].as_f64().unwrap_or(f64::NAN),
-            refinements: summary["iterations"].as_u64().unwrap_or(1).saturating_sub(1) as usize,
+            observed_error_cm: reach_observed(summary.as_ref()).map(|(_, e)| e),
+            nearest_sample: summary
+                .as_ref()
+                .and_then(|s| s.nearest_sample)
+                .unwrap_or(f64::NAN),
+            refinements: summary.as_ref().map_or(0, |s| s.iterations.saturating_sub(1)),
             refused,
         };
         progress(&t);
@@ -633,18 +640,18 @@ pub fn trajectory_run_on(
             };
             let (summary, refused) = reach_measured(engine, target, refine, sink)?;
             if update_orientation {
-                if let Some((observed, _)) = reach_observed(&summary) {
+                if let Some((observed, _)) = reach_observed(summary.as_ref()) {
                     orientation = observed.rotvec;
                     last_seen = Some(observed);
                 }
             }
             let mut point = trajectory_point(k + 1, desired, hand_cube_in_torso(handle));
             point.refused = refused;
-            point.nearest_sample = summary["nearest_sample"].as_f64().unwrap_or(f64::NAN);
-            point.outside_workspace = summary["warnings"].as_array().is_some_and(|w| {
-                w.iter()
-                    .any(|m| m.as_str().is_some_and(|m| m.contains("outside the trained")))
-            });
+            point.nearest_sample = summary
+                .as_ref()
+                .and_then(|s| s.nearest_sample)
+                .unwrap_or(f64::NAN);
+            point.outside_workspace = summary.as_ref().is_some_and(|s| s.outside_workspace);
             points.push(point);
         }
         Ok(())

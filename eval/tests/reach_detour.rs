@@ -98,9 +98,9 @@ impl ReachRun {
         self.warnings(DETOUR_WARNING)
     }
     /// The summary of the finished reach.
-    fn summary(&self) -> Option<&serde_json::Value> {
+    fn summary(&self) -> Option<&softgrasp_engine::summary::ReachSummary> {
         self.events.iter().find_map(|e| match e {
-            Event::JobFinished { job, detail, .. } if job == "reach" => Some(detail),
+            Event::JobFinished { job, detail, .. } if job == "reach" => detail.as_reach(),
             _ => None,
         })
     }
@@ -117,7 +117,13 @@ impl ReachRun {
             .collect()
     }
     fn refused(&self) -> bool {
-        matches!(&self.result, Err(EngineError::JobFailed { reason, .. }) if reason.contains("refused"))
+        matches!(
+            &self.result,
+            Err(EngineError::JobFailed {
+                kind: softgrasp_engine::summary::FailureKind::Refused,
+                ..
+            })
+        )
     }
 }
 
@@ -235,7 +241,7 @@ fn a_refused_move_goes_round_through_the_middle_and_still_reaches_the_goal() {
         assert!(run.result.is_ok(), "the retry failed: {:?}", run.result);
         let finished = run.events.iter().any(|e| {
             matches!(e, Event::JobFinished { job, detail, .. }
-                if job == "reach" && detail["warnings"].to_string().contains(DETOUR_WARNING))
+                if job == "reach" && detail.as_reach().is_some_and(|r| r.warnings.iter().any(|w| w.contains(DETOUR_WARNING))))
         });
         assert!(finished, "the reach's summary does not list the detour");
         let error = handle.hand_cube_in_camera().distance_to(&target);
@@ -295,8 +301,8 @@ fn a_second_refusal_stops_the_reach_short_instead_of_detouring_again() {
         run.result
     );
     let summary = run.summary().expect("the reach's summary");
-    let why = summary["stopped_short"].as_str().unwrap_or_default();
-    assert!(why.contains("would hit"), "{summary}");
+    let why = summary.stopped_short.as_deref().unwrap_or_default();
+    assert!(why.contains("would hit"), "{summary:?}");
     // The arm stays on the last command the safety accepted (clear of the body) and sits on it ...
     let state = engine.devices_mut().arm.read().unwrap();
     assert!(clearance(&state.commanded).0 >= 0.0, "{:?}", state.commanded.0);
@@ -313,7 +319,7 @@ fn a_second_refusal_stops_the_reach_short_instead_of_detouring_again() {
         from_middle * 100.0
     );
     // The camera's view of where it stopped is in the summary too.
-    assert!(summary["error_cm"].as_f64().is_some(), "{summary}");
+    assert!(summary.error_cm.is_some(), "{summary:?}");
     for q in &run.path {
         assert!(clearance(q).0 > -0.002, "the arm entered the body at {:?}", q.0);
     }

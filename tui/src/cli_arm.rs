@@ -7,6 +7,7 @@ use anyhow::{bail, Context, Result};
 use softgrasp_engine::devices::Arm as _;
 use softgrasp_engine::joints::{Joint, JointAngles};
 use softgrasp_engine::safety::SafetyConfig;
+use softgrasp_engine::summary::JobSummary;
 use softgrasp_engine::{ArmState, Command, Engine, Event};
 use std::process::ExitCode;
 
@@ -128,17 +129,17 @@ fn report(engine: &mut Engine) -> Option<bool> {
     let mut settled = None;
     for e in engine.drain_events() {
         match e {
-            Event::JobFinished { job, detail, .. } => {
-                settled = detail.get("settled").and_then(|s| s.as_bool()).or(settled);
-                let err = detail.get("max_error_rad").and_then(|v| v.as_f64());
-                let secs = detail.get("seconds").and_then(|v| v.as_f64());
-                match (err, secs) {
-                    (Some(err), Some(secs)) => {
-                        eprintln!("{job}: done in {secs:.2} s, max error {:.2}°", err.to_degrees())
-                    }
-                    _ => eprintln!("{job}: done {detail}"),
+            Event::JobFinished { job, detail, .. } => match &detail {
+                JobSummary::Move(m) => {
+                    settled = Some(m.settled);
+                    eprintln!(
+                        "{job}: done in {:.2} s, max error {:.2}°",
+                        m.seconds,
+                        m.max_error_rad.to_degrees()
+                    )
                 }
-            }
+                other => eprintln!("{job}: done {}", other.to_json()),
+            },
             Event::JobFailed { job, reason, .. } => eprintln!("{job}: FAILED: {reason}"),
             Event::EStop { reason, .. } => eprintln!("E-STOP: {reason}"),
             Event::DeviceFault { device, reason, .. } => eprintln!("{device} fault: {reason}"),

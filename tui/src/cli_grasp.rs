@@ -8,6 +8,7 @@ use crate::cli_eval::Models;
 use crate::live::{Bar, Live};
 use crate::setup::{build_engine, DeviceArgs, Pace};
 use anyhow::{bail, Context, Result};
+use softgrasp_engine::jobs::grasp::{Phase, Planned};
 use softgrasp_engine::learned::Learned;
 use softgrasp_engine::tactile::SensorLayout;
 use softgrasp_engine::{Command, Event};
@@ -89,7 +90,7 @@ fn write_events(events: &[Event], json: bool, out: &mut impl Write) -> Result<()
             continue;
         }
         let text = match e {
-            Event::TaskPhase { time, phase, .. } => format!("[{time:9.3}] grasp: phase {phase}"),
+            Event::TaskPhase { time, phase, .. } => format!("[{time:9.3}] grasp: phase {}", phase.name()),
             Event::TaskPlanned {
                 time,
                 step,
@@ -97,35 +98,40 @@ fn write_events(events: &[Event], json: bool, out: &mut impl Write) -> Result<()
                 action,
                 plan,
             } => {
-                let mut s = format!("[{time:9.3}] grasp: step {step} ({phase}): {action}");
-                if let (Some(d), Some(a)) =
-                    (plan["plan"]["delta"].as_array(), plan["plan"]["alpha"].as_array())
-                {
-                    let f = |v: &Vec<serde_json::Value>| {
-                        v.iter()
-                            .map(|x| format!("{:+.4}", x.as_f64().unwrap_or(f64::NAN)))
-                            .collect::<Vec<_>>()
-                            .join(" ")
-                    };
-                    s.push_str(&format!("  Δθ [{}] rad  α [{}]", f(d), f(a)));
+                let mut s = format!("[{time:9.3}] grasp: step {step} ({}): {action}", phase.name());
+                let joints = match plan {
+                    Planned::Reach { plan, .. } | Planned::Servo { plan, .. } => Some(plan),
+                    Planned::Inflate { .. } => None,
+                };
+                if let Some(p) = joints {
+                    let f = |v: &[f64; 4]| v.iter().map(|x| format!("{x:+.4}")).collect::<Vec<_>>().join(" ");
+                    s.push_str(&format!("  Δθ [{}] rad  α [{}]", f(&p.delta), f(&p.alpha)));
                 }
-                if let Some(t) = plan["translation_gripper"].as_array() {
-                    let mm: Vec<String> = t
+                if let Planned::Servo {
+                    translation_gripper, ..
+                } = plan
+                {
+                    let mm: Vec<String> = translation_gripper
                         .iter()
-                        .map(|x| format!("{:+.1}", 1000.0 * x.as_f64().unwrap_or(f64::NAN)))
+                        .map(|x| format!("{:+.1}", 1000.0 * x))
                         .collect();
                     s.push_str(&format!("  move [{}] mm (gripper frame)", mm.join(" ")));
                 }
                 s
             }
-            Event::JobFinished { time, job, detail } => {
-                let brief = serde_json::json!({
-                    "phase": detail["phase"], "servo_steps": detail["servo_steps"], "reaches": detail["reaches"],
-                    "aligned": detail["aligned"], "alignment_cm": detail["alignment_cm"], "seconds": detail["seconds"],
-                });
-                format!("[{time:9.3}] {job}: done {brief}")
-            }
-            Event::JobFailed { time, job, reason } => format!("[{time:9.3}] {job}: FAILED {reason}"),
+            Event::JobFinished { time, job, detail } => match detail.as_grasp() {
+                Some(g) => {
+                    let brief = serde_json::json!({
+                        "phase": g.phase, "servo_steps": g.servo_steps, "reaches": g.reaches,
+                        "aligned": g.aligned, "alignment_cm": g.alignment_cm, "seconds": g.seconds,
+                    });
+                    format!("[{time:9.3}] {job}: done {brief}")
+                }
+                None => format!("[{time:9.3}] {job}: done {}", detail.to_json()),
+            },
+            Event::JobFailed {
+                time, job, reason, ..
+            } => format!("[{time:9.3}] {job}: FAILED {reason}"),
             Event::Warning { time, message } => format!("[{time:9.3}] warning: {message}"),
             Event::EStop { time, reason } => format!("[{time:9.3}] E-STOP: {reason}"),
             _ => continue,
@@ -206,7 +212,11 @@ pub fn run_grasp(devices: &DeviceArgs, args: &GraspArgs) -> Result<ExitCode> {
     live.bar.clear();
     let last = engine.state().last;
     engine.shutdown()?;
-    Ok(if last["phase"] == "holding" {
+    let holding = last
+        .as_ref()
+        .and_then(|l| l.as_grasp())
+        .is_some_and(|g| g.phase == Phase::Holding);
+    Ok(if holding {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE

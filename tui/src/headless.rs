@@ -106,9 +106,9 @@ fn human(e: &Event) -> Option<String> {
             None => format!("[{time:9.3}] {job}: paused"),
         },
         Event::JobResumed { time, job } => format!("[{time:9.3}] {job}: resumed"),
-        Event::JobFinished { time, job, detail } => format!("[{time:9.3}] {job}: done {detail}"),
+        Event::JobFinished { time, job, detail } => format!("[{time:9.3}] {job}: done {}", detail.to_json()),
         Event::JobCancelled { time, job } => format!("[{time:9.3}] {job}: cancelled"),
-        Event::JobFailed { time, job, reason } => format!("[{time:9.3}] {job}: FAILED {reason}"),
+        Event::JobFailed { time, job, reason, .. } => format!("[{time:9.3}] {job}: FAILED {reason}"),
         Event::TrainingEpoch {
             epoch,
             net,
@@ -127,14 +127,18 @@ fn human(e: &Event) -> Option<String> {
         Event::DeviceFault { time, device, reason } => format!("[{time:9.3}] {device} fault: {reason}"),
         Event::Warning { time, message } => format!("[{time:9.3}] warning: {message}"),
         Event::Info { time, message } => format!("[{time:9.3}] {message}"),
-        Event::TaskPhase { time, phase, .. } => format!("[{time:9.3}] grasp: phase {phase}"),
+        Event::TaskPhase { time, phase, .. } => format!("[{time:9.3}] grasp: phase {}", phase.name()),
         Event::TaskPlanned {
             time,
             step,
             phase,
             action,
             plan,
-        } => format!("[{time:9.3}] grasp: step {step} ({phase}) planned: {action} {plan}"),
+        } => format!(
+            "[{time:9.3}] grasp: step {step} ({}) planned: {action} {}",
+            phase.name(),
+            serde_json::to_value(plan).unwrap_or_default()
+        ),
         Event::BabbleSample { .. } => return None,
         Event::ReachPlanned {
             time,

@@ -191,7 +191,7 @@ impl Live {
         cmd: Command,
         max_seconds: f64,
         out: &mut dyn FnMut(&[Event]) -> Result<()>,
-    ) -> Result<Result<serde_json::Value, EngineError>> {
+    ) -> Result<Result<Option<softgrasp_engine::summary::JobSummary>, EngineError>> {
         let submitted = engine.submit(cmd);
         hand_out(engine, out)?;
         if let Err(e) = submitted {

@@ -54,7 +54,7 @@ pub struct Engine {
     selected_target: Option<u32>,
     last_arm: Option<ArmState>,
     last_gripper: Option<GripperState>,
-    last_summary: serde_json::Value,
+    last_summary: Option<crate::summary::JobSummary>,
     monitor: Option<Monitor>,
     last_tactile: Option<TactileFrame>,
     last_cubes: Option<(f64, Vec<CubeDetection>)>,
@@ -131,7 +131,7 @@ impl Engine {
             selected_target: None,
             last_arm: None,
             last_gripper: None,
-            last_summary: serde_json::Value::Null,
+            last_summary: None,
             monitor: None,
             last_tactile: None,
             last_cubes: None,
@@ -301,7 +301,7 @@ impl Engine {
                     job.handle(&cmd, &mut ctx)
                 };
                 if let Some(detail) = job.take_finished() {
-                    self.last_summary = detail.clone();
+                    self.last_summary = Some(detail.clone());
                     self.paused = false;
                     self.emit(Event::JobFinished {
                         time: now,
@@ -574,7 +574,7 @@ impl Engine {
                 Ok(())
             }
             Ok(JobStatus::Done(detail)) => {
-                self.last_summary = detail.clone();
+                self.last_summary = Some(detail.clone());
                 self.emit(Event::JobFinished {
                     time: self.clock.now(),
                     job: job.name(),
@@ -596,6 +596,7 @@ impl Engine {
             }
             Err(e) => {
                 let reason = e.to_string();
+                let kind = crate::summary::FailureKind::of(&e);
                 // A moving job that lost its arm (its command or read found the link gone before the
                 // engine's own read did) latches the e-stop, as the engine's read would have: losing a
                 // device stops motion first and reports second.
@@ -611,6 +612,7 @@ impl Engine {
                     time: self.clock.now(),
                     job: job.name(),
                     reason: reason.clone(),
+                    kind,
                 });
                 if job.moves_arm() {
                     self.hold_measured();
@@ -618,6 +620,7 @@ impl Engine {
                 Err(EngineError::JobFailed {
                     job: job.name(),
                     reason,
+                    kind,
                 })
             }
         }

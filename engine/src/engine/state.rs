@@ -8,7 +8,7 @@ pub struct JobInfo {
     pub paused: bool,
     pub done: u64,
     pub total: u64,
-    pub detail: serde_json::Value,
+    pub detail: crate::summary::JobView,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -39,7 +39,7 @@ pub struct EngineState {
     pub selected_target: Option<u32>,
     pub learned: crate::learned::LearnedSummary,
     /// The last finished job's summary, for `expect last.xxx`.
-    pub last: serde_json::Value,
+    pub last: Option<crate::summary::JobSummary>,
     /// Latest tactile frame, when monitoring (TUI) or a job read one.
     pub tactile: Option<TactileFrame>,
     /// Latest camera detections (time, cubes), when monitoring or a job looked.

@@ -159,10 +159,12 @@ impl Engine {
                     now - since,
                     limit
                 );
+                let kind = crate::summary::FailureKind::LinkLost;
                 self.emit(Event::JobFailed {
                     time: now,
                     job: job.name(),
                     reason: reason.clone(),
+                    kind,
                 });
                 if job.moves_arm() {
                     self.hold_measured();
@@ -170,6 +172,7 @@ impl Engine {
                 return Err(EngineError::JobFailed {
                     job: job.name(),
                     reason,
+                    kind,
                 });
             }
         }

@@ -2,6 +2,7 @@
 
 use crate::error::EngineError;
 use crate::job::{Job, JobCtx, JobStatus};
+use crate::summary::{JobSummary, LoadedSummary};
 use std::path::PathBuf;
 
 /// Saves or loads a session folder: one step, no motion.
@@ -31,13 +32,13 @@ impl Job for FolderJob {
             });
         }
         let s = ctx.learned.summary();
-        Ok(JobStatus::Done(serde_json::json!({
-            "dir": self.dir.display().to_string(),
-            "modulation_samples": s.modulation_samples,
-            "ik_samples": s.ik_samples,
-            "modulation_trained": s.modulation_trained,
-            "ik_trained": s.ik_trained,
-            "warnings": warnings,
+        Ok(JobStatus::Done(JobSummary::Loaded(LoadedSummary {
+            dir: self.dir.display().to_string(),
+            modulation_samples: s.modulation_samples,
+            ik_samples: s.ik_samples,
+            modulation_trained: s.modulation_trained,
+            ik_trained: s.ik_trained,
+            warnings,
         })))
     }
 }

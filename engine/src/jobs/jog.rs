@@ -4,6 +4,7 @@ use crate::command::Command;
 use crate::error::EngineError;
 use crate::job::{Job, JobCtx, JobStatus};
 use crate::joints::JointAngles;
+use crate::summary::{JobSummary, JobView, JogSummary, JogView};
 
 /// How long one `jog` command keeps the joint moving, seconds of the engine's clock. A terminal that
 /// reports key releases ends a jog at once (`jog stop`); one that does not repeats the key every 30-50 ms
@@ -22,7 +23,7 @@ pub struct JogJob {
     speed: f64,
     lease_until: f64,
     target: Option<JointAngles>,
-    finished: Option<serde_json::Value>,
+    finished: Option<JobSummary>,
     elapsed: f64,
 }
 
@@ -50,10 +51,12 @@ impl JogJob {
         self.lease_until = lease_until;
     }
 
-    fn summary(&self, why: &str) -> serde_json::Value {
-        serde_json::json!({
-            "joint": self.joint.name(), "ended": why, "seconds": self.elapsed,
-            "target": self.target,
+    fn summary(&self, why: &str) -> JobSummary {
+        JobSummary::Jog(JogSummary {
+            joint: self.joint,
+            ended: why.to_string(),
+            seconds: self.elapsed,
+            target: self.target,
         })
     }
 }
@@ -66,10 +69,12 @@ impl Job for JogJob {
         true
     }
     /// What a front end shows while the key is held: which joint, which way, until when.
-    fn snapshot(&self) -> serde_json::Value {
-        serde_json::json!({
-            "joint": self.joint.name(), "direction": if self.direction < 0.0 { "-" } else { "+" },
-            "speed": self.speed, "lease_until": self.lease_until,
+    fn snapshot(&self) -> JobView {
+        JobView::Jog(JogView {
+            joint: self.joint,
+            direction: if self.direction < 0.0 { "-" } else { "+" }.into(),
+            speed: self.speed,
+            lease_until: self.lease_until,
         })
     }
     fn handle(&mut self, cmd: &Command, ctx: &mut JobCtx<'_>) -> Result<bool, EngineError> {
@@ -89,7 +94,7 @@ impl Job for JogJob {
             _ => Ok(false),
         }
     }
-    fn take_finished(&mut self) -> Option<serde_json::Value> {
+    fn take_finished(&mut self) -> Option<JobSummary> {
         self.finished.take()
     }
     fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {

@@ -3,6 +3,7 @@
 use crate::error::EngineError;
 use crate::job::{Job, JobCtx, JobStatus};
 use crate::joints::JointAngles;
+use crate::summary::{JobSummary, MoveSummary};
 
 /// Move to joint angles on a straight joint-space line at a fraction of each joint's max speed, then
 /// wait until the encoders settle.
@@ -80,9 +81,12 @@ impl Job for MoveJob {
             if self.limp_after {
                 ctx.devices.arm.set_stiffness(0.0)?;
             }
-            return Ok(JobStatus::Done(serde_json::json!({
-                "target": self.target, "measured": measured, "max_error_rad": err,
-                "settled": err < 0.01, "seconds": self.elapsed,
+            return Ok(JobStatus::Done(JobSummary::Move(MoveSummary {
+                target: self.target,
+                measured,
+                max_error_rad: err,
+                settled: err < 0.01,
+                seconds: self.elapsed,
             })));
         }
         Ok(JobStatus::Running)

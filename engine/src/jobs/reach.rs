@@ -30,6 +30,7 @@ use crate::reach::{
     corrected_goal, mean_pose, next_after, plan, position_standard_error, workspace_check, ReachPlan,
     RESULT_FRAMES,
 };
+use crate::summary::{JobSummary, JobView, ReachSummary, ReachView};
 
 /// Looking at the result of a move that settled with the encoders at `measured`: images from this
 /// control period on.
@@ -73,6 +74,8 @@ pub struct ReachJob {
     last_observed: Option<Pose>,
     last_error: Option<f64>,
     warnings: Vec<String>,
+    /// The target lay outside the trained workspace (reached anyway under the `warn` policy).
+    outside_workspace: bool,
     elapsed: f64,
     /// Whether this reach has made its one detour (see [`Phase::Detour`]).
     detoured: bool,
@@ -106,6 +109,7 @@ impl ReachJob {
             last_observed: None,
             last_error: None,
             warnings: Vec::new(),
+            outside_workspace: false,
             elapsed: 0.0,
             best: None,
             returning: false,
@@ -175,6 +179,7 @@ impl ReachJob {
         let p = plan(ctx.learned, &goal, &start, self.iteration)?;
         if self.iteration == 0 {
             if let Some(msg) = workspace_check(ctx.learned, &p, "reach: target")? {
+                self.outside_workspace = true;
                 let time = ctx.now();
                 ctx.emit(Event::Warning {
                     time,
@@ -199,22 +204,23 @@ impl ReachJob {
         Ok(())
     }
 
-    fn summary(&self, measured: &JointAngles) -> serde_json::Value {
-        serde_json::json!({
-            "target": self.target,
-            "goal": self.goal,
-            "observed": self.last_observed,
-            "error_cm": self.last_error.map(|e| e * 100.0),
-            "iterations": self.iteration + 1,
-            "refine": self.refine,
-            "nearest_sample": self.plans.first().map(|p| p.nearest_sample),
-            "nearest_sample_cm": self.plans.first().map(|p| p.nearest_sample_m * 100.0),
-            "plans": self.plans,
-            "measured": measured,
-            "seconds": self.elapsed,
-            "warnings": self.warnings,
-            "stopped_short": self.stopped_short,
-            "kept_iteration": self.best.map(|b| b.2),
+    fn summary(&self, measured: &JointAngles) -> JobSummary {
+        JobSummary::Reach(ReachSummary {
+            target: self.target,
+            goal: self.goal,
+            observed: self.last_observed,
+            error_cm: self.last_error.map(|e| e * 100.0),
+            iterations: self.iteration + 1,
+            refine: self.refine,
+            nearest_sample: self.plans.first().map(|p| p.nearest_sample),
+            nearest_sample_cm: self.plans.first().map(|p| p.nearest_sample_m * 100.0),
+            outside_workspace: self.outside_workspace,
+            plans: self.plans.clone(),
+            measured: *measured,
+            seconds: self.elapsed,
+            warnings: self.warnings.clone(),
+            stopped_short: self.stopped_short.clone(),
+            kept_iteration: self.best.map(|b| b.2),
         })
     }
 }
@@ -235,11 +241,13 @@ impl Job for ReachJob {
             _ => None,
         }
     }
-    fn snapshot(&self) -> serde_json::Value {
-        serde_json::json!({
-            "target": self.target, "iteration": self.iteration, "plan": self.plans.last(),
-            "error_cm": self.last_error.map(|e| e * 100.0),
-            "cpg": self.cpg_state(),
+    fn snapshot(&self) -> JobView {
+        JobView::Reach(ReachView {
+            cpg: self.cpg_state(),
+            error_cm: self.last_error.map(|e| e * 100.0),
+            iteration: self.iteration,
+            plan: self.plans.last().copied(),
+            target: self.target,
         })
     }
     fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {

@@ -3,6 +3,7 @@
 use crate::devices::GripperCommand;
 use crate::error::EngineError;
 use crate::job::{Job, JobCtx, JobStatus};
+use crate::summary::{JobSummary, ReleaseSummary};
 
 /// `release` with no task running: deflate the gripper and wait until it is open.
 pub struct ReleaseJob {
@@ -40,8 +41,10 @@ impl Job for ReleaseJob {
         };
         let g = ctx.devices.gripper.state()?;
         if g.inflation <= 0.01 || now - started > 10.0 {
-            return Ok(JobStatus::Done(serde_json::json!({
-                "phase": "released", "inflation": g.inflation, "seconds": now - started,
+            return Ok(JobStatus::Done(JobSummary::Release(ReleaseSummary {
+                phase: crate::jobs::grasp::Phase::Released,
+                inflation: g.inflation,
+                seconds: now - started,
             })));
         }
         // Not an arm job, so the engine does not pace it: advance simulated time a little per step.

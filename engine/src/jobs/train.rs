@@ -9,6 +9,9 @@ use crate::joints::LEARNED_JOINTS;
 use crate::learned::{CurvePoint, IkNetSummary, Learned, ModulationNetSummary};
 use crate::mlp::{ModelShape, TrainConfig, Trainer};
 use crate::stats::joint_error;
+use crate::summary::{
+    IkTrainingSummary, JobSummary, JobView, ModulationNetTraining, ModulationTrainingSummary, NetTrainingView,
+};
 
 pub struct TrainJob {
     kind: crate::command::NetKind,
@@ -87,7 +90,7 @@ impl TrainJob {
         })
     }
 
-    fn finish(&mut self, learned: &mut Learned) -> serde_json::Value {
+    fn finish(&mut self, learned: &mut Learned) -> JobSummary {
         match self.kind {
             crate::command::NetKind::Modulation => {
                 let mut summaries = Vec::new();
@@ -139,14 +142,25 @@ impl TrainJob {
                     });
                     learned.modulation_nets[i] = Some(model);
                 }
-                let out = serde_json::json!({
-                    "net": "modulation",
-                    "joints": summaries.iter().map(|s| serde_json::json!({
-                        "joint": s.joint, "samples": s.samples, "epochs": s.epochs,
-                        "test_rmse_alpha": s.test_rmse, "delta_mean_abs_rad": s.delta_error.mean_abs_rad,
-                    })).collect::<Vec<_>>(),
-                    "delta_mean_abs_rad": crate::stats::stats(
-                        &summaries.iter().map(|s| s.delta_error.mean_abs_rad).collect::<Vec<_>>()).0,
+                let out = JobSummary::ModulationTraining(ModulationTrainingSummary {
+                    net: "modulation".into(),
+                    joints: summaries
+                        .iter()
+                        .map(|s| ModulationNetTraining {
+                            joint: s.joint,
+                            samples: s.samples,
+                            epochs: s.epochs,
+                            test_rmse_alpha: s.test_rmse,
+                            delta_mean_abs_rad: s.delta_error.mean_abs_rad,
+                        })
+                        .collect(),
+                    delta_mean_abs_rad: crate::stats::stats(
+                        &summaries
+                            .iter()
+                            .map(|s| s.delta_error.mean_abs_rad)
+                            .collect::<Vec<_>>(),
+                    )
+                    .0,
                 });
                 learned.modulation_summaries = summaries;
                 out
@@ -168,10 +182,12 @@ impl TrainJob {
                     test_rmse: t.best_test_rmse(),
                     joints,
                 };
-                let out = serde_json::json!({
-                    "net": "ik", "samples": summary.samples, "epochs": summary.epochs,
-                    "test_rmse": summary.test_rmse,
-                    "joint_rmse": summary.joints.iter().map(|j| j.rmse_rad).collect::<Vec<_>>(),
+                let out = JobSummary::IkTraining(IkTrainingSummary {
+                    net: "ik".into(),
+                    samples: summary.samples,
+                    epochs: summary.epochs,
+                    test_rmse: summary.test_rmse,
+                    joint_rmse: summary.joints.iter().map(|j| j.rmse_rad).collect(),
                 });
                 learned.ik_summary = Some(summary);
                 learned.set_ik_model(model);
@@ -200,13 +216,18 @@ impl Job for TrainJob {
             .sum();
         (done, total)
     }
-    fn snapshot(&self) -> serde_json::Value {
-        serde_json::json!(self
-            .trainers
-            .iter()
-            .map(|(n, t, _)| serde_json::json!({"net": n, "epoch": t.epochs_done(),
-                "best_test_rmse": t.best_test_rmse(), "last": t.last_report()}))
-            .collect::<Vec<_>>())
+    fn snapshot(&self) -> JobView {
+        JobView::Training(
+            self.trainers
+                .iter()
+                .map(|(n, t, _)| NetTrainingView {
+                    net: n.clone(),
+                    epoch: t.epochs_done(),
+                    best_test_rmse: t.best_test_rmse(),
+                    last: t.last_report(),
+                })
+                .collect(),
+        )
     }
     fn step(&mut self, ctx: &mut JobCtx<'_>) -> Result<JobStatus, EngineError> {
         let mut all_done = true;

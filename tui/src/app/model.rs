@@ -231,12 +231,17 @@ impl UiModel {
                     test: *test_rmse,
                 });
             }
-            Event::TaskPhase { phase, .. } if self.task_phases.last() != Some(phase) => {
-                self.task_phases.push(phase.clone());
+            Event::TaskPhase { phase, .. }
+                if self.task_phases.last().map(String::as_str) != Some(phase.name()) =>
+            {
+                self.task_phases.push(phase.name().to_string());
             }
             Event::TaskPlanned {
                 step, action, plan, ..
-            } => self.task_plan = Some((*step, action.clone(), plan.clone())),
+            } => {
+                let plan = serde_json::to_value(plan).unwrap_or_default();
+                self.task_plan = Some((*step, action.clone(), plan));
+            }
             Event::ReachResult { error_cm, .. } => self.reach_errors_cm.push(*error_cm),
             Event::Command { time, line } => self.push_log(*time, LogLevel::Info, format!("> {line}")),
             Event::JobStarted { time, job } => {
@@ -263,7 +268,9 @@ impl UiModel {
                 None => self.push_log(*time, LogLevel::Info, format!("{job} paused")),
             },
             Event::JobResumed { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} resumed")),
-            Event::JobFailed { time, job, reason } => {
+            Event::JobFailed {
+                time, job, reason, ..
+            } => {
                 if job == "grasp" {
                     self.task_outcome = Some(format!("failed: {reason}"));
                 }

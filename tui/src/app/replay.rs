@@ -264,7 +264,7 @@ impl ReplayDriver {
                     paused: false,
                     done: 0,
                     total: 0,
-                    detail: serde_json::Value::Null,
+                    detail: softgrasp_engine::summary::JobView::None,
                 })
             }
             Event::JobProgress { job, done, total, .. } => {

@@ -367,12 +367,14 @@ fn babble(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
         .unwrap_or_default();
     let mut text = Vec::new();
     // The running job's own counters (samples kept, refused moves, cubes not seen ...).
-    if let Some(j) = job.filter(|j| !j.detail.is_null()) {
+    if let Some(j) = job.filter(|j| !j.detail.is_none()) {
         text.push(Line::styled(
             j.name.clone(),
             Style::default().add_modifier(Modifier::BOLD),
         ));
-        text.extend(summary_lines(&j.detail));
+        text.extend(summary_lines(
+            &serde_json::to_value(&j.detail).unwrap_or_default(),
+        ));
         text.push(Line::from(""));
     }
     if learned.is_empty() {
@@ -1037,7 +1039,9 @@ fn task(f: &mut Frame, area: Rect, m: &UiModel) {
                 j.name,
                 if j.paused { " (paused)" } else { "" }
             ))];
-            l.extend(summary_lines(&j.detail));
+            l.extend(summary_lines(
+                &serde_json::to_value(&j.detail).unwrap_or_default(),
+            ));
             l
         }
         None => vec![Line::from(
@@ -1077,13 +1081,13 @@ fn task(f: &mut Frame, area: Rect, m: &UiModel) {
             Style::default().fg(color),
         ));
     }
-    if let Some(last) = m.state.as_ref().map(|s| &s.last).filter(|v| !v.is_null()) {
+    if let Some(last) = m.state.as_ref().and_then(|s| s.last.as_ref()) {
         lines.push(Line::from(""));
         lines.push(Line::styled(
             "last result",
             Style::default().add_modifier(Modifier::BOLD),
         ));
-        lines.extend(summary_lines(last));
+        lines.extend(summary_lines(&last.to_json()));
     }
     f.render_widget(
         Paragraph::new(lines)
@@ -1421,11 +1425,10 @@ fn help(f: &mut Frame, area: Rect, keys: &KeyMap) {
 /// on any true-colour terminal, SSH included; a frame of wrong size is skipped, not read past its end.
 /// "JOINT DIRECTION" of a running jog job, from its snapshot.
 fn jog_what(j: &softgrasp_engine::engine::JobInfo) -> String {
-    format!(
-        "{} {}",
-        j.detail["joint"].as_str().unwrap_or("?"),
-        j.detail["direction"].as_str().unwrap_or("")
-    )
+    match &j.detail {
+        softgrasp_engine::summary::JobView::Jog(v) => format!("{} {}", v.joint.name(), v.direction),
+        _ => "?".into(),
+    }
 }
 
 /// How a running jog shows, in the header and on the Babbling screen: it moves the arm, so it stands out.

@@ -5,12 +5,13 @@ use super::{progress_event, refused, start_warning};
 use crate::dataset::IkSample;
 use crate::devices::{Arm, DeviceError, HAND_CUBE_ID};
 use crate::error::EngineError;
-use crate::event::Event;
+use crate::event::{BabbleSampleData, Event, SampleKind};
 use crate::job::{FrameRequest, Job, JobCtx, JobStatus};
 use crate::joints::{Joint, LEARNED_JOINTS};
 use crate::learned::{AmbiguousSamples, LearningConfig};
 use crate::motion::{theta_init, CpgMotion, Settled};
 use crate::pose::Pose;
+use crate::summary::{IkBabbleSummary, IkBabbleView, JobSummary, JobView};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -30,6 +31,8 @@ pub struct IkBabble {
     looking: Option<(Settled, FrameRequest)>,
     started: bool,
     refused: usize,
+    /// The newest sample kept, for the front ends.
+    last: Option<IkSample>,
 }
 
 impl IkBabble {
@@ -46,6 +49,7 @@ impl IkBabble {
             looking: None,
             started: false,
             refused: 0,
+            last: None,
         }
     }
 }
@@ -63,10 +67,15 @@ impl Job for IkBabble {
     fn progress(&self) -> (u64, u64) {
         (self.kept as u64, self.samples as u64)
     }
-    fn snapshot(&self) -> serde_json::Value {
-        serde_json::json!({
-            "kept": self.kept, "moves": self.moves, "undetected": self.undetected,
-            "ambiguous": self.ambiguous, "resolved_to_other": self.resolved_to_other,
+    fn snapshot(&self) -> JobView {
+        JobView::IkBabble(IkBabbleView {
+            ambiguous: self.ambiguous,
+            kept: self.kept,
+            last: self.last,
+            moves: self.moves,
+            refused: self.refused,
+            resolved_to_other: self.resolved_to_other,
+            undetected: self.undetected,
         })
     }
     fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
@@ -85,11 +94,14 @@ impl Job for IkBabble {
         }
         if self.motion.is_none() {
             if self.kept >= self.samples {
-                return Ok(JobStatus::Done(serde_json::json!({
-                    "kept": self.kept, "moves": self.moves, "undetected": self.undetected,
-                    "ambiguous": self.ambiguous, "resolved_to_other": self.resolved_to_other,
-                    "refused": self.refused,
-                    "ik_samples": ctx.learned.ik_data.len(),
+                return Ok(JobStatus::Done(JobSummary::IkBabble(IkBabbleSummary {
+                    ambiguous: self.ambiguous,
+                    ik_samples: ctx.learned.ik_data.len(),
+                    kept: self.kept,
+                    moves: self.moves,
+                    refused: self.refused,
+                    resolved_to_other: self.resolved_to_other,
+                    undetected: self.undetected,
                 })));
             }
             // Guard against a camera that never sees the hand: give up after many fruitless moves.
@@ -197,12 +209,13 @@ impl IkBabble {
         let s = IkSample { pose, joints };
         ctx.learned.add_ik_sample(s)?;
         self.kept += 1;
+        self.last = Some(s);
         let time = ctx.now();
         ctx.emit(Event::BabbleSample {
             time,
-            kind: "ik".into(),
+            kind: SampleKind::Ik,
             index: ctx.learned.ik_data.len() as u64,
-            sample: serde_json::to_value(s).unwrap_or_default(),
+            sample: BabbleSampleData::Ik(s),
         });
         if self.kept % config.progress_every.max(1) == 0 || self.kept == self.samples {
             progress_event(ctx, &self.name(), self.kept as u64, self.samples as u64);

@@ -4,11 +4,12 @@ use super::{near_limit, progress_event, refused, start_warning};
 use crate::dataset::ModulationSample;
 use crate::devices::{Arm, DeviceError};
 use crate::error::EngineError;
-use crate::event::Event;
+use crate::event::{BabbleSampleData, Event, SampleKind};
 use crate::job::{Job, JobCtx, JobStatus};
 use crate::joints::{Joint, JointAngles, LEARNED_JOINTS};
 use crate::learned::Learned;
 use crate::motion::{theta_init, CpgMotion};
+use crate::summary::{JobSummary, JobView, ModulationBabbleSummary, ModulationBabbleView};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -29,6 +30,9 @@ pub struct ModulationBabble {
     before: Option<JointAngles>,
     started: bool,
     refused: usize,
+    /// Samples kept per learned joint, and the newest one, for the front ends.
+    per_joint: [usize; 4],
+    last: Option<ModulationSample>,
 }
 
 impl ModulationBabble {
@@ -43,16 +47,18 @@ impl ModulationBabble {
             before: None,
             started: false,
             refused: 0,
+            per_joint: [0; 4],
+            last: None,
         }
     }
 
-    fn summary(&self, learned: &Learned) -> serde_json::Value {
-        serde_json::json!({
-            "actions": self.done,
-            "kept": self.kept,
-            "dropped": self.dropped,
-            "refused": self.refused,
-            "modulation_samples": learned.modulation_data.len(),
+    fn summary(&self, learned: &Learned) -> JobSummary {
+        JobSummary::ModulationBabble(ModulationBabbleSummary {
+            actions: self.done,
+            kept: self.kept,
+            dropped: self.dropped,
+            refused: self.refused,
+            modulation_samples: learned.modulation_data.len(),
         })
     }
 }
@@ -67,9 +73,15 @@ impl Job for ModulationBabble {
     fn progress(&self) -> (u64, u64) {
         (self.done as u64, self.actions as u64)
     }
-    fn snapshot(&self) -> serde_json::Value {
-        serde_json::json!({"kept": self.kept, "dropped": self.dropped,
-            "cpg": self.cpg_state()})
+    fn snapshot(&self) -> JobView {
+        JobView::ModulationBabble(ModulationBabbleView {
+            cpg: self.cpg_state(),
+            dropped: self.dropped,
+            kept: self.kept,
+            last: self.last,
+            per_joint: self.per_joint,
+            refused: self.refused,
+        })
     }
     fn cpg_state(&self) -> Option<crate::cpg::CpgState> {
         self.motion.as_ref().map(|m| m.0.cpg_state())
@@ -166,12 +178,14 @@ impl Job for ModulationBabble {
             };
             ctx.learned.add_modulation_sample(s)?;
             self.kept += 1;
+            self.per_joint[i] += 1;
+            self.last = Some(s);
             let time = ctx.now();
             ctx.emit(Event::BabbleSample {
                 time,
-                kind: "modulation".into(),
+                kind: SampleKind::Modulation,
                 index: ctx.learned.modulation_data.len() as u64,
-                sample: serde_json::to_value(s).unwrap_or_default(),
+                sample: BabbleSampleData::Modulation(s),
             });
         }
         self.before = Some(settled.measured);

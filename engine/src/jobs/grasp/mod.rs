@@ -38,6 +38,7 @@ use crate::motion::CpgMotion;
 use crate::pose::Pose;
 use crate::reach::{corrected_goal, mean_pose, next_after, plan, ReachPlan};
 use crate::servo::{Alignment, ServoDecision};
+use crate::summary::{GraspSummary, JobSummary, PhaseSeconds};
 use crate::tactile::{ProcessedFrame, SensorLayout, Stimulation, TactileProcessor};
 use serde::{Deserialize, Serialize};
 
@@ -114,7 +115,7 @@ impl Phase {
 }
 
 /// One planned action, shown before it runs.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "action", rename_all = "snake_case")]
 pub enum Planned {
     /// A CPG action toward the target (a reach or a reach correction).
@@ -132,7 +133,7 @@ pub enum Planned {
 }
 
 impl Planned {
-    fn action(&self) -> &'static str {
+    pub fn action(&self) -> &'static str {
         match self {
             Planned::Reach { .. } => "reach",
             Planned::Servo { .. } => "servo",
@@ -142,7 +143,7 @@ impl Planned {
 }
 
 /// Δθ and α per learned joint (chain order), with θ before and after, radians.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct JointPlan {
     pub theta_init: [f64; 4],
     pub theta_desired: [f64; 4],
@@ -267,9 +268,9 @@ pub struct GraspTask {
     history: Vec<serde_json::Value>,
     phase_seconds: [f64; 3],
     warnings: Vec<String>,
-    finished: Option<serde_json::Value>,
+    finished: Option<JobSummary>,
     /// Set when `step` itself ends the job (servo-only runs): returned as Done by the next step.
-    finished_now: Option<serde_json::Value>,
+    finished_now: Option<JobSummary>,
     started_at: Option<f64>,
 }
 
@@ -344,7 +345,7 @@ impl GraspTask {
             let time = ctx.now();
             ctx.emit(Event::TaskPhase {
                 time,
-                phase: phase.name().into(),
+                phase,
                 detail: serde_json::json!({"servo_steps": self.servo_steps, "reaches": self.reaches}),
             });
         }
@@ -366,37 +367,37 @@ impl GraspTask {
         ctx.emit(Event::TaskPlanned {
             time,
             step: self.actions + 1,
-            phase: self.phase.name().into(),
+            phase: self.phase,
             action: planned.action().into(),
-            plan: serde_json::to_value(&planned).unwrap_or(serde_json::Value::Null),
+            plan: planned.clone(),
         });
         self.stage = Stage::Ready(planned);
     }
 
-    fn summary(&self, ctx: &JobCtx<'_>) -> serde_json::Value {
-        serde_json::json!({
-            "phase": self.phase.name(),
-            "target_id": self.target_id,
-            "target": self.target,
-            "reaches": self.reaches,
-            "corrections": self.corrections,
-            "servo_steps": self.servo_steps,
-            "actions": self.actions,
-            "aligned": self.aligned,
-            "alignment": self.alignment,
-            "alignment_cm": self.alignment.map(|a| 100.0 * a.y_c.hypot(a.z_c)),
-            "seconds": {
-                "reach": self.phase_seconds[0],
-                "servo": self.phase_seconds[1],
-                "grasp": self.phase_seconds[2],
-                "total": self.started_at.map(|t| ctx.now() - t),
+    fn summary(&self, ctx: &JobCtx<'_>) -> JobSummary {
+        JobSummary::Grasp(GraspSummary {
+            phase: self.phase,
+            target_id: self.target_id,
+            target: self.target,
+            reaches: self.reaches,
+            corrections: self.corrections,
+            servo_steps: self.servo_steps,
+            actions: self.actions,
+            aligned: self.aligned,
+            alignment: self.alignment,
+            alignment_cm: self.alignment.map(|a| 100.0 * a.y_c.hypot(a.z_c)),
+            seconds: PhaseSeconds {
+                reach: self.phase_seconds[0],
+                servo: self.phase_seconds[1],
+                grasp: self.phase_seconds[2],
+                total: self.started_at.map(|t| ctx.now() - t),
             },
-            "history": self.history,
-            "warnings": self.warnings,
+            history: self.history.clone(),
+            warnings: self.warnings.clone(),
         })
     }
 
-    fn finish(&mut self, ctx: &mut JobCtx<'_>, phase: Phase) -> serde_json::Value {
+    fn finish(&mut self, ctx: &mut JobCtx<'_>, phase: Phase) -> JobSummary {
         self.set_phase(ctx, phase);
         self.stage = Stage::Done;
         self.summary(ctx)

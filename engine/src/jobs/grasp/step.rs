@@ -2,6 +2,7 @@
 //! step through the stages.
 
 use super::*;
+use crate::summary::{GraspStage, GraspView, JobView};
 
 impl Job for GraspTask {
     fn name(&self) -> String {
@@ -23,7 +24,7 @@ impl Job for GraspTask {
     fn awaiting_operator(&self) -> bool {
         self.step_mode && !self.go_once && matches!(self.stage, Stage::Ready(_))
     }
-    fn take_finished(&mut self) -> Option<serde_json::Value> {
+    fn take_finished(&mut self) -> Option<JobSummary> {
         self.finished.take()
     }
     fn progress(&self) -> (u64, u64) {
@@ -35,37 +36,36 @@ impl Job for GraspTask {
             _ => None,
         }
     }
-    fn snapshot(&self) -> serde_json::Value {
+    fn snapshot(&self) -> JobView {
         let plan = match &self.stage {
-            Stage::Ready(p) => serde_json::to_value(p).ok(),
+            Stage::Ready(p) => Some(p.clone()),
             _ => None,
         };
         let stage = match &self.stage {
-            Stage::Start { .. } => "starting",
-            Stage::Ready(_) if self.awaiting_operator() => "waiting_for_step",
-            Stage::Ready(_) => "planned",
-            Stage::Moving { .. } => "moving",
-            Stage::Sensing { .. } => "sensing",
-            Stage::Looking { .. } => "looking",
-            Stage::Inflating { .. } => "inflating",
-            Stage::Done => "done",
+            Stage::Start { .. } => GraspStage::Starting,
+            Stage::Ready(_) if self.awaiting_operator() => GraspStage::WaitingForStep,
+            Stage::Ready(_) => GraspStage::Planned,
+            Stage::Moving { .. } => GraspStage::Moving,
+            Stage::Sensing { .. } => GraspStage::Sensing,
+            Stage::Looking { .. } => GraspStage::Looking,
+            Stage::Inflating { .. } => GraspStage::Inflating,
+            Stage::Done => GraspStage::Done,
         };
-        let cpg = self.cpg_state();
-        serde_json::json!({
-            "phase": self.phase.name(),
-            "stage": stage,
-            "step_mode": self.step_mode,
-            "target_id": self.target_id,
-            "steps": self.actions,
-            "servo_steps": self.servo_steps,
-            "reaches": self.reaches,
-            "alignment": self.alignment,
-            "aligned": self.aligned,
-            "centre": self.last_centre,
-            "servo_adapt": self.adapt,
-            "plan": plan,
-            "cpg": cpg,
-        })
+        JobView::Grasp(Box::new(GraspView {
+            phase: self.phase,
+            stage,
+            step_mode: self.step_mode,
+            target_id: self.target_id,
+            steps: self.actions,
+            servo_steps: self.servo_steps,
+            reaches: self.reaches,
+            alignment: self.alignment,
+            aligned: self.aligned,
+            centre: self.last_centre,
+            servo_adapt: self.adapt,
+            plan,
+            cpg: self.cpg_state(),
+        }))
     }
 
     fn handle(&mut self, cmd: &Command, ctx: &mut JobCtx<'_>) -> Result<bool, EngineError> {
@@ -180,7 +180,7 @@ impl Job for GraspTask {
                 let time = ctx.now();
                 ctx.emit(Event::TaskPhase {
                     time,
-                    phase: Phase::Reach.name().into(),
+                    phase: Phase::Reach,
                     detail: serde_json::json!({"target_id": self.target_id, "target": target}),
                 });
                 self.plan_reach(ctx, goal)?;

@@ -111,7 +111,10 @@ mod cases {
     }
 
     fn job_detail(e: &mut Engine) -> serde_json::Value {
-        e.state().job.map(|j| j.detail).unwrap_or(serde_json::Value::Null)
+        e.state()
+            .job
+            .map(|j| serde_json::to_value(j.detail).unwrap())
+            .unwrap_or(serde_json::Value::Null)
     }
 
     #[test]
@@ -160,7 +163,7 @@ mod cases {
         })
         .unwrap();
         e.run_until_idle(120.0).unwrap();
-        let last = e.state().last;
+        let last = serde_json::to_value(e.state().last).unwrap();
         assert_eq!(last["phase"], "holding", "{last:#}");
         assert_eq!(h.grasped(), Some(TARGET_ID), "{last:#}");
         assert!(last["servo_steps"].as_u64().unwrap() <= 8, "{last:#}");
@@ -225,7 +228,7 @@ mod cases {
         // `run` goes straight through from there.
         e.submit(Command::Run).unwrap();
         e.run_until_idle(120.0).unwrap();
-        assert_eq!(e.state().last["phase"], "holding");
+        assert_eq!(serde_json::to_value(e.state().last).unwrap()["phase"], "holding");
         assert_eq!(h.grasped(), Some(TARGET_ID));
     }
 
@@ -240,7 +243,7 @@ mod cases {
         e.run_until_idle(60.0).unwrap();
         e.submit(Command::Abort).unwrap();
         assert!(e.state().job.is_none());
-        assert_eq!(e.state().last["phase"], "aborted");
+        assert_eq!(serde_json::to_value(e.state().last).unwrap()["phase"], "aborted");
         assert_eq!(h.inflation(), 0.0);
     }
 
@@ -283,7 +286,12 @@ mod cases {
         e.submit(Command::Reset).unwrap();
         e.submit(Command::Resume).unwrap();
         e.run_until_idle(120.0).unwrap();
-        assert_eq!(e.state().last["phase"], "holding", "{:#}", e.state().last);
+        assert_eq!(
+            serde_json::to_value(e.state().last).unwrap()["phase"],
+            "holding",
+            "{:#}",
+            serde_json::to_value(e.state().last).unwrap()
+        );
         assert_eq!(h.grasped(), Some(TARGET_ID));
     }
 
@@ -318,7 +326,7 @@ mod cases {
         // Abort works under the e-stop and leaves the gripper as it is.
         e.submit(Command::Abort).unwrap();
         assert!(e.state().job.is_none());
-        assert_eq!(e.state().last["phase"], "aborted");
+        assert_eq!(serde_json::to_value(e.state().last).unwrap()["phase"], "aborted");
         assert!(h.inflation() >= inflating);
     }
 
@@ -438,6 +446,7 @@ mod diagnose {
                         Event::TaskPlanned {
                             step, action, plan, ..
                         } => {
+                            let plan = serde_json::to_value(&plan).unwrap();
                             let d = h.offset_in_hand(TARGET_ID).unwrap() * 1000.0;
                             println!(
                                 "seed {seed} step {step} {action}: true offset (mm, hand) [{:+.1} {:+.1} {:+.1}] alignment {} move {}",
@@ -445,7 +454,7 @@ mod diagnose {
                             );
                         }
                         Event::JobFinished { detail, .. } => {
-                            println!("seed {seed} done: {} {}", detail["phase"], detail["servo_adapt"])
+                            println!("seed {seed} done: {}", detail.to_json())
                         }
                         Event::JobFailed { reason, .. } => println!("seed {seed} failed: {reason}"),
                         Event::Warning { message, .. } => println!("seed {seed} warning: {message}"),
