@@ -464,3 +464,53 @@ fn calibrate_and_sheets_commands_write_their_files() {
     ids.sort();
     assert_eq!(ids, (0..24).collect::<Vec<u64>>(), "hand cube sheet ids");
 }
+
+/// A camera that cannot be opened: softgrasp's own error on stderr naming `--camera`, and what OpenCV and
+/// FFmpeg said about it in the log file at warn level, not raw on the terminal (where it would land in
+/// the TUI's screen or the progress bar).
+#[test]
+fn opencv_and_ffmpeg_messages_go_to_the_log_not_the_terminal() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let script = dir.path().join("s.txt");
+    std::fs::write(&script, "stiffness 1\n").expect("script");
+    let cam = dir.path().join("cam.yml");
+    Intrinsics::pinhole(640, 480, 554.0)
+        .save(&cam, &[])
+        .expect("intrinsics");
+    // A file that is no video (FFmpeg and OpenCV's backends complain) and an image sequence with no
+    // images (CAP_IMAGES complains).
+    let video = dir.path().join("v.avi");
+    std::fs::write(&video, b"RIFF\0\0\0\0AVI not a video at all").expect("write");
+    let frames = dir.path().join("frames").join("%04d.png");
+    std::fs::create_dir_all(frames.parent().expect("parent")).expect("frames dir");
+    for (k, source) in [video, frames].iter().enumerate() {
+        let logs = dir.path().join(format!("logs{k}"));
+        let o = bin()
+            .env("SOFTGRASP_LOG_DIR", &logs)
+            .env("SOFTGRASP_LOG", "info")
+            .args(["--camera", source.to_str().expect("utf8")])
+            .args(["--intrinsics", cam.to_str().expect("utf8")])
+            .arg("run")
+            .arg(&script)
+            .output()
+            .expect("run");
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{}", text(&o));
+        assert!(stderr.contains("--camera"), "{stderr}");
+        for raw in ["[ WARN", "[ERROR", "global cap", " @ 0x", "CAP_IMAGES:"] {
+            assert!(
+                !stderr.contains(raw),
+                "raw OpenCV/FFmpeg output {raw:?} on stderr: {stderr}"
+            );
+        }
+        let log = std::fs::read_to_string(logs.join("softgrasp.log")).expect("the log file");
+        let native: Vec<&str> = log
+            .lines()
+            .filter(|l| l.contains(" WARN ") && (l.contains(" opencv:") || l.contains(" ffmpeg:")))
+            .collect();
+        assert!(
+            !native.is_empty(),
+            "no OpenCV/FFmpeg warning in the log for {source:?}:\n{log}"
+        );
+    }
+}

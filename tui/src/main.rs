@@ -102,6 +102,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let _log_guard = setup::init_logging();
     tracing::debug!(heap_tuned, "C heap thresholds for per-frame image work");
+    // OpenCV's, FFmpeg's and GLib's own messages into the log file, never raw onto the terminal.
+    let routed = softgrasp_camera::native_log::route_native_logs();
+    tracing::debug!(?routed, "native library messages routed to the log");
     match run(cli) {
         Ok(code) => code,
         Err(e) => {

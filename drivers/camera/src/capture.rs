@@ -76,6 +76,8 @@ impl Source {
     }
 
     fn open(&self, config: &CaptureConfig) -> std::result::Result<VideoCapture, String> {
+        // What OpenCV and FFmpeg say about a source that does not open goes to the log, not the terminal.
+        crate::native_log::route_native_logs();
         let ms = |d: Duration| i32::try_from(d.as_millis()).unwrap_or(i32::MAX);
         let timeouts = opencv::core::Vector::from_slice(&[
             videoio::CAP_PROP_OPEN_TIMEOUT_MSEC,

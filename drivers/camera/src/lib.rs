@@ -13,6 +13,7 @@ pub mod dictionary;
 pub mod error;
 pub mod heap;
 pub mod intrinsics;
+pub mod native_log;
 pub mod refine;
 pub mod render;
 pub mod sheets;
