@@ -13,7 +13,7 @@ secs=${1:-600}
 shift || true
 targets=("$@")
 [ ${#targets[@]} -eq 0 ] && targets=(qi_message qi_value tactile_frames session_file command_line config_toml camera_files)
-export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-/work/target-fuzz}
+export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-target-fuzz}
 if [ "${SKIP_BUILD:-0}" != 1 ]; then
   echo "build from $(date -u +%H:%M:%S) at HEAD $(git rev-parse --short HEAD)" \
     "($(git status --porcelain --untracked-files=no | wc -l) files with uncommitted edits)"

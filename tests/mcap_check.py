@@ -21,7 +21,7 @@ try:
 except ImportError:
     print(
         "mcap_check.py: the PyPI `mcap` package is missing; install it with "
-        "`/work/main/.venv/bin/pip install mcap` (or scripts/install-deps.sh)",
+        "`.venv/bin/pip install mcap` (or scripts/install-deps.sh)",
         file=sys.stderr,
     )
     sys.exit(2)

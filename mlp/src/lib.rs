@@ -1,5 +1,6 @@
 //! A small multilayer-perceptron library on nalgebra, for the paper's two kinds of network: the per-joint
-//! modulation net Δθ -> α (1-25-1, ReLU hidden, tanh output) and the inverse model (6-25-25-4, sigmoid).
+//! modulation net Δθ -> α (1-25-1, sigmoid hidden, tanh output; the paper's ReLU hidden layer stays
+//! available as [`ModelShape::modulation_paper`]) and the inverse model (6-25-25-4, sigmoid).
 //!
 //! * [`Mlp`]: dense layers, [`Activation`] ReLU / tanh / sigmoid / identity; [`Mlp::forward_into`] runs
 //!   without allocating (IK inference in the reaching loop).

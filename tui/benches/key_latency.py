@@ -6,7 +6,7 @@ in the engine thread), and while it trains presses keys that switch screens, tim
 tmux's screen shows the new screen. tmux's capture-pane polling (every ~2 ms) is included in the figure,
 so the true latency is a little lower. Prints a table.
 
-    python3 tui/benches/key_latency.py /work/target-sim/debug/softgrasp [presses]
+    python3 tui/benches/key_latency.py target/debug/softgrasp [presses]
 """
 import statistics, subprocess, sys, time, os, tempfile
 

@@ -9,7 +9,7 @@
 //! The client's threads run SCHED_FIFO as under `softgrasp --realtime` (SOFTGRASP_BENCH_REALTIME=0 keeps
 //! default scheduling); the peer, standing in for the robot, keeps normal scheduling.
 //!
-//! Run: `CARGO_TARGET_DIR=/work/target-nao cargo bench -p softgrasp-nao --bench round_trip`
+//! Run: `cargo bench -p softgrasp-nao --bench round_trip`
 
 #[path = "../tests/common/mod.rs"]
 mod common;
