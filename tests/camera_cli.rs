@@ -477,18 +477,21 @@ fn opencv_and_ffmpeg_messages_go_to_the_log_not_the_terminal() {
     Intrinsics::pinhole(640, 480, 554.0)
         .save(&cam, &[])
         .expect("intrinsics");
-    // A file that is no video (FFmpeg and OpenCV's backends complain) and an image sequence with no
-    // images (CAP_IMAGES complains).
+    // A file that is no video (GStreamer's and CAP_IMAGES' complaints), a V4L2 device index that is
+    // not there, and a stream URL nobody serves (FFmpeg's "Connection refused").
     let video = dir.path().join("v.avi");
-    std::fs::write(&video, b"RIFF\0\0\0\0AVI not a video at all").expect("write");
-    let frames = dir.path().join("frames").join("%04d.png");
-    std::fs::create_dir_all(frames.parent().expect("parent")).expect("frames dir");
-    for (k, source) in [video, frames].iter().enumerate() {
+    std::fs::write(&video, b"not a video at all").expect("write");
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
+    let url = format!("http://{}/stream.mjpg", listener.local_addr().expect("addr"));
+    drop(listener);
+    let sources = [video.to_str().expect("utf8").to_string(), "9".into(), url];
+    let wants = [" opencv: ", " opencv: ", " ffmpeg: "];
+    for (k, (source, want)) in sources.iter().zip(wants).enumerate() {
         let logs = dir.path().join(format!("logs{k}"));
         let o = bin()
             .env("SOFTGRASP_LOG_DIR", &logs)
             .env("SOFTGRASP_LOG", "info")
-            .args(["--camera", source.to_str().expect("utf8")])
+            .args(["--camera", source.as_str()])
             .args(["--intrinsics", cam.to_str().expect("utf8")])
             .arg("run")
             .arg(&script)
@@ -496,8 +499,18 @@ fn opencv_and_ffmpeg_messages_go_to_the_log_not_the_terminal() {
             .expect("run");
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success(), "{}", text(&o));
-        assert!(stderr.contains("--camera"), "{stderr}");
-        for raw in ["[ WARN", "[ERROR", "global cap", " @ 0x", "CAP_IMAGES:"] {
+        assert!(
+            stderr.contains("--camera") && stderr.contains("softgrasp.log"),
+            "{stderr}"
+        );
+        for raw in [
+            "[ WARN",
+            "[ERROR",
+            "global cap",
+            " @ 0x",
+            "CAP_IMAGES:",
+            "Connection to tcp",
+        ] {
             assert!(
                 !stderr.contains(raw),
                 "raw OpenCV/FFmpeg output {raw:?} on stderr: {stderr}"
@@ -506,7 +519,7 @@ fn opencv_and_ffmpeg_messages_go_to_the_log_not_the_terminal() {
         let log = std::fs::read_to_string(logs.join("softgrasp.log")).expect("the log file");
         let native: Vec<&str> = log
             .lines()
-            .filter(|l| l.contains(" WARN ") && (l.contains(" opencv:") || l.contains(" ffmpeg:")))
+            .filter(|l| l.contains(" WARN ") && l.contains(want))
             .collect();
         assert!(
             !native.is_empty(),

@@ -110,8 +110,13 @@ pub fn capture_camera(
         set = crate::sim_camera::sim_cubes(camera, &set);
     }
     let detector = Detector::new(&intr, &set)?;
-    let capture = Capture::open(source.clone(), clock, capture_config(args)?)
-        .with_context(|| format!("--camera {}", source.describe()))?;
+    let capture = Capture::open(source.clone(), clock, capture_config(args)?).with_context(|| {
+        format!(
+            "--camera {} (what OpenCV and FFmpeg said is in {})",
+            source.describe(),
+            crate::setup::log_file().display()
+        )
+    })?;
     Ok(Box::new(CubeCamera::new(Arc::new(capture), detector, true)))
 }
 

@@ -361,14 +361,24 @@ fn wall_or_scaled(speed: f64) -> Arc<dyn Clock> {
     }
 }
 
+/// The folder of the log file: `SOFTGRASP_LOG_DIR`, else the system temp dir.
+fn log_dir() -> PathBuf {
+    std::env::var_os("SOFTGRASP_LOG_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(std::env::temp_dir)
+}
+
+/// The log file [`init_logging`] writes (OpenCV's and FFmpeg's own messages land there too).
+pub fn log_file() -> PathBuf {
+    log_dir().join("softgrasp.log")
+}
+
 /// Log with tracing to a file, never to the terminal the TUI draws on. Level from `SOFTGRASP_LOG`
 /// (e.g. `info`, `softgrasp_engine=debug`); folder from `SOFTGRASP_LOG_DIR` (default: the system temp dir).
 pub fn init_logging() -> Option<tracing_appender::non_blocking::WorkerGuard> {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_env("SOFTGRASP_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
-    let dir = std::env::var_os("SOFTGRASP_LOG_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(std::env::temp_dir);
+    let dir = log_dir();
     if std::fs::create_dir_all(&dir).is_err() {
         return None;
     }
