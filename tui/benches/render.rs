@@ -25,6 +25,9 @@ mod model;
 #[path = "../src/app/replay.rs"]
 mod replay;
 #[allow(dead_code, unused_imports)]
+#[path = "../src/app/screens/mod.rs"]
+mod screens;
+#[allow(dead_code, unused_imports)]
 #[path = "../src/app/view.rs"]
 mod view;
 

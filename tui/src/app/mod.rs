@@ -8,6 +8,7 @@ pub mod jog;
 pub mod keymap;
 pub mod model;
 pub mod replay;
+pub mod screens;
 pub mod view;
 
 use crate::setup::{build_engine, DeviceArgs, Pace};
@@ -493,7 +494,7 @@ fn ui_loop(
                 if me.kind == MouseEventKind::Down(MouseButton::Left) && m.tab == Tab::Camera =>
             {
                 let area = ratatui::layout::Rect::new(0, 0, size.width, size.height);
-                let table = view::camera_columns(view::main_rows(area)[2])[1];
+                let table = screens::camera::camera_columns(view::main_rows(area)[2])[1];
                 // Border and header row above the first cube.
                 let first = table.y + 2;
                 if me.column >= table.x && me.column < table.x + table.width && me.row >= first {

@@ -694,7 +694,8 @@ fn detected_cubes_are_outlined_on_the_camera_image_in_their_colours() {
     };
     // Nothing placed in the image (the ideal camera): nothing to draw.
     assert!(
-        super::view::outline_cubes(&grey, &[cube(0, None)], 64, |_| ratatui::style::Color::Cyan).is_none()
+        super::screens::camera::outline_cubes(&grey, &[cube(0, None)], 64, |_| ratatui::style::Color::Cyan)
+            .is_none()
     );
     let colour = |id| {
         if id == 0 {
@@ -707,7 +708,7 @@ fn detected_cubes_are_outlined_on_the_camera_image_in_their_colours() {
         cube(0, Some([10.0, 10.0, 20.0, 20.0])),
         cube(1, Some([40.0, 20.0, 50.0, 30.0])),
     ];
-    let out = super::view::outline_cubes(&grey, &cubes, 64, colour).unwrap();
+    let out = super::screens::camera::outline_cubes(&grey, &cubes, 64, colour).unwrap();
     // The box runs a line width (2 px here) outside the markers: edge coloured, inside and outside not.
     assert_eq!(px(&out, 8, 15), [0, 220, 255], "hand cube's left edge");
     assert_eq!(px(&out, 15, 15), [100, 100, 100], "inside the hand cube's box");
