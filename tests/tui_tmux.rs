@@ -23,8 +23,14 @@ fn starts_on_the_simulator_estops_resets_and_quits_cleanly() {
     t.keys(&["R"]);
     t.wait_for("e-stop ready", T);
     t.keys(&["?"]);
-    t.wait_for("keys (? closes)", T);
+    t.wait_for("keys (? or esc closes)", T);
     t.keys(&["?"]);
+    t.wait_gone("keys (? or esc closes)", T);
+    // Esc closes the help as well (and any other overlay: the command line closes on it too).
+    t.keys(&["?"]);
+    t.wait_for("keys (? or esc closes)", T);
+    t.keys(&["Escape"]);
+    t.wait_gone("keys (? or esc closes)", T);
     t.keys(&["q"]);
     // The app is gone and the shell's `sleep` runs: the screen is restored (no header left).
     t.wait_gone("e-stop ready", T);

@@ -280,6 +280,12 @@ pub fn handle_key(k: &KeyEvent, keys: &KeyMap, m: &mut UiModel, send: &mut dyn F
     if m.prompt.is_some() {
         return prompt_key(k, keys, m, send);
     }
+    // Esc closes an overlay (the help; the command line closes itself in `prompt_key`), whatever the
+    // key map binds it to.
+    if k.code == KeyCode::Esc && m.help {
+        m.help = false;
+        return false;
+    }
     match keys.lookup(k) {
         Some(b) if jog::press(k, b, m, send) => false,
         Some(b) => apply_binding(b, m, send),

@@ -659,7 +659,7 @@ fn help_lists_every_key_at_80x24_with_the_jog_keys() {
     let s = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
     // The first and the last rows of both columns are on the screen, so every key between them is.
     for want in [
-        "keys (? closes)",
+        "keys (? or esc closes)",
         "hold: jog joint +",
         "hold: jog joint -",
         "next jog joint",
@@ -776,4 +776,23 @@ fn the_header_shows_a_live_cameras_rate_age_and_drops_and_a_missing_or_lost_came
     let (line, bg) = row_with(&m, "NO CAMERA");
     assert!(line.contains("--camera"), "{line}");
     assert_eq!(bg, Some(Color::Red), "{line}");
+}
+
+#[test]
+fn esc_closes_the_help_and_the_command_line() {
+    let keys = KeyMap::default();
+    let mut m = live_model(&[]);
+    let esc = press(KeyCode::Esc, KeyModifiers::NONE);
+    let mut sent = Vec::new();
+    assert!(!super::handle_key(&key('?'), &keys, &mut m, &mut |c| sent.push(c)));
+    assert!(m.help);
+    assert!(!super::handle_key(&esc, &keys, &mut m, &mut |c| sent.push(c)));
+    assert!(!m.help, "esc closes the help");
+    let s = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
+    assert!(!s.contains("keys (? or esc closes)"), "{s}");
+    assert!(!super::handle_key(&key(':'), &keys, &mut m, &mut |c| sent.push(c)));
+    assert!(m.prompt.is_some());
+    assert!(!super::handle_key(&esc, &keys, &mut m, &mut |c| sent.push(c)));
+    assert!(m.prompt.is_none(), "esc closes the command line");
+    assert!(sent.is_empty(), "{sent:?}");
 }

@@ -52,7 +52,7 @@ pub fn help(f: &mut Frame, area: Rect, keys: &KeyMap) {
     };
     f.render_widget(Clear, r);
     f.render_widget(
-        Table::new(rows, widths.to_vec()).block(block("keys (? closes)")),
+        Table::new(rows, widths.to_vec()).block(block("keys (? or esc closes)")),
         r,
     );
 }
