@@ -505,7 +505,8 @@ fn ui_loop(
                 let first = table.y + 2;
                 if me.column >= table.x && me.column < table.x + table.width && me.row >= first {
                     let cubes = m.cubes();
-                    if let Some(c) = cubes.get((me.row - first) as usize) {
+                    let per_cube = screens::camera::cube_row_height(table);
+                    if let Some(c) = cubes.get(((me.row - first) / per_cube) as usize) {
                         let targets: Vec<u32> = cubes
                             .iter()
                             .filter(|c| c.id != softgrasp_engine::devices::HAND_CUBE_ID)

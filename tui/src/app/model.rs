@@ -60,6 +60,62 @@ pub struct LogLine {
     pub text: String,
 }
 
+/// Numbers written with more than four decimals (a pose printed with `{:?}`: `0.30000000000000004`)
+/// shortened to four significant digits (`0.3000`), so a log line stays readable; everything else is
+/// left as it is.
+pub fn tidy_numbers(text: &str) -> String {
+    let b = text.as_bytes();
+    let mut out = String::with_capacity(text.len());
+    let mut i = 0;
+    let mut copied = 0;
+    while i < b.len() {
+        let starts = (b[i].is_ascii_digit()
+            || (b[i] == b'-' && b.get(i + 1).is_some_and(u8::is_ascii_digit)))
+            && (i == 0 || !(b[i - 1].is_ascii_alphanumeric() || b[i - 1] == b'.' || b[i - 1] == b'_'));
+        if !starts {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        if b[i] == b'-' {
+            i += 1;
+        }
+        while i < b.len() && b[i].is_ascii_digit() {
+            i += 1;
+        }
+        if i + 1 < b.len() && b[i] == b'.' && b[i + 1].is_ascii_digit() {
+            let point = i;
+            i += 1;
+            while i < b.len() && b[i].is_ascii_digit() {
+                i += 1;
+            }
+            let decimals = i - point - 1;
+            // A version or an address (`1.2.3`, `10.0.0.7`) goes on with another dot and digits.
+            let dotted = i + 1 < b.len() && b[i] == b'.' && b[i + 1].is_ascii_digit();
+            if decimals > 4 && !dotted {
+                // The token is ASCII digits, '-' and '.': always a valid f64 literal.
+                if let Ok(x) = text[start..i].parse::<f64>() {
+                    out.push_str(&text[copied..start]);
+                    out.push_str(&significant(x, 4));
+                    copied = i;
+                }
+            }
+        }
+    }
+    out.push_str(&text[copied..]);
+    out
+}
+
+/// `x` with `digits` significant digits, at most `digits - 1` decimals for |x| >= 1.
+fn significant(x: f64, digits: i32) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let magnitude = x.abs().log10().floor() as i32;
+    let decimals = (digits - 1 - magnitude).clamp(0, 12) as usize;
+    format!("{x:.decimals$}")
+}
+
 /// Seconds of joint history kept for the traces.
 const TRACE_SECONDS: f64 = 20.0;
 const LOG_LINES: usize = 200;
@@ -156,6 +212,7 @@ impl UiModel {
         if level != LogLevel::Info {
             self.status = text.clone();
         }
+        let text = tidy_numbers(&text);
         self.log.push_back(LogLine { time, level, text });
         while self.log.len() > LOG_LINES {
             self.log.pop_front();

@@ -796,3 +796,28 @@ fn esc_closes_the_help_and_the_command_line() {
     assert!(m.prompt.is_none(), "esc closes the command line");
     assert!(sent.is_empty(), "{sent:?}");
 }
+
+#[test]
+fn log_lines_carry_no_sixteen_digit_numbers() {
+    use super::model::tidy_numbers;
+    assert_eq!(
+        tidy_numbers("reach: target [0.30000000000000004, -0.123456789012, 12.345678] is outside"),
+        "reach: target [0.3000, -0.1235, 12.35] is outside"
+    );
+    // Short numbers, versions, addresses and names stay as they are.
+    for same in [
+        "move 0.3,-0.2,0.5 speed=0.5",
+        "v0.1.0 at 10.0.0.7:9559",
+        "cube_12.345678x",
+        "1.5e-7",
+    ] {
+        assert_eq!(tidy_numbers(same), same);
+    }
+    let mut m = UiModel::default();
+    m.push_log(
+        1.0,
+        super::model::LogLevel::Warn,
+        "goal [0.012345678901234567, 1.0] far".into(),
+    );
+    assert_eq!(m.log.back().unwrap().text, "goal [0.01235, 1.0] far");
+}

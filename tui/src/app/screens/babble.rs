@@ -80,7 +80,7 @@ pub fn babble(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
                 if j.paused { " paused" } else { "" },
                 m.job_seconds_left()
                     .filter(|_| !j.paused)
-                    .map(|s| format!(" · ~{s:.0} s left"))
+                    .map(|s| format!(" · ~{} left", duration(s)))
                     .unwrap_or_default()
             ),
         ),

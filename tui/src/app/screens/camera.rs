@@ -17,6 +17,17 @@ pub fn camera_columns(body: Rect) -> std::rc::Rc<[Rect]> {
         .split(body)
 }
 
+/// Terminal rows a cube takes in the table at `table` (border included): 2 when the table is too narrow
+/// for the position and the rotation side by side (the mouse handler maps clicks with it).
+pub fn cube_row_height(table: Rect) -> u16 {
+    // Border, mark, name, position (20) and rotation (17) with the spaces between them.
+    if table.width < 2 + 1 + 9 + 20 + 17 + 3 {
+        2
+    } else {
+        1
+    }
+}
+
 pub fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
     let cols = camera_columns(area);
     let cubes = m.cubes();
@@ -88,6 +99,7 @@ pub fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
         }
         None => f.render_widget(view, cols[0]),
     }
+    let two_lines = cube_row_height(cols[1]) == 2;
     let rows: Vec<Row> = cubes
         .iter()
         .map(|c| {
@@ -105,17 +117,24 @@ pub fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
             };
             let p = c.pose.position;
             let r = c.pose.rotvec;
-            Row::new(vec![
-                mark.to_string(),
-                name,
-                format!("{:.1},{:.1},{:.1}", p[0] * 100.0, p[1] * 100.0, p[2] * 100.0),
-                format!(
-                    "{:.0},{:.0},{:.0}",
-                    r[0].to_degrees(),
-                    r[1].to_degrees(),
-                    r[2].to_degrees()
-                ),
-            ])
+            let position = format!("{:.2},{:.2},{:.2}", p[0] * 100.0, p[1] * 100.0, p[2] * 100.0);
+            let rotation = format!(
+                "{:.1},{:.1},{:.1}",
+                r[0].to_degrees(),
+                r[1].to_degrees(),
+                r[2].to_degrees()
+            );
+            if two_lines {
+                // Too narrow for both side by side: the rotation under the position.
+                Row::new(vec![
+                    mark.to_string(),
+                    name,
+                    format!("{position} cm\n{rotation}°"),
+                ])
+                .height(2)
+            } else {
+                Row::new(vec![mark.to_string(), name, position, rotation])
+            }
         })
         .collect();
     let age = m
@@ -126,20 +145,25 @@ pub fn camera(f: &mut Frame, area: Rect, m: &UiModel) {
         Some(a) => format!("cubes (age {:.0} ms) ↑↓ enter picks", a * 1000.0),
         None => "cubes: no camera data yet".into(),
     };
-    let table = Table::new(
-        rows,
-        [
-            Constraint::Length(1),
-            Constraint::Length(9),
-            Constraint::Length(17),
-            Constraint::Min(10),
-        ],
-    )
-    .header(
-        Row::new(vec!["", "cube", "position cm", "rotvec °"])
-            .style(Style::default().add_modifier(Modifier::BOLD)),
-    )
-    .block(block(&title));
+    let (widths, header) = if two_lines {
+        (
+            vec![Constraint::Length(1), Constraint::Length(9), Constraint::Min(10)],
+            vec!["", "cube", "position cm / rotvec °"],
+        )
+    } else {
+        (
+            vec![
+                Constraint::Length(1),
+                Constraint::Length(9),
+                Constraint::Length(20),
+                Constraint::Min(10),
+            ],
+            vec!["", "cube", "position cm", "rotvec °"],
+        )
+    };
+    let table = Table::new(rows, widths)
+        .header(Row::new(header).style(Style::default().add_modifier(Modifier::BOLD)))
+        .block(block(&title));
     f.render_widget(table, cols[1]);
 }
 

@@ -93,3 +93,19 @@ pub fn cube_colour(id: u32, selected: Option<u32>, target: Option<u32>) -> Color
         Color::White
     }
 }
+
+/// A duration for people: `4.2 s` under a minute, `3 min 20 s` under ten, `47 min`, `2 h 47 min`.
+pub fn duration(seconds: f64) -> String {
+    if !seconds.is_finite() || seconds < 0.0 {
+        return "?".into();
+    }
+    if seconds < 60.0 {
+        return format!("{seconds:.1} s");
+    }
+    let s = seconds.round() as u64;
+    match s {
+        _ if s < 600 && s % 60 != 0 => format!("{} min {} s", s / 60, s % 60),
+        _ if s < 3600 => format!("{} min", s / 60),
+        _ => format!("{} h {} min", s / 3600, (s % 3600) / 60),
+    }
+}

@@ -22,7 +22,7 @@ pub fn log_pane(f: &mut Frame, area: Rect, m: &UiModel) {
                 LogLevel::Warn => Style::default().fg(Color::Yellow),
                 LogLevel::Error => Style::default().fg(Color::Red),
             };
-            Line::styled(format!("{:8.2} {}", l.time, l.text), style)
+            Line::styled(format!("{:7.1} s {}", l.time, l.text), style)
         })
         .collect();
     f.render_widget(Paragraph::new(lines).block(block("log")), area);

@@ -118,7 +118,7 @@ fn tactile_map(f: &mut Frame, area: Rect, m: &UiModel, deficit: &[f64]) {
     let stim = centre_of_stimulation(&m.layout, &normalised, &status);
     let title = match stim {
         Stimulation::NoContact => "gripper: no contact".to_string(),
-        Stimulation::Contact(c) => format!("centre y {:+.0} z {:+.0} mm", c.y_c * 1000.0, c.z_c * 1000.0),
+        Stimulation::Contact(c) => format!("centre y {:+.2} z {:+.2} cm", c.y_c * 100.0, c.z_c * 100.0),
     };
     // Where a sensor is drawn: its finger's direction in the y-z plane, pushed outward by its x along
     // the finger so the three electrodes of a finger do not sit on top of each other.

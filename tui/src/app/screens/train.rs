@@ -107,7 +107,7 @@ fn loss_curves(f: &mut Frame, area: Rect, m: &UiModel) {
             (lo.floor(), hi.ceil().max(lo.floor() + 1.0))
         };
         let title = match (fam, best) {
-            (&"ik", Some((b, _))) => format!("ik #{last_epoch} test RMSE {b:.4} rad"),
+            (&"ik", Some((b, _))) => format!("ik #{last_epoch} test RMSE {:.2}°", b.to_degrees()),
             (_, Some((b, net))) => format!(
                 "modulation #{last_epoch} best test {b:.4} ({})",
                 net.strip_prefix("modulation.").unwrap_or(net)
