@@ -563,7 +563,13 @@ fn without_key_releases_a_jog_stops_a_lease_after_the_last_repeat() {
     let s = text(&render_to_buffer(&rig.m, &rig.keys, 80, 24).unwrap());
     assert!(s.contains("jog RElbowYaw  + / -  move  j / k  joint"), "{s}");
     assert!(s.contains("hold to move: release = repeat timeout"), "{s}");
-    assert!(s.contains("▶RElbowY"), "{s}");
+    // At 80x24 the joints go by their short names, with the legend; at 160x48 by their full names.
+    assert!(s.contains("▶EY") && s.contains("EY RElbowYaw"), "{s}");
+    let wide = text(&render_to_buffer(&rig.m, &rig.keys, 160, 48).unwrap());
+    assert!(
+        wide.contains("▶RElbowYaw") && !wide.contains("EY RElbowYaw"),
+        "{wide}"
+    );
     // Up: down from the start pose the hand would hit the thigh (the engine refuses that jog).
     let before = rig.angle(Joint::RElbowYaw);
     // A terminal without enhancement: the held key arrives as presses, 25 a second after a first one.

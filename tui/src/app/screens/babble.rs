@@ -8,11 +8,15 @@ use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Gauge, Paragraph, Row, Table, Wrap};
 use ratatui::Frame;
-use softgrasp_engine::joints::RIGHT_ARM;
+use softgrasp_engine::joints::{Joint, RIGHT_ARM};
 
-fn joints_table(m: &UiModel) -> Table<'static> {
+/// Inner width of the joints table from which the joints' full names fit beside the numbers.
+const FULL_NAMES_FROM: u16 = 56;
+
+fn joints_table(m: &UiModel, width: u16) -> Table<'static> {
     let arm = m.state.as_ref().and_then(|s| s.arm);
     let jog_joint = super::super::jog::jog_joint(m);
+    let full = width >= FULL_NAMES_FROM;
     let rows: Vec<Row> = RIGHT_ARM
         .iter()
         .map(|spec| {
@@ -33,8 +37,13 @@ fn joints_table(m: &UiModel) -> Table<'static> {
             } else {
                 (" ", Style::default())
             };
+            let name = if full {
+                spec.joint.name()
+            } else {
+                joint_abbrev(spec.joint)
+            };
             Row::new(vec![
-                format!("{mark}{}", spec.joint.name()),
+                format!("{mark}{name}"),
                 fmt_deg(meas),
                 fmt_deg(cmd),
                 format!("{:.0}..{:.0}", spec.min.to_degrees(), spec.max.to_degrees()),
@@ -43,19 +52,26 @@ fn joints_table(m: &UiModel) -> Table<'static> {
             .style(style)
         })
         .collect();
+    let (name_width, number_width) = if full { (16, 8) } else { (3, 7) };
     Table::new(
         rows,
         [
-            Constraint::Length(16),
-            Constraint::Length(8),
-            Constraint::Length(8),
-            Constraint::Length(10),
+            Constraint::Length(name_width),
+            Constraint::Length(number_width),
+            Constraint::Length(number_width),
+            Constraint::Length(if full { 10 } else { 9 }),
             Constraint::Min(8),
         ],
     )
     .header(
-        Row::new(vec![" joint", "meas°", "cmd°", "limits°", "position"])
-            .style(Style::default().add_modifier(Modifier::BOLD)),
+        Row::new(vec![
+            if full { " joint" } else { " jt" },
+            "meas°",
+            "cmd°",
+            "limits°",
+            "position",
+        ])
+        .style(Style::default().add_modifier(Modifier::BOLD)),
     )
 }
 
@@ -124,14 +140,26 @@ pub fn babble(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
     let b = block("joints");
     let inner = b.inner(cols[1]);
     f.render_widget(b, cols[1]);
+    let legend = if inner.width >= FULL_NAMES_FROM {
+        Vec::new()
+    } else {
+        joint_legend(&Joint::ALL, inner.width as usize, |_| {
+            Style::default().fg(Color::DarkGray)
+        })
+    };
     let parts = Layout::default()
         .direction(Direction::Vertical)
-        .constraints([Constraint::Min(6), Constraint::Length(3)])
+        .constraints([
+            Constraint::Min(6),
+            Constraint::Length(legend.len() as u16),
+            Constraint::Length(3),
+        ])
         .split(inner);
-    f.render_widget(joints_table(m), parts[0]);
+    f.render_widget(joints_table(m, inner.width), parts[0]);
+    f.render_widget(Paragraph::new(legend), parts[1]);
     f.render_widget(
         Paragraph::new(jog_lines(m, keys)).wrap(Wrap { trim: true }),
-        parts[1],
+        parts[2],
     );
 }
 

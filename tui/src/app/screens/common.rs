@@ -1,9 +1,10 @@
 //! Pieces every screen uses: the bordered block, number formats, the jog highlight, cube colours.
 
 use ratatui::style::{Color, Modifier, Style};
-use ratatui::text::Line;
+use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders};
 use softgrasp_engine::devices::HAND_CUBE_ID;
+use softgrasp_engine::joints::Joint;
 
 pub fn block(title: &str) -> Block<'_> {
     Block::default().borders(Borders::ALL).title(title)
@@ -108,4 +109,42 @@ pub fn duration(seconds: f64) -> String {
         _ if s < 3600 => format!("{} min", s / 60),
         _ => format!("{} h {} min", s / 3600, (s % 3600) / 60),
     }
+}
+
+/// A joint's short name for narrow tables: SP, SR, EY, ER, WY (see [`joint_legend`]).
+pub fn joint_abbrev(j: Joint) -> &'static str {
+    match j {
+        Joint::RShoulderPitch => "SP",
+        Joint::RShoulderRoll => "SR",
+        Joint::RElbowYaw => "EY",
+        Joint::RElbowRoll => "ER",
+        Joint::RWristYaw => "WY",
+    }
+}
+
+/// What the short joint names stand for (`joints`, in order), packed into lines of at most `width`
+/// columns: `SP RShoulderPitch  SR RShoulderRoll ...`, the i-th joint's item in `style(i)` (a chart's
+/// colour for that joint, so the legend is also the chart's key).
+pub fn joint_legend(joints: &[Joint], width: usize, style: impl Fn(usize) -> Style) -> Vec<Line<'static>> {
+    let mut lines = Vec::new();
+    let mut line: Vec<Span<'static>> = Vec::new();
+    let mut used = 0;
+    for (i, j) in joints.iter().enumerate() {
+        let item = format!("{} {}", joint_abbrev(*j), j.name());
+        let len = item.chars().count();
+        if used > 0 && used + 2 + len > width {
+            lines.push(Line::from(std::mem::take(&mut line)));
+            used = 0;
+        }
+        if used > 0 {
+            line.push(Span::raw("  "));
+            used += 2;
+        }
+        line.push(Span::styled(item, style(i)));
+        used += len;
+    }
+    if !line.is_empty() {
+        lines.push(Line::from(line));
+    }
+    lines
 }

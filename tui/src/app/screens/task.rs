@@ -77,7 +77,15 @@ pub fn task(f: &mut Frame, area: Rect, m: &UiModel) {
             .wrap(Wrap { trim: true }),
         cols[0],
     );
-    let t_end = m.joints.back().map(|(t, _)| *t).unwrap_or(0.0);
+    angle_chart(f, cols[1], m);
+}
+
+/// Below this width the joint chart's legend uses the short joint names.
+const SHORT_NAMES_BELOW: u16 = 70;
+
+/// The joints' angles over the last 20 s; short names in the legend when the chart is narrow, with what
+/// they stand for under it.
+fn angle_chart(f: &mut Frame, area: Rect, m: &UiModel) {
     let colors = [
         Color::Cyan,
         Color::Yellow,
@@ -85,6 +93,26 @@ pub fn task(f: &mut Frame, area: Rect, m: &UiModel) {
         Color::Magenta,
         Color::Blue,
     ];
+    let outer = block("joint angles, last 20 s (°)");
+    let inner = outer.inner(area);
+    f.render_widget(outer, area);
+    let short = area.width < SHORT_NAMES_BELOW;
+    // Narrow: the chart's own legend would hide the traces, so the key is a line under it, in the
+    // traces' colours.
+    let plot = if short {
+        let legend = joint_legend(&Joint::ALL, inner.width as usize, |i| {
+            Style::default().fg(colors[i % colors.len()])
+        });
+        let parts = Layout::default()
+            .direction(Direction::Vertical)
+            .constraints([Constraint::Min(0), Constraint::Length(legend.len() as u16)])
+            .split(inner);
+        f.render_widget(Paragraph::new(legend), parts[1]);
+        parts[0]
+    } else {
+        inner
+    };
+    let t_end = m.joints.back().map(|(t, _)| *t).unwrap_or(0.0);
     let series: Vec<Vec<(f64, f64)>> = Joint::ALL
         .iter()
         .map(|j| {
@@ -107,8 +135,11 @@ pub fn task(f: &mut Frame, area: Rect, m: &UiModel) {
                 .data(s)
         })
         .collect();
-    let chart = Chart::new(datasets)
-        .block(block("joint angles, last 20 s (°)"))
+    let mut chart = Chart::new(datasets);
+    if short {
+        chart = chart.legend_position(None);
+    }
+    let chart = chart
         .x_axis(
             Axis::default()
                 .bounds([-20.0, 0.0])
@@ -119,5 +150,5 @@ pub fn task(f: &mut Frame, area: Rect, m: &UiModel) {
             Line::from("0"),
             Line::from("120"),
         ]));
-    f.render_widget(chart, cols[1]);
+    f.render_widget(chart, plot);
 }

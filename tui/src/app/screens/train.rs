@@ -11,11 +11,33 @@ use ratatui::widgets::{
     Axis, Bar, BarChart, BarGroup, Block, Borders, Chart, Dataset, GraphType, Paragraph, Wrap,
 };
 use ratatui::Frame;
-use softgrasp_engine::joints::LEARNED_JOINTS;
+use softgrasp_engine::joints::{Joint, LEARNED_JOINTS};
+
+/// Below this width the joints go by their short names (SP, SR, EY, ER) with a legend line under the
+/// figures: the histograms' cells are too narrow for `ShoulderPitch` beside `ShoulderRoll`.
+const FULL_NAMES_FROM: u16 = 120;
+
+/// The learned joints' colours in the loss curves and the modulation curves (chain order).
+const JOINT_COLOURS: [Color; 4] = [Color::Cyan, Color::Yellow, Color::Green, Color::Magenta];
 
 pub fn train(f: &mut Frame, area: Rect, m: &UiModel) {
     let learned = m.state.as_ref().map(|s| &s.learned);
     let has_figures = learned.is_some_and(|l| l.ik.is_some() || !l.modulation.is_empty());
+    let short = area.width < FULL_NAMES_FROM;
+    let named = has_figures || m.loss.keys().any(|k| family(k) == "modulation");
+    let area = if short && named {
+        let legend = joint_legend(&LEARNED_JOINTS, area.width as usize, |i| {
+            Style::default().fg(JOINT_COLOURS[i])
+        });
+        let parts = Layout::default()
+            .direction(Direction::Vertical)
+            .constraints([Constraint::Min(0), Constraint::Length(legend.len() as u16)])
+            .split(area);
+        f.render_widget(Paragraph::new(legend), parts[1]);
+        parts[0]
+    } else {
+        area
+    };
     let rows = Layout::default()
         .direction(Direction::Vertical)
         .constraints(if has_figures {
@@ -24,18 +46,27 @@ pub fn train(f: &mut Frame, area: Rect, m: &UiModel) {
             [Constraint::Percentage(100), Constraint::Length(0)]
         })
         .split(area);
-    loss_curves(f, rows[0], m);
+    loss_curves(f, rows[0], m, short);
     if let Some(l) = learned.filter(|_| has_figures) {
         let cols = Layout::default()
             .direction(Direction::Horizontal)
             .constraints([Constraint::Percentage(55), Constraint::Percentage(45)])
             .split(rows[1]);
-        ik_histograms(f, cols[0], l.ik.as_ref());
-        modulation_curves(f, cols[1], &l.modulation);
+        ik_histograms(f, cols[0], l.ik.as_ref(), short);
+        modulation_curves(f, cols[1], &l.modulation, short);
     }
 }
 
-fn loss_curves(f: &mut Frame, area: Rect, m: &UiModel) {
+/// A learned joint's name in the figures: without the arm's `R` (`ShoulderPitch`), or short.
+fn figure_name(j: Joint, short: bool) -> String {
+    if short {
+        joint_abbrev(j).to_string()
+    } else {
+        j.name()[1..].to_string()
+    }
+}
+
+fn loss_curves(f: &mut Frame, area: Rect, m: &UiModel, short: bool) {
     if m.loss.is_empty() {
         f.render_widget(
             Paragraph::new(
@@ -58,7 +89,6 @@ fn loss_curves(f: &mut Frame, area: Rect, m: &UiModel) {
         .direction(Direction::Horizontal)
         .constraints((0..n).map(|_| Constraint::Ratio(1, n)).collect::<Vec<_>>())
         .split(area);
-    let joint_colors = [Color::Cyan, Color::Yellow, Color::Green, Color::Magenta];
     for (fam, cell) in families.iter().zip(cells.iter()) {
         let mut series: Vec<Series> = Vec::new();
         let mut best: Option<(f64, &str)> = None;
@@ -73,11 +103,8 @@ fn loss_curves(f: &mut Frame, area: Rect, m: &UiModel) {
             }
             let joint = net.strip_prefix("modulation.").unwrap_or(net);
             let joint = joint.split('#').next().unwrap_or(joint);
-            let color = LEARNED_JOINTS
-                .iter()
-                .position(|j| j.name() == joint)
-                .map(|i| joint_colors[i])
-                .unwrap_or(Color::Yellow);
+            let index = LEARNED_JOINTS.iter().position(|j| j.name() == joint);
+            let color = index.map(|i| JOINT_COLOURS[i]).unwrap_or(Color::Yellow);
             if *fam == "ik" {
                 series.push((
                     "train".into(),
@@ -88,7 +115,10 @@ fn loss_curves(f: &mut Frame, area: Rect, m: &UiModel) {
             let name = if *fam == "ik" {
                 "test".to_string()
             } else {
-                joint[1..].to_string()
+                match index {
+                    Some(i) => figure_name(LEARNED_JOINTS[i], short),
+                    None => joint.to_string(),
+                }
             };
             series.push((
                 name,
@@ -108,10 +138,17 @@ fn loss_curves(f: &mut Frame, area: Rect, m: &UiModel) {
         };
         let title = match (fam, best) {
             (&"ik", Some((b, _))) => format!("ik #{last_epoch} test RMSE {:.2}°", b.to_degrees()),
-            (_, Some((b, net))) => format!(
-                "modulation #{last_epoch} best test {b:.4} ({})",
-                net.strip_prefix("modulation.").unwrap_or(net)
-            ),
+            (_, Some((b, net))) => {
+                // `modulation.RElbowRoll#2`: the joint (short when narrow) and the restart.
+                let name = net.strip_prefix("modulation.").unwrap_or(net);
+                let (joint, restart) = name.split_once('#').map_or((name, None), |(j, r)| (j, Some(r)));
+                let joint = match LEARNED_JOINTS.iter().find(|j| j.name() == joint) {
+                    Some(j) if short => joint_abbrev(*j).to_string(),
+                    _ => joint.to_string(),
+                };
+                let restart = restart.map(|r| format!("#{r}")).unwrap_or_default();
+                format!("modulation #{last_epoch} best test {b:.4} ({joint}{restart})")
+            }
             _ => fam.to_string(),
         };
         let datasets: Vec<Dataset> = series
@@ -160,7 +197,12 @@ fn fit_bins(counts: &[u64], width: usize) -> Vec<u64> {
 }
 
 /// Paper Fig. 3 (bottom): the inverse model's signed error per joint on the test split.
-fn ik_histograms(f: &mut Frame, area: Rect, ik: Option<&softgrasp_engine::learned::IkNetSummary>) {
+fn ik_histograms(
+    f: &mut Frame,
+    area: Rect,
+    ik: Option<&softgrasp_engine::learned::IkNetSummary>,
+    short: bool,
+) {
     let outer = block("IK error per joint, test split (Fig. 3)");
     let inner = outer.inner(area);
     f.render_widget(outer, area);
@@ -186,13 +228,17 @@ fn ik_histograms(f: &mut Frame, area: Rect, ik: Option<&softgrasp_engine::learne
             .iter()
             .map(|c| Bar::default().value(*c).text_value(String::new()))
             .collect();
-        let title = format!("{} ±{:.1}°", &je.joint.name()[1..], h.hi.to_degrees());
+        let title = format!("{} ±{:.1}°", figure_name(je.joint, short), h.hi.to_degrees());
         let chart = BarChart::default()
             .block(
                 Block::default()
                     .borders(Borders::ALL)
                     .title(title)
-                    .title_bottom(format!("rmse {:.1}°", je.rmse_rad.to_degrees())),
+                    .title_bottom(if short {
+                        format!("rms {:.1}", je.rmse_rad.to_degrees())
+                    } else {
+                        format!("rmse {:.1}°", je.rmse_rad.to_degrees())
+                    }),
             )
             .bar_width(bar_width)
             .bar_gap(0)
@@ -203,7 +249,12 @@ fn ik_histograms(f: &mut Frame, area: Rect, ik: Option<&softgrasp_engine::learne
 }
 
 /// Paper Fig. 2: each modulation net's α over the babbled Δθ range.
-fn modulation_curves(f: &mut Frame, area: Rect, nets: &[softgrasp_engine::learned::ModulationNetSummary]) {
+fn modulation_curves(
+    f: &mut Frame,
+    area: Rect,
+    nets: &[softgrasp_engine::learned::ModulationNetSummary],
+    short: bool,
+) {
     if nets.is_empty() {
         f.render_widget(
             Paragraph::new("modulation nets not trained yet")
@@ -213,7 +264,6 @@ fn modulation_curves(f: &mut Frame, area: Rect, nets: &[softgrasp_engine::learne
         );
         return;
     }
-    let colors = [Color::Cyan, Color::Yellow, Color::Green, Color::Magenta];
     let series: Vec<Vec<(f64, f64)>> = nets
         .iter()
         .map(|n| n.curve.iter().map(|p| (p.delta.to_degrees(), p.alpha)).collect())
@@ -234,13 +284,17 @@ fn modulation_curves(f: &mut Frame, area: Rect, nets: &[softgrasp_engine::learne
     let datasets: Vec<Dataset> = nets
         .iter()
         .zip(series.iter())
-        .zip(colors.iter().cycle())
-        .map(|((n, s), c)| {
+        .map(|(n, s)| {
+            // The joint's colour, as in the loss curves and the legend line.
+            let c = LEARNED_JOINTS
+                .iter()
+                .position(|j| *j == n.joint)
+                .map_or(Color::White, |i| JOINT_COLOURS[i]);
             Dataset::default()
-                .name(n.joint.name()[1..].to_string())
+                .name(figure_name(n.joint, short))
                 .marker(symbols::Marker::Braille)
                 .graph_type(GraphType::Line)
-                .style(Style::default().fg(*c))
+                .style(Style::default().fg(c))
                 .data(s)
         })
         .collect();
