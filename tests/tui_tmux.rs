@@ -63,11 +63,11 @@ fn whole_job_babble_train_pick_grasp_quit() {
 
     t.command("babble modulation samples=30");
     t.wait_for("babble modulation started", T);
-    t.wait_for_all(&["babble modulation done", "modulation_samples: "], SLOW);
+    t.wait_for_all(&["babble modulation done", "last modulation babble"], SLOW);
     t.command("train modulation");
     t.wait_for("train modulation done", SLOW);
     t.command("babble ik samples=600");
-    t.wait_for_all(&["babble ik done", "ik_samples: "], SLOW);
+    t.wait_for_all(&["babble ik done", "last IK babble"], SLOW);
     t.command("train ik epochs=300");
     t.wait_for("train ik done", SLOW);
 

@@ -49,7 +49,27 @@ pub fn run(devices: &DeviceArgs, app: &AppArgs) -> Result<()> {
     };
     let engine = build_engine(devices, pace).context("starting the engine")?;
     let quit = crate::setup::watch_signals(engine.estop_handle())?;
-    run_host(EngineHost::spawn(engine), app, &keys, &quit)
+    let intro = (devices.robot == "sim").then(|| Intro {
+        sim_speed: devices.sim_speed,
+        shipped_models: shipped_models(&devices.sessions_dir),
+    });
+    run_host(EngineHost::spawn(engine), app, &keys, &quit, intro)
+}
+
+/// What the Babbling screen tells a newcomer on the simulator: how to grasp at once and how long
+/// babbling takes at this speed.
+struct Intro {
+    sim_speed: f64,
+    shipped_models: Option<String>,
+}
+
+/// `load DIR` of the example session whose models grasp (`sessions/grasp`, shipped with the
+/// repository), when it is under the sessions folder.
+fn shipped_models(sessions_dir: &std::path::Path) -> Option<String> {
+    let dir = sessions_dir.join("grasp");
+    dir.join("models")
+        .is_dir()
+        .then(|| format!("load {}", dir.display()))
 }
 
 /// `softgrasp replay SESSION` in the TUI: the engine thread plays `source` (see [`replay`]); every
@@ -81,7 +101,7 @@ pub fn run_replay(
     }
     let quit = crate::setup::watch_signals(engine.estop_handle())?;
     let host = EngineHost::spawn_replay(engine, replay::ReplayDriver::new(source));
-    run_host(host, app, &keys, &quit)
+    run_host(host, app, &keys, &quit, None)
 }
 
 fn run_host(
@@ -89,6 +109,7 @@ fn run_host(
     app: &AppArgs,
     keys: &KeyMap,
     quit: &std::sync::Arc<std::sync::atomic::AtomicBool>,
+    intro: Option<Intro>,
 ) -> Result<()> {
     let over_ssh = std::env::var_os("SSH_CONNECTION").is_some();
     let fps = app.fps.unwrap_or(if over_ssh { 15 } else { 30 }).clamp(1, 60);
@@ -106,6 +127,8 @@ fn run_host(
     let mut m = UiModel {
         key_release,
         camera_image: std::cell::RefCell::new(camera_image),
+        sim_speed: intro.as_ref().map(|i| i.sim_speed),
+        shipped_models: intro.and_then(|i| i.shipped_models),
         ..UiModel::default()
     };
     m.push_log(0.0, LogLevel::Info, image_note);

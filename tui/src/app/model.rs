@@ -2,6 +2,9 @@
 //! traces, the log), and UI-only state (screen, selection, help). Pure data: the view draws it, tests
 //! build it by hand.
 
+use softgrasp_engine::command::BabbleKind;
+use softgrasp_engine::dataset::{IkSample, ModulationSample};
+use softgrasp_engine::joints::LEARNED_JOINTS;
 use softgrasp_engine::{EngineState, Event};
 use std::collections::{BTreeMap, VecDeque};
 
@@ -58,6 +61,51 @@ pub struct LogLine {
     pub time: f64,
     pub level: LogLevel,
     pub text: String,
+}
+
+/// What the babbling jobs told through their events, for the Babbling screen: which babble runs (or ran
+/// last), the samples it kept per learned joint and the last one.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BabbleTrack {
+    pub kind: Option<BabbleKind>,
+    /// Modulation babbling: samples kept per learned joint (chain order) since the babble started.
+    pub kept: [u64; 4],
+    /// IK babbling: the lowest and highest angle of each learned joint among the samples kept, rad.
+    pub span: [Option<(f64, f64)>; 4],
+    pub last: Option<LastSample>,
+}
+
+/// The last babbling sample, as the engine's data set holds it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LastSample {
+    Modulation(ModulationSample),
+    Ik(IkSample),
+}
+
+impl BabbleTrack {
+    fn sample(&mut self, kind: &str, sample: &serde_json::Value) {
+        match kind {
+            "modulation" => {
+                let Ok(s) = serde_json::from_value::<ModulationSample>(sample.clone()) else {
+                    return;
+                };
+                if let Some(i) = LEARNED_JOINTS.iter().position(|j| *j == s.joint) {
+                    self.kept[i] += 1;
+                }
+                self.last = Some(LastSample::Modulation(s));
+            }
+            "ik" => {
+                let Ok(s) = serde_json::from_value::<IkSample>(sample.clone()) else {
+                    return;
+                };
+                for (span, a) in self.span.iter_mut().zip(s.joints) {
+                    *span = Some(span.map_or((a, a), |(lo, hi)| (lo.min(a), hi.max(a))));
+                }
+                self.last = Some(LastSample::Ik(s));
+            }
+            _ => {}
+        }
+    }
 }
 
 /// Numbers written with more than four decimals (a pose printed with `{:?}`: `0.30000000000000004`)
@@ -147,6 +195,14 @@ pub struct UiModel {
     pub task_plan: Option<(usize, String, serde_json::Value)>,
     /// How the latest task ended (`holding ...`, `failed: ...`).
     pub task_outcome: Option<String>,
+    /// The babble running or run last, as its events told it.
+    pub babble: BabbleTrack,
+    /// The simulator's speed (`--sim-speed`) when the app drives the simulator, for the babbling time
+    /// estimate; None on a robot or a replay.
+    pub sim_speed: Option<f64>,
+    /// The command line that loads the shipped example models (`load sessions/grasp`), when they are
+    /// there: a newcomer can grasp at once.
+    pub shipped_models: Option<String>,
     /// The camera image shown, taken from the engine's snapshots at most [`FRAME_PERIOD`] apart so a
     /// terminal over SSH is not flooded: (when taken in, camera time, frame).
     pub frame: Option<(std::time::Instant, f64, softgrasp_engine::devices::Frame)>,
@@ -192,6 +248,9 @@ impl Default for UiModel {
             reach_errors_cm: Vec::new(),
             task_plan: None,
             task_outcome: None,
+            babble: BabbleTrack::default(),
+            sim_speed: None,
+            shipped_models: None,
             layout: softgrasp_engine::tactile::SensorLayout::default_layout(),
             job_start: None,
             frame: None,
@@ -228,6 +287,7 @@ impl UiModel {
         self.reach_errors_cm.clear();
         self.task_plan = None;
         self.task_outcome = None;
+        self.babble = BabbleTrack::default();
         self.job_start = None;
         self.push_log(time, LogLevel::Info, format!("replay moved to {time:.2} s"));
     }
@@ -291,6 +351,7 @@ impl UiModel {
             Event::TaskPhase { phase, .. } if self.task_phases.last() != Some(phase) => {
                 self.task_phases.push(phase.clone());
             }
+            Event::BabbleSample { kind, sample, .. } => self.babble.sample(kind, sample),
             Event::TaskPlanned {
                 step, action, plan, ..
             } => self.task_plan = Some((*step, action.clone(), plan.clone())),
@@ -302,6 +363,17 @@ impl UiModel {
                     self.reach_errors_cm.clear();
                     self.task_plan = None;
                     self.task_outcome = None;
+                }
+                let kind = match job.as_str() {
+                    "babble modulation" => Some(BabbleKind::Modulation),
+                    "babble ik" => Some(BabbleKind::Ik),
+                    _ => None,
+                };
+                if kind.is_some() {
+                    self.babble = BabbleTrack {
+                        kind,
+                        ..BabbleTrack::default()
+                    };
                 }
                 self.push_log(*time, LogLevel::Info, format!("{job} started"))
             }

@@ -20,8 +20,17 @@ fn text(buf: &ratatui::buffer::Buffer) -> String {
     out
 }
 
-/// A model fed by a real simulated engine after a few commands.
 fn live_model(commands: &[&str]) -> UiModel {
+    live_model_until(commands, None, |_| true)
+}
+
+/// [`live_model`], then `last` started and run until `until` holds for the engine's state (the model
+/// sees it mid-job, as the app does).
+fn live_model_until(
+    commands: &[&str],
+    last: Option<&str>,
+    until: impl Fn(&softgrasp_engine::EngineState) -> bool,
+) -> UiModel {
     let args = DeviceArgs {
         robot: "sim".into(),
         seed: 7,
@@ -29,13 +38,31 @@ fn live_model(commands: &[&str]) -> UiModel {
     };
     let mut engine = build_engine(&args, Pace::AsFastAsPossible).unwrap();
     engine.set_monitor(Some(Monitor::new(0.1, 0.05)));
-    let mut m = UiModel::default();
+    // What the app sets on the simulator (app::run): the speed and the shipped models' load line.
+    let mut m = UiModel {
+        sim_speed: Some(1.0),
+        shipped_models: Some("load sessions/grasp".into()),
+        ..UiModel::default()
+    };
     for c in commands {
         let _ = engine.submit(c.parse::<Command>().unwrap());
         let _ = engine.run_until_idle(3600.0);
     }
-    for _ in 0..3 {
-        engine.tick().unwrap();
+    match last {
+        Some(c) => {
+            engine.submit(c.parse::<Command>().unwrap()).unwrap();
+            let mut ticks = 0;
+            while !until(&engine.state()) {
+                engine.tick().unwrap();
+                ticks += 1;
+                assert!(ticks < 1_000_000, "{c}: never got there");
+            }
+        }
+        None => {
+            for _ in 0..3 {
+                engine.tick().unwrap();
+            }
+        }
     }
     for e in engine.drain_events() {
         m.apply_event(&e);
@@ -44,6 +71,9 @@ fn live_model(commands: &[&str]) -> UiModel {
     // Log times differ with the machine's speed only for wall clocks; this is a SimClock, so they are fixed.
     m
 }
+
+/// The shipped example models (`sessions/grasp`), as a newcomer loads them.
+const SHIPPED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../sessions/grasp");
 
 fn key(c: char) -> KeyEvent {
     KeyEvent::new(KeyCode::Char(c), KeyModifiers::NONE)
@@ -826,4 +856,90 @@ fn log_lines_carry_no_sixteen_digit_numbers() {
         "goal [0.012345678901234567, 1.0] far".into(),
     );
     assert_eq!(m.log.back().unwrap().text, "goal [0.01235, 1.0] far");
+}
+
+#[test]
+fn babbling_screen_shows_each_joints_samples_the_counts_and_the_last_sample() {
+    let keys = KeyMap::default();
+    let m = live_model_until(&[], Some("babble modulation samples=10"), |s| {
+        s.job.as_ref().is_some_and(|j| j.done >= 4)
+    });
+    let s80 = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
+    let s160 = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    for (s, names) in [
+        (&s80, ["SP", "SR", "EY", "ER"]),
+        (
+            &s160,
+            ["RShoulderPitch", "RShoulderRoll", "RElbowYaw", "RElbowRoll"],
+        ),
+    ] {
+        assert!(s.contains("babble modulation: 4/10 actions"), "{s}");
+        assert!(s.contains("kept ") && s.contains("dropped "), "{s}");
+        for n in names {
+            assert!(s.contains(&format!("│{n} ")), "{n}:\n{s}");
+        }
+        assert!(
+            s.contains("last ") && s.contains("α ") && s.contains("Δθ "),
+            "{s}"
+        );
+        // No JSON and no long floats anywhere.
+        assert!(!s.contains('{') && !s.contains("cpg"), "{s}");
+        assert!(!s.contains("0000"), "{s}");
+    }
+    insta::assert_snapshot!("babbling_modulation_running_80x24", s80);
+    insta::assert_snapshot!("babbling_modulation_running_160x48", s160);
+    // IK babbling: its own counters, each joint's babbled range and the hand's position in cm.
+    let m = live_model_until(
+        &["babble modulation samples=12", "train modulation epochs=50"],
+        Some("babble ik samples=40"),
+        |s| s.job.as_ref().is_some_and(|j| j.done >= 5),
+    );
+    let s = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    for want in [
+        "babble ik: 5/40 samples kept",
+        "moves ",
+        "unseen ",
+        "ambiguous ",
+        " .. ",
+        "°",
+        "hand at ",
+        " cm",
+    ] {
+        assert!(s.contains(want), "{want:?}:\n{s}");
+    }
+    assert!(!s.contains('{'), "{s}");
+}
+
+#[test]
+fn babbling_screen_tells_a_newcomer_how_to_grasp_at_once_and_how_long_babbling_takes() {
+    let keys = KeyMap::default();
+    let mut m = live_model(&[]);
+    m.sim_speed = Some(200.0);
+    for (w, h) in [(80, 24), (160, 48)] {
+        let buf = render_to_buffer(&m, &keys, w, h).unwrap();
+        let s = text(&buf);
+        // The "data and models" pane's text, its wrapped lines joined (the pane is the left 45%).
+        let pane: String = (0..h)
+            .map(|y| {
+                (1..w * 45 / 100 - 1)
+                    .map(|x| buf[(x, y)].symbol())
+                    .collect::<String>()
+                    + " "
+            })
+            .collect();
+        let flat = pane.split_whitespace().collect::<Vec<_>>().join(" ");
+        assert!(flat.contains(":load sessions/grasp, then g."), "{w}x{h}:\n{s}");
+        // 300 actions of 0.8 s and 10,000 samples of 1.03 s at 200x.
+        assert!(
+            flat.contains("m ≈ 1.2 s, then i ≈ 51.5 s at --sim-speed 200 (estimate"),
+            "{w}x{h}:\n{s}"
+        );
+    }
+    // Once something is learned it is what the screen shows.
+    let m = live_model(&[&format!("load {SHIPPED}")]);
+    let s = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    assert!(
+        !s.contains("shipped models") && s.contains("inverse model: trained"),
+        "{s}"
+    );
 }

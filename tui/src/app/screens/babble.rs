@@ -1,14 +1,25 @@
 //! Screen 1, Babbling: the running job's progress, the data and models, the joints and the jog keys.
 
 use super::super::keymap::KeyMap;
-use super::super::model::UiModel;
+use super::super::model::{BabbleTrack, LastSample, UiModel};
 use super::common::*;
 use ratatui::layout::{Constraint, Direction, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Gauge, Paragraph, Row, Table, Wrap};
 use ratatui::Frame;
-use softgrasp_engine::joints::{Joint, RIGHT_ARM};
+use softgrasp_engine::command::BabbleKind;
+use softgrasp_engine::engine::JobInfo;
+use softgrasp_engine::joints::{Joint, LEARNED_JOINTS, RIGHT_ARM};
+use softgrasp_engine::learned::{LearnedSummary, LearningConfig};
+
+/// Simulated seconds one modulation-babbling action takes on the simulator with the default CPG and
+/// settling: the CPG's 0.75 s motion and 0.1 s release, less when the arm settles early (the default 300
+/// actions took 236 s of simulated time, `softgrasp run` of `babble modulation`, default seeds). An estimate.
+pub const MODULATION_ACTION_SECONDS: f64 = 0.8;
+/// Simulated seconds per kept IK-babbling sample: a move, a look, and the moves that gave no sample
+/// (1,000 samples took 1,028 s of simulated time in 1,284 moves the same way). An estimate.
+pub const IK_SAMPLE_SECONDS: f64 = 1.03;
 
 /// Inner width of the joints table from which the joints' full names fit beside the numbers.
 const FULL_NAMES_FROM: u16 = 56;
@@ -101,7 +112,8 @@ pub fn babble(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
             ),
         ),
         Some(j) => (0.0, format!("{} running", j.name)),
-        None => (0.0, "no job: m babbles modulation, i babbles IK".into()),
+        None if left[0].width >= 46 => (0.0, "no job: m babbles modulation, i babbles IK".into()),
+        None => (0.0, "idle: m babbles modulation, i IK".into()),
     };
     f.render_widget(
         Gauge::default()
@@ -110,30 +122,11 @@ pub fn babble(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
             .label(label),
         left[0],
     );
-    let learned = m
-        .state
-        .as_ref()
-        .and_then(|s| serde_json::to_value(&s.learned).ok())
-        .map(|v| summary_lines(&v))
-        .unwrap_or_default();
-    let mut text = Vec::new();
-    // The running job's own counters (samples kept, refused moves, cubes not seen ...).
-    if let Some(j) = job.filter(|j| !j.detail.is_null()) {
-        text.push(Line::styled(
-            j.name.clone(),
-            Style::default().add_modifier(Modifier::BOLD),
-        ));
-        text.extend(summary_lines(&j.detail));
-        text.push(Line::from(""));
-    }
-    if learned.is_empty() {
-        text.push(Line::from("nothing learned yet"));
-    } else {
-        text.extend(learned);
-    }
+    let data = block("data and models");
+    let width = data.inner(left[1]).width as usize;
     f.render_widget(
-        Paragraph::new(text)
-            .block(block("data and models"))
+        Paragraph::new(data_lines(m, width))
+            .block(data)
             .wrap(Wrap { trim: true }),
         left[1],
     );
@@ -161,6 +154,236 @@ pub fn babble(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
         Paragraph::new(jog_lines(m, keys)).wrap(Wrap { trim: true }),
         parts[2],
     );
+}
+
+/// The counters a babbling job publishes (its snapshot), read by name; those it does not publish stay
+/// None and are not shown.
+#[derive(Debug, Default, serde::Deserialize)]
+struct BabbleCounts {
+    #[serde(default)]
+    kept: u64,
+    dropped: Option<u64>,
+    refused: Option<u64>,
+    moves: Option<u64>,
+    undetected: Option<u64>,
+    ambiguous: Option<u64>,
+    resolved_to_other: Option<u64>,
+}
+
+/// "data and models": the babble under way (its counters, each joint's samples, the last sample), then
+/// what has been learned; on the simulator with nothing learned, how to start.
+fn data_lines(m: &UiModel, width: usize) -> Vec<Line<'static>> {
+    let job = m.state.as_ref().and_then(|s| s.job.as_ref());
+    let mut out = Vec::new();
+    let running = job.and_then(|j| match j.name.as_str() {
+        "babble modulation" => Some((j, BabbleKind::Modulation)),
+        "babble ik" => Some((j, BabbleKind::Ik)),
+        _ => None,
+    });
+    if let Some((j, kind)) = running {
+        babble_lines(&mut out, j, kind, &m.babble, width);
+        out.push(Line::from(""));
+    } else if let Some(kind) = m.babble.kind {
+        // The babble just run: what it gave, until the next one starts.
+        let what = match kind {
+            BabbleKind::Modulation => "modulation",
+            BabbleKind::Ik => "IK",
+        };
+        out.push(bold(format!("last {what} babble")));
+        joint_lines(&mut out, kind, &m.babble, None, width);
+        out.push(Line::from(""));
+    }
+    let Some(s) = m.state.as_ref() else {
+        return out;
+    };
+    let nothing = s.learned.modulation_samples == 0
+        && s.learned.ik_samples == 0
+        && !s.learned.modulation_trained
+        && !s.learned.ik_trained;
+    match m.sim_speed {
+        // A newcomer's first look: what to do matters more than four lines of zeros.
+        Some(speed) if nothing && running.is_none() => {
+            out.push(Line::from("nothing learned yet."));
+            newcomer_lines(&mut out, m.shipped_models.as_deref(), speed);
+        }
+        _ => learned_lines(&mut out, &s.learned),
+    }
+    out
+}
+
+fn babble_lines(
+    out: &mut Vec<Line<'static>>,
+    j: &JobInfo,
+    kind: BabbleKind,
+    track: &BabbleTrack,
+    width: usize,
+) {
+    let counts: BabbleCounts = serde_json::from_value(j.detail.clone()).unwrap_or_default();
+    let (what, unit) = match kind {
+        BabbleKind::Modulation => ("babble modulation", "actions"),
+        BabbleKind::Ik => ("babble ik", "samples kept"),
+    };
+    out.push(bold(format!("{what}: {}/{} {unit}", j.done, j.total)));
+    let mut parts = vec![format!("kept {}", counts.kept)];
+    let mut add = |name: &str, v: Option<u64>| {
+        if let Some(v) = v {
+            parts.push(format!("{name} {v}"));
+        }
+    };
+    add("moves", counts.moves);
+    add("dropped", counts.dropped);
+    add("refused", counts.refused);
+    add("unseen", counts.undetected);
+    match (counts.ambiguous, counts.resolved_to_other) {
+        (Some(a), Some(r)) if r > 0 => parts.push(format!("ambiguous {a} ({r} to the other pose)")),
+        (Some(a), _) => parts.push(format!("ambiguous {a}")),
+        _ => {}
+    }
+    out.push(Line::from(parts.join(" · ")));
+    joint_lines(out, kind, track, Some(j.total), width);
+}
+
+/// Per learned joint: modulation, the samples kept (a bar out of the actions); IK, the angles babbled so
+/// far. Then the last sample.
+fn joint_lines(
+    out: &mut Vec<Line<'static>>,
+    kind: BabbleKind,
+    track: &BabbleTrack,
+    total: Option<u64>,
+    width: usize,
+) {
+    let name_width = if width >= 40 { 14 } else { 2 };
+    let label = |j: Joint| format!("{:<name_width$}", joint_label(j, name_width));
+    match kind {
+        BabbleKind::Modulation => {
+            for (i, j) in LEARNED_JOINTS.iter().enumerate() {
+                let kept = track.kept[i];
+                let count = match total {
+                    Some(t) => format!(" {kept}/{t}"),
+                    None => format!(" {kept}"),
+                };
+                let room = width.saturating_sub(name_width + 1 + count.len()).min(30);
+                let filled = total
+                    .filter(|t| *t > 0)
+                    .map(|t| ((kept as f64 / t as f64).min(1.0) * room as f64).round() as usize)
+                    .unwrap_or(0);
+                out.push(Line::from(vec![
+                    Span::raw(format!("{} ", label(*j))),
+                    Span::styled("█".repeat(filled), Style::default().fg(Color::Cyan)),
+                    Span::styled(
+                        "░".repeat(room - filled.min(room)),
+                        Style::default().fg(Color::DarkGray),
+                    ),
+                    Span::raw(count),
+                ]));
+            }
+        }
+        BabbleKind::Ik => {
+            for (i, j) in LEARNED_JOINTS.iter().enumerate() {
+                let span = match track.span[i] {
+                    Some((lo, hi)) => format!("{:.1} .. {:.1}°", lo.to_degrees(), hi.to_degrees()),
+                    None => "no sample yet".into(),
+                };
+                out.push(Line::from(format!("{} {span}", label(*j))));
+            }
+        }
+    }
+    match track.last {
+        Some(LastSample::Modulation(s)) => out.push(Line::from(format!(
+            "last {}: α {:+.3} → Δθ {} from {}",
+            joint_label(s.joint, if width >= 40 { 14 } else { 2 }),
+            s.alpha,
+            deg(s.delta),
+            deg(s.theta_init)
+        ))),
+        Some(LastSample::Ik(s)) => {
+            let angles: Vec<String> = LEARNED_JOINTS
+                .iter()
+                .zip(s.joints)
+                .map(|(j, a)| format!("{} {:.1}", joint_abbrev(*j), a.to_degrees()))
+                .collect();
+            out.push(Line::from(format!("last: {}°", angles.join(" "))));
+            out.push(Line::from(format!("  hand at {}", cm3(s.pose.position))));
+        }
+        None => {}
+    }
+}
+
+/// What has been learned: the data sets, the nets and their test errors, where samples go.
+fn learned_lines(out: &mut Vec<Line<'static>>, l: &LearnedSummary) {
+    out.push(Line::from(format!(
+        "data: {} modulation, {} IK samples",
+        l.modulation_samples, l.ik_samples
+    )));
+    // The figures come with a training run; models loaded from a folder are trained all the same.
+    let worst = l
+        .modulation
+        .iter()
+        .map(|n| n.delta_error.rmse_rad)
+        .reduce(f64::max);
+    let modulation = match (l.modulation_trained, worst) {
+        (true, Some(w)) => format!("trained, Δθ error ≤ {:.2}° RMS", w.to_degrees()),
+        (true, None) => "trained".to_string(),
+        (false, _) => "not trained".to_string(),
+    };
+    out.push(Line::from(format!("modulation nets: {modulation}")));
+    let ik = match (&l.ik, l.ik_trained) {
+        (Some(ik), _) => format!(
+            "trained on {} samples, test error {:.2}° RMS",
+            ik.samples,
+            ik.test_rmse.to_degrees()
+        ),
+        (None, true) => "trained".into(),
+        (None, false) => "not trained".into(),
+    };
+    out.push(Line::from(format!("inverse model: {ik}")));
+    out.push(Line::styled(
+        match &l.data_dir {
+            Some(d) => format!("samples saved to {d}"),
+            None => "samples in memory only (save DIR keeps them)".into(),
+        },
+        Style::default().fg(Color::DarkGray),
+    ));
+}
+
+/// On the simulator with nothing learned: the shipped models grasp at once, and how long babbling from
+/// scratch takes at this `--sim-speed` (an estimate from the default sample counts).
+fn newcomer_lines(out: &mut Vec<Line<'static>>, shipped: Option<&str>, speed: f64) {
+    let key = Style::default().add_modifier(Modifier::BOLD);
+    if let Some(load) = shipped {
+        out.push(Line::from(vec![
+            Span::raw("Grasp now with the shipped models: "),
+            Span::styled(format!(":{load}"), key),
+            Span::raw(", then "),
+            Span::styled("g", key),
+            Span::raw("."),
+        ]));
+    }
+    let config = LearningConfig::default();
+    let modulation = config.modulation_samples as f64 * MODULATION_ACTION_SECONDS;
+    let ik = config.ik_samples as f64 * IK_SAMPLE_SECONDS;
+    let speed = if speed > 0.0 { speed } else { 1.0 };
+    let at = if (speed - 1.0).abs() < f64::EPSILON {
+        "in real time".to_string()
+    } else {
+        format!("at --sim-speed {speed}")
+    };
+    out.push(Line::from(vec![
+        Span::raw("Babbling your own: "),
+        Span::styled("m", key),
+        Span::raw(format!(" ≈ {}, then ", duration(modulation / speed))),
+        Span::styled("i", key),
+        Span::raw(format!(
+            " ≈ {} {at} (estimate for {} actions and {} samples); ",
+            duration(ik / speed),
+            config.modulation_samples,
+            config.ik_samples
+        )),
+        Span::styled("M", key),
+        Span::raw(" and "),
+        Span::styled("I", key),
+        Span::raw(" then train."),
+    ]));
 }
 
 /// The hold-to-move keys under the joints: which joint they move, how to pick another, how a held key

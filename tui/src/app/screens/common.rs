@@ -148,3 +148,32 @@ pub fn joint_legend(joints: &[Joint], width: usize, style: impl Fn(usize) -> Sty
     }
     lines
 }
+
+/// A joint's name as a table of `width` columns shows it: the full name when it fits, else the short one,
+/// so two names never cut down to the same text (`RShould`).
+pub fn joint_label(j: Joint, width: usize) -> &'static str {
+    if j.name().len() <= width {
+        j.name()
+    } else {
+        joint_abbrev(j)
+    }
+}
+
+/// Degrees to 0.1 with the sign (`+12.3°`), `?` when unknown.
+pub fn deg(rad: f64) -> String {
+    if rad.is_finite() {
+        format!("{:+.1}°", rad.to_degrees())
+    } else {
+        "?".into()
+    }
+}
+
+/// A position in metres as centimetres to 0.01 (`12.34, -5.60, 45.00 cm`).
+pub fn cm3(p: [f64; 3]) -> String {
+    format!("{:.2}, {:.2}, {:.2} cm", p[0] * 100.0, p[1] * 100.0, p[2] * 100.0)
+}
+
+/// A bold line.
+pub fn bold(text: impl Into<String>) -> Line<'static> {
+    Line::styled(text.into(), Style::default().add_modifier(Modifier::BOLD))
+}
