@@ -108,6 +108,19 @@ impl BabbleTrack {
     }
 }
 
+/// Seconds the grasp task spent in each phase, as its summary says when it ends.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Deserialize)]
+pub struct TaskSeconds {
+    #[serde(default)]
+    pub reach: f64,
+    #[serde(default)]
+    pub servo: f64,
+    #[serde(default)]
+    pub grasp: f64,
+    #[serde(default)]
+    pub total: Option<f64>,
+}
+
 /// Numbers written with more than four decimals (a pose printed with `{:?}`: `0.30000000000000004`)
 /// shortened to four significant digits (`0.3000`), so a log line stays readable; everything else is
 /// left as it is.
@@ -190,11 +203,20 @@ pub struct UiModel {
     /// The grasp task as its events told it: the phases entered (latest task only) and the reach errors
     /// the camera measured, so the task screen still shows how the last task went after it ended.
     pub task_phases: Vec<String>,
+    /// When the task entered each of `task_phases` (engine clock), and when it started.
+    pub task_phase_times: Vec<f64>,
+    pub task_started: Option<f64>,
+    /// When the task ended (finished, failed or cancelled): its last phase's time stops there.
+    pub task_ended: Option<f64>,
+    /// The finished task's time in each phase, from its summary.
+    pub task_seconds: Option<TaskSeconds>,
     pub reach_errors_cm: Vec<Option<f64>>,
     /// The latest plan the task published before acting: (step, action, plan).
     pub task_plan: Option<(usize, String, serde_json::Value)>,
     /// How the latest task ended (`holding ...`, `failed: ...`).
     pub task_outcome: Option<String>,
+    /// The last job that finished (its summary is the state's `last`).
+    pub last_job: Option<String>,
     /// The babble running or run last, as its events told it.
     pub babble: BabbleTrack,
     /// The simulator's speed (`--sim-speed`) when the app drives the simulator, for the babbling time
@@ -245,12 +267,17 @@ impl Default for UiModel {
             history: Vec::new(),
             history_pos: None,
             task_phases: Vec::new(),
-            reach_errors_cm: Vec::new(),
-            task_plan: None,
-            task_outcome: None,
+            task_phase_times: Vec::new(),
+            task_started: None,
+            task_ended: None,
+            task_seconds: None,
+            last_job: None,
             babble: BabbleTrack::default(),
             sim_speed: None,
             shipped_models: None,
+            reach_errors_cm: Vec::new(),
+            task_plan: None,
+            task_outcome: None,
             layout: softgrasp_engine::tactile::SensorLayout::default_layout(),
             job_start: None,
             frame: None,
@@ -283,10 +310,7 @@ impl UiModel {
     pub fn reset_history(&mut self, time: f64) {
         self.loss.clear();
         self.joints.clear();
-        self.task_phases.clear();
-        self.reach_errors_cm.clear();
-        self.task_plan = None;
-        self.task_outcome = None;
+        self.clear_task();
         self.babble = BabbleTrack::default();
         self.job_start = None;
         self.push_log(time, LogLevel::Info, format!("replay moved to {time:.2} s"));
@@ -348,8 +372,9 @@ impl UiModel {
                     test: *test_rmse,
                 });
             }
-            Event::TaskPhase { phase, .. } if self.task_phases.last() != Some(phase) => {
+            Event::TaskPhase { time, phase, .. } if self.task_phases.last() != Some(phase) => {
                 self.task_phases.push(phase.clone());
+                self.task_phase_times.push(*time);
             }
             Event::BabbleSample { kind, sample, .. } => self.babble.sample(kind, sample),
             Event::TaskPlanned {
@@ -359,10 +384,8 @@ impl UiModel {
             Event::Command { time, line } => self.push_log(*time, LogLevel::Info, format!("> {line}")),
             Event::JobStarted { time, job } => {
                 if job == "grasp" {
-                    self.task_phases.clear();
-                    self.reach_errors_cm.clear();
-                    self.task_plan = None;
-                    self.task_outcome = None;
+                    self.clear_task();
+                    self.task_started = Some(*time);
                 }
                 let kind = match job.as_str() {
                     "babble modulation" => Some(BabbleKind::Modulation),
@@ -377,14 +400,22 @@ impl UiModel {
                 }
                 self.push_log(*time, LogLevel::Info, format!("{job} started"))
             }
-            Event::JobFinished { time, job, .. } => {
+            Event::JobFinished { time, job, detail } => {
                 if job == "grasp" {
                     let last = self.task_phases.last().cloned().unwrap_or_else(|| "done".into());
                     self.task_outcome = Some(format!("finished: {last}"));
+                    self.task_ended = Some(*time);
+                    self.task_seconds = detail
+                        .get("seconds")
+                        .and_then(|s| serde_json::from_value(s.clone()).ok());
                 }
+                self.last_job = Some(job.clone());
                 self.push_log(*time, LogLevel::Info, format!("{job} done"))
             }
             Event::JobCancelled { time, job } => {
+                if job == "grasp" {
+                    self.task_ended = Some(*time);
+                }
                 self.push_log(*time, LogLevel::Info, format!("{job} cancelled"))
             }
             Event::JobPaused { time, job, reason } => match reason {
@@ -395,6 +426,7 @@ impl UiModel {
             Event::JobFailed { time, job, reason } => {
                 if job == "grasp" {
                     self.task_outcome = Some(format!("failed: {reason}"));
+                    self.task_ended = Some(*time);
                 }
                 self.push_log(*time, LogLevel::Error, format!("{job} failed: {reason}"))
             }
@@ -409,6 +441,30 @@ impl UiModel {
             Event::Info { time, message } => self.push_log(*time, LogLevel::Info, message.clone()),
             _ => {}
         }
+    }
+
+    /// Forget the last task (a new one starts, or a replay moved).
+    fn clear_task(&mut self) {
+        self.task_phases.clear();
+        self.task_phase_times.clear();
+        self.task_started = None;
+        self.task_ended = None;
+        self.task_seconds = None;
+        self.reach_errors_cm.clear();
+        self.task_plan = None;
+        self.task_outcome = None;
+    }
+
+    /// Seconds the task spent in each phase it entered (the current one until `now`), from the phase
+    /// events: (phase, seconds).
+    pub fn task_timings(&self, now: f64) -> Vec<(&str, f64)> {
+        let end = self.task_ended.unwrap_or(now);
+        let ends = self.task_phase_times.iter().skip(1).copied().chain([end]);
+        self.task_phases
+            .iter()
+            .zip(self.task_phase_times.iter().zip(ends))
+            .map(|(p, (t0, t1))| (p.as_str(), (t1 - t0).max(0.0)))
+            .collect()
     }
 
     /// The cubes the camera sees now, in id order, for selection.

@@ -20,6 +20,7 @@ fn text(buf: &ratatui::buffer::Buffer) -> String {
     out
 }
 
+/// A model fed by a real simulated engine after a few commands.
 fn live_model(commands: &[&str]) -> UiModel {
     live_model_until(commands, None, |_| true)
 }
@@ -942,4 +943,48 @@ fn babbling_screen_tells_a_newcomer_how_to_grasp_at_once_and_how_long_babbling_t
         !s.contains("shipped models") && s.contains("inverse model: trained"),
         "{s}"
     );
+}
+
+#[test]
+fn task_screen_shows_phase_plan_alignment_and_timings_as_tables() {
+    let keys = KeyMap::default();
+    let load = format!("load {SHIPPED}");
+    // Step mode: the task waits with its first plan published.
+    let mut m = live_model_until(&[&load], Some("grasp step"), |s| {
+        s.job
+            .as_ref()
+            .is_some_and(|j| j.detail["stage"] == "waiting_for_step")
+    });
+    m.tab = Tab::Task;
+    let s80 = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
+    let s160 = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    for s in [&s80, &s160] {
+        for want in [
+            "grasp · phase reach · waiting for step",
+            "#1 reach",
+            "Δθ°",
+            "θ → θ'°",
+            "reach",
+            "total",
+        ] {
+            assert!(s.contains(want), "{want:?}:\n{s}");
+        }
+        assert!(!s.contains('{') && !s.contains("0000"), "{s}");
+    }
+    assert!(s80.contains("│SP ") && s80.contains("SP RShoulderPitch"), "{s80}");
+    assert!(s160.contains("│RShoulderPitch "), "{s160}");
+    insta::assert_snapshot!("task_step_80x24", s80);
+    insta::assert_snapshot!("task_step_160x48", s160);
+    // Straight through to the end: the outcome, the phases and the engine's own timings.
+    let mut m = live_model(&[&load, "grasp"]);
+    m.tab = Tab::Task;
+    let s = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    let seconds = m.task_seconds.expect("the finished task's timings");
+    assert!(s.contains("task finished: holding"), "{s}");
+    assert!(
+        s.contains(&super::screens::common::duration(seconds.reach)),
+        "{s}"
+    );
+    assert!(s.contains("phases reach → servo"), "{s}");
+    assert!(s.contains("alignment") && s.contains(" cm"), "{s}");
 }

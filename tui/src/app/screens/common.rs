@@ -18,53 +18,6 @@ pub fn fmt_deg(rad: f64) -> String {
     }
 }
 
-/// Flatten a small JSON object into `key: value` lines (numbers rounded).
-pub fn summary_lines(v: &serde_json::Value) -> Vec<Line<'static>> {
-    let mut out = Vec::new();
-    fn walk(prefix: &str, v: &serde_json::Value, out: &mut Vec<Line<'static>>) {
-        match v {
-            serde_json::Value::Object(m) => {
-                for (k, x) in m {
-                    let p = if prefix.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{prefix}.{k}")
-                    };
-                    walk(&p, x, out);
-                }
-            }
-            serde_json::Value::Array(a) if a.len() > 6 => {
-                out.push(Line::from(format!("{prefix}: [{} values]", a.len())))
-            }
-            serde_json::Value::Array(a) if a.iter().all(|x| x.is_number()) => {
-                let items: Vec<String> = a
-                    .iter()
-                    .filter_map(|x| x.as_f64())
-                    .map(|x| {
-                        if x.fract() != 0.0 {
-                            format!("{x:.3}")
-                        } else {
-                            format!("{x}")
-                        }
-                    })
-                    .collect();
-                out.push(Line::from(format!("{prefix}: [{}]", items.join(", "))))
-            }
-            serde_json::Value::Number(n) => {
-                let s = match n.as_f64() {
-                    Some(x) if x.fract() != 0.0 => format!("{x:.5}"),
-                    _ => n.to_string(),
-                };
-                out.push(Line::from(format!("{prefix}: {s}")))
-            }
-            serde_json::Value::Null => {}
-            other => out.push(Line::from(format!("{prefix}: {other}"))),
-        }
-    }
-    walk("", v, &mut out);
-    out
-}
-
 /// "JOINT DIRECTION" of a running jog job, from its snapshot.
 pub fn jog_what(j: &softgrasp_engine::engine::JobInfo) -> String {
     format!(
@@ -95,22 +48,6 @@ pub fn cube_colour(id: u32, selected: Option<u32>, target: Option<u32>) -> Color
     }
 }
 
-/// A duration for people: `4.2 s` under a minute, `3 min 20 s` under ten, `47 min`, `2 h 47 min`.
-pub fn duration(seconds: f64) -> String {
-    if !seconds.is_finite() || seconds < 0.0 {
-        return "?".into();
-    }
-    if seconds < 60.0 {
-        return format!("{seconds:.1} s");
-    }
-    let s = seconds.round() as u64;
-    match s {
-        _ if s < 600 && s % 60 != 0 => format!("{} min {} s", s / 60, s % 60),
-        _ if s < 3600 => format!("{} min", s / 60),
-        _ => format!("{} h {} min", s / 3600, (s % 3600) / 60),
-    }
-}
-
 /// A joint's short name for narrow tables: SP, SR, EY, ER, WY (see [`joint_legend`]).
 pub fn joint_abbrev(j: Joint) -> &'static str {
     match j {
@@ -119,6 +56,16 @@ pub fn joint_abbrev(j: Joint) -> &'static str {
         Joint::RElbowYaw => "EY",
         Joint::RElbowRoll => "ER",
         Joint::RWristYaw => "WY",
+    }
+}
+
+/// A joint's name as a table of `width` columns shows it: the full name when it fits, else the short one,
+/// so two names never cut down to the same text (`RShould`).
+pub fn joint_label(j: Joint, width: usize) -> &'static str {
+    if j.name().len() <= width {
+        j.name()
+    } else {
+        joint_abbrev(j)
     }
 }
 
@@ -149,16 +96,6 @@ pub fn joint_legend(joints: &[Joint], width: usize, style: impl Fn(usize) -> Sty
     lines
 }
 
-/// A joint's name as a table of `width` columns shows it: the full name when it fits, else the short one,
-/// so two names never cut down to the same text (`RShould`).
-pub fn joint_label(j: Joint, width: usize) -> &'static str {
-    if j.name().len() <= width {
-        j.name()
-    } else {
-        joint_abbrev(j)
-    }
-}
-
 /// Degrees to 0.1 with the sign (`+12.3°`), `?` when unknown.
 pub fn deg(rad: f64) -> String {
     if rad.is_finite() {
@@ -171,6 +108,22 @@ pub fn deg(rad: f64) -> String {
 /// A position in metres as centimetres to 0.01 (`12.34, -5.60, 45.00 cm`).
 pub fn cm3(p: [f64; 3]) -> String {
     format!("{:.2}, {:.2}, {:.2} cm", p[0] * 100.0, p[1] * 100.0, p[2] * 100.0)
+}
+
+/// A duration for people: `4.2 s` under a minute, `3 min 20 s` under ten, `47 min`, `2 h 47 min`.
+pub fn duration(seconds: f64) -> String {
+    if !seconds.is_finite() || seconds < 0.0 {
+        return "?".into();
+    }
+    if seconds < 60.0 {
+        return format!("{seconds:.1} s");
+    }
+    let s = seconds.round() as u64;
+    match s {
+        _ if s < 600 && s % 60 != 0 => format!("{} min {} s", s / 60, s % 60),
+        _ if s < 3600 => format!("{} min", s / 60),
+        _ => format!("{} h {} min", s / 3600, (s % 3600) / 60),
+    }
 }
 
 /// A bold line.

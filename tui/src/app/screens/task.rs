@@ -1,4 +1,5 @@
-//! Screen 5, Task: the grasp task's state, plan and result, and the joint angle traces.
+//! Screen 5, Task: the grasp task's state, plan, alignment and timings as tables, its result, and the
+//! joint angle traces.
 
 use super::super::model::UiModel;
 use super::common::*;
@@ -6,34 +7,257 @@ use ratatui::layout::{Constraint, Direction, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::symbols;
 use ratatui::text::{Line, Span};
-use ratatui::widgets::{Axis, Chart, Dataset, GraphType, Paragraph, Wrap};
+use ratatui::widgets::{Axis, Chart, Dataset, GraphType, Paragraph, Row, Table, Wrap};
 use ratatui::Frame;
-use softgrasp_engine::joints::Joint;
+use softgrasp_engine::joints::{Joint, LEARNED_JOINTS};
+use softgrasp_engine::servo::Alignment;
+
+/// The grasp task's snapshot (the running job's detail), read by name.
+#[derive(Debug, Default, serde::Deserialize)]
+struct TaskView {
+    phase: Option<String>,
+    stage: Option<String>,
+    target_id: Option<u32>,
+    #[serde(default)]
+    steps: u64,
+    #[serde(default)]
+    reaches: u64,
+    #[serde(default)]
+    servo_steps: u64,
+    alignment: Option<Alignment>,
+}
+
+/// A published plan (`task_planned`): the action, and for a CPG action Δθ and α per learned joint.
+#[derive(Debug, serde::Deserialize)]
+struct PlanView {
+    plan: Option<JointPlanView>,
+    alignment: Option<Alignment>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct JointPlanView {
+    theta_init: [f64; 4],
+    theta_desired: [f64; 4],
+    delta: [f64; 4],
+    alpha: [f64; 4],
+}
+
+/// The last finished job's summary (the state's `last`), the fields people read; the others stay out.
+#[derive(Debug, Default, serde::Deserialize)]
+struct LastView {
+    seconds: Option<serde_json::Value>,
+    error_cm: Option<f64>,
+    max_error_rad: Option<f64>,
+    settled: Option<bool>,
+    iterations: Option<u64>,
+    phase: Option<String>,
+    alignment_cm: Option<f64>,
+    kept: Option<u64>,
+    stopped_short: Option<String>,
+    #[serde(default)]
+    warnings: Vec<String>,
+}
+
+/// Below this width the joint chart's legend uses the short joint names.
+const SHORT_NAMES_BELOW: u16 = 70;
+
+fn key_style() -> Style {
+    Style::default().add_modifier(Modifier::BOLD)
+}
+
+/// `y +0.12 z -0.34 cm` (and `x` when `wide`), the tactile centre's offset from the gripper's.
+fn alignment_text(a: &Alignment, wide: bool) -> String {
+    let x = if wide {
+        format!(", x {:+.2}", a.x_c * 100.0)
+    } else {
+        String::new()
+    };
+    format!(
+        "y {:+.2} z {:+.2}{x} cm · {}",
+        a.y_c * 100.0,
+        a.z_c * 100.0,
+        if a.aligned { "aligned" } else { "not aligned" }
+    )
+}
 
 pub fn task(f: &mut Frame, area: Rect, m: &UiModel) {
     let cols = Layout::default()
         .direction(Direction::Horizontal)
-        .constraints([Constraint::Percentage(40), Constraint::Percentage(60)])
+        .constraints(if area.width >= 120 {
+            [Constraint::Percentage(40), Constraint::Percentage(60)]
+        } else {
+            [Constraint::Percentage(50), Constraint::Percentage(50)]
+        })
         .split(area);
-    let job = m.state.as_ref().and_then(|s| s.job.as_ref());
-    let mut lines = match job {
-        Some(j) => {
-            let mut l = vec![Line::from(format!(
-                "{}{}",
-                j.name,
-                if j.paused { " (paused)" } else { "" }
-            ))];
-            l.extend(summary_lines(&j.detail));
-            l
+    let outer = block("task");
+    let inner = outer.inner(cols[0]);
+    f.render_widget(outer, cols[0]);
+    task_panel(f, inner, m);
+    angle_chart(f, cols[1], m);
+}
+
+/// The left panel, top to bottom: what the task is doing (or how it ended), its target and alignment,
+/// the plan, the timings, then the phases, reach errors and the last job's result as room allows.
+fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
+    let width = area.width as usize;
+    let wide = width >= 56;
+    let job = m
+        .state
+        .as_ref()
+        .and_then(|s| s.job.as_ref())
+        .filter(|j| j.name == "grasp" || j.name == "servo");
+    let view: Option<TaskView> = job.map(|j| serde_json::from_value(j.detail.clone()).unwrap_or_default());
+    let mut head: Vec<Line> = Vec::new();
+    match (job, &view) {
+        (Some(j), Some(v)) => {
+            let mut parts = vec![j.name.clone()];
+            if let Some(p) = &v.phase {
+                parts.push(format!("phase {p}"));
+            }
+            if let Some(s) = &v.stage {
+                parts.push(s.replace('_', " "));
+            }
+            if j.paused {
+                parts.push("paused".into());
+            }
+            head.push(Line::styled(parts.join(" · "), key_style()));
         }
-        None => vec![Line::from(
-            "no task: g grasps straight through, G one step at a time",
-        )],
+        _ => match (&m.task_outcome, m.state.as_ref().and_then(|s| s.job.as_ref())) {
+            (Some(outcome), _) => {
+                let color = if outcome.starts_with("failed") {
+                    Color::Red
+                } else {
+                    Color::Green
+                };
+                head.push(Line::styled(
+                    format!("task {outcome}"),
+                    Style::default().fg(color),
+                ));
+            }
+            (None, Some(other)) => head.push(Line::from(format!(
+                "no task ({} running): g grasps, G steps",
+                other.name
+            ))),
+            (None, None) => head.push(Line::from(
+                "no task: g grasps straight through, G one step at a time",
+            )),
+        },
+    }
+    // Target, counters and alignment: a key/value table.
+    let mut facts: Vec<(&str, String)> = Vec::new();
+    if let Some(v) = &view {
+        let target = v
+            .target_id
+            .map(|id| format!("cube {id}"))
+            .unwrap_or_else(|| "any cube in view".into());
+        facts.push(("target", target));
+        facts.push((
+            "steps",
+            format!("{} done ({} reach, {} servo)", v.steps, v.reaches, v.servo_steps),
+        ));
+    }
+    let plan: Option<(usize, &str, PlanView)> = m.task_plan.as_ref().and_then(|(step, action, plan)| {
+        serde_json::from_value(plan.clone())
+            .ok()
+            .map(|p| (*step, action.as_str(), p))
+    });
+    let alignment = view
+        .as_ref()
+        .and_then(|v| v.alignment)
+        .or_else(|| plan.as_ref().and_then(|p| p.2.alignment));
+    if let Some(a) = &alignment {
+        facts.push(("alignment", alignment_text(a, wide)));
+    }
+    let key_width = 10;
+    let facts_table = Table::new(
+        facts
+            .iter()
+            .map(|(k, v)| Row::new(vec![k.to_string(), v.clone()]))
+            .collect::<Vec<_>>(),
+        [Constraint::Length(key_width), Constraint::Fill(1)],
+    )
+    .column_spacing(1);
+    // The plan: Δθ and α per learned joint, θ before and after.
+    let full_names = width >= 48;
+    let plan_table = plan.as_ref().map(|(step, action, p)| {
+        let header = Row::new(vec![
+            format!("#{step} {action}"),
+            "Δθ°".to_string(),
+            "α".to_string(),
+            "θ → θ'°".to_string(),
+        ])
+        .style(key_style());
+        let rows: Vec<Row> = match &p.plan {
+            Some(jp) => LEARNED_JOINTS
+                .iter()
+                .enumerate()
+                .map(|(i, j)| {
+                    Row::new(vec![
+                        if full_names {
+                            j.name().to_string()
+                        } else {
+                            joint_abbrev(*j).to_string()
+                        },
+                        format!("{:+.1}", jp.delta[i].to_degrees()),
+                        format!("{:+.3}", jp.alpha[i]),
+                        format!(
+                            "{:.1} → {:.1}",
+                            jp.theta_init[i].to_degrees(),
+                            jp.theta_desired[i].to_degrees()
+                        ),
+                    ])
+                })
+                .collect(),
+            // Inflating moves no joint.
+            None => vec![Row::new(vec!["no joint moves".to_string()])],
+        };
+        let name_width = if full_names { 14 } else { 9 };
+        Table::new(
+            rows,
+            [
+                Constraint::Length(name_width),
+                Constraint::Length(6),
+                Constraint::Length(6),
+                Constraint::Fill(1),
+            ],
+        )
+        .header(header)
+    });
+    let plan_rows = plan
+        .as_ref()
+        .map(|(_, _, p)| if p.plan.is_some() { 5 } else { 2 })
+        .unwrap_or(0);
+    // Timings: the engine's own when the task has ended, else from the phase events.
+    let now = m.state.as_ref().map(|s| s.time).unwrap_or(0.0);
+    let timings: Option<[Option<f64>; 4]> = if let Some(s) = m.task_seconds {
+        Some([Some(s.reach), Some(s.servo), Some(s.grasp), s.total])
+    } else if !m.task_phases.is_empty() {
+        let spent = m.task_timings(now);
+        let of = |name: &str| {
+            spent
+                .iter()
+                .filter(|(p, _)| *p == name)
+                .map(|(_, s)| *s)
+                .reduce(|a, b| a + b)
+        };
+        let total = m.task_started.map(|t0| m.task_ended.unwrap_or(now) - t0);
+        Some([of("reach"), of("servo"), of("grasp"), total])
+    } else {
+        None
     };
+    let timings_table = timings.map(|t| {
+        let cell = |s: Option<f64>| s.map(duration).unwrap_or_else(|| "–".into());
+        Table::new(
+            vec![Row::new(t.iter().map(|s| cell(*s)).collect::<Vec<_>>())],
+            [Constraint::Fill(1); 4],
+        )
+        .header(Row::new(vec!["reach", "servo", "grasp", "total"]).style(key_style()))
+    });
+    // The rest, as room allows.
+    let mut rest: Vec<Line> = Vec::new();
     if !m.task_phases.is_empty() {
-        lines.push(Line::from(""));
-        lines.push(Line::from(vec![
-            Span::styled("phases ", Style::default().add_modifier(Modifier::BOLD)),
+        rest.push(Line::from(vec![
+            Span::styled("phases ", key_style()),
             Span::raw(m.task_phases.join(" → ")),
         ]));
     }
@@ -41,47 +265,94 @@ pub fn task(f: &mut Frame, area: Rect, m: &UiModel) {
         let errs: Vec<String> = m
             .reach_errors_cm
             .iter()
-            .map(|e| e.map(|cm| format!("{cm:.1}")).unwrap_or_else(|| "unseen".into()))
+            .map(|e| e.map(|cm| format!("{cm:.2}")).unwrap_or_else(|| "unseen".into()))
             .collect();
-        lines.push(Line::from(format!("reach error cm: {}", errs.join(", "))));
+        rest.push(Line::from(format!("reach error cm: {}", errs.join(", "))));
     }
-    if let Some((step, action, plan)) = &m.task_plan {
-        lines.push(Line::styled(
-            format!("plan of step {step}: {action}"),
-            Style::default().add_modifier(Modifier::BOLD),
-        ));
-        lines.extend(summary_lines(plan));
+    if job.is_none() {
+        last_lines(&mut rest, m);
     }
-    if let Some(outcome) = &m.task_outcome {
-        let color = if outcome.starts_with("failed") {
-            Color::Red
-        } else {
-            Color::Green
-        };
-        lines.push(Line::styled(
-            format!("task {outcome}"),
-            Style::default().fg(color),
-        ));
+    let head_rows = head
+        .iter()
+        .map(|l| l.width().div_ceil(width.max(1)).max(1) as u16)
+        .sum::<u16>();
+    let parts = Layout::default()
+        .direction(Direction::Vertical)
+        .constraints([
+            Constraint::Length(head_rows),
+            Constraint::Length(facts.len() as u16),
+            Constraint::Length(plan_rows),
+            Constraint::Length(if timings_table.is_some() { 2 } else { 0 }),
+            Constraint::Min(0),
+        ])
+        .split(area);
+    f.render_widget(Paragraph::new(head).wrap(Wrap { trim: true }), parts[0]);
+    f.render_widget(facts_table, parts[1]);
+    if let Some(t) = plan_table {
+        f.render_widget(t, parts[2]);
     }
-    if let Some(last) = m.state.as_ref().map(|s| &s.last).filter(|v| !v.is_null()) {
-        lines.push(Line::from(""));
-        lines.push(Line::styled(
-            "last result",
-            Style::default().add_modifier(Modifier::BOLD),
-        ));
-        lines.extend(summary_lines(last));
+    if let Some(t) = timings_table {
+        f.render_widget(t, parts[3]);
     }
-    f.render_widget(
-        Paragraph::new(lines)
-            .block(block("task"))
-            .wrap(Wrap { trim: true }),
-        cols[0],
-    );
-    angle_chart(f, cols[1], m);
+    f.render_widget(Paragraph::new(rest).wrap(Wrap { trim: true }), parts[4]);
 }
 
-/// Below this width the joint chart's legend uses the short joint names.
-const SHORT_NAMES_BELOW: u16 = 70;
+/// The last finished job's result as `key value` lines, with units.
+fn last_lines(out: &mut Vec<Line<'static>>, m: &UiModel) {
+    let Some(last) = m.state.as_ref().map(|s| &s.last).filter(|v| !v.is_null()) else {
+        return;
+    };
+    let v: LastView = serde_json::from_value(last.clone()).unwrap_or_default();
+    out.push(Line::from(""));
+    out.push(Line::styled(
+        match &m.last_job {
+            Some(job) => format!("last result: {job}"),
+            None => "last result".to_string(),
+        },
+        key_style(),
+    ));
+    let mut row = |k: &str, v: String| out.push(Line::from(format!("{k:<12}{v}")));
+    match &v.seconds {
+        Some(serde_json::Value::Number(n)) => {
+            if let Some(s) = n.as_f64() {
+                row("took", duration(s));
+            }
+        }
+        Some(serde_json::Value::Object(o)) => {
+            if let Some(s) = o.get("total").and_then(|t| t.as_f64()) {
+                row("took", duration(s));
+            }
+        }
+        _ => {}
+    }
+    if let Some(p) = &v.phase {
+        row("ended in", p.clone());
+    }
+    if let Some(cm) = v.error_cm {
+        row("error", format!("{cm:.2} cm"));
+    }
+    if let Some(r) = v.max_error_rad {
+        row("joint error", format!("{:.1}° at most", r.to_degrees()));
+    }
+    if let Some(s) = v.settled {
+        row("settled", if s { "yes" } else { "no" }.into());
+    }
+    if let Some(n) = v.iterations {
+        row("iterations", n.to_string());
+    }
+    if let Some(cm) = v.alignment_cm {
+        row("alignment", format!("{cm:.2} cm off centre"));
+    }
+    if let Some(k) = v.kept {
+        row("kept", format!("{k} samples"));
+    }
+    if let Some(why) = &v.stopped_short {
+        row("stopped", why.clone());
+    }
+    if !v.warnings.is_empty() {
+        row("warnings", v.warnings.len().to_string());
+    }
+}
 
 /// The joints' angles over the last 20 s; short names in the legend when the chart is narrow, with what
 /// they stand for under it.
