@@ -392,7 +392,8 @@ impl UiModel {
                     "babble ik" => Some(BabbleKind::Ik),
                     _ => None,
                 };
-                if kind.is_some() {
+                // A load replaces the data sets: the last babble no longer says what they hold.
+                if kind.is_some() || job == "load" {
                     self.babble = BabbleTrack {
                         kind,
                         ..BabbleTrack::default()

@@ -258,15 +258,18 @@ fn joint_lines(
         BabbleKind::Modulation => {
             for (i, j) in LEARNED_JOINTS.iter().enumerate() {
                 let kept = track.kept[i];
-                let count = match total {
-                    Some(t) => format!(" {kept}/{t}"),
-                    None => format!(" {kept}"),
+                let Some(total) = total else {
+                    // The babble has ended: what each joint got.
+                    out.push(Line::from(format!("{} {kept} samples kept", label(*j))));
+                    continue;
                 };
+                let count = format!(" {kept}/{total}");
                 let room = width.saturating_sub(name_width + 1 + count.len()).min(30);
-                let filled = total
-                    .filter(|t| *t > 0)
-                    .map(|t| ((kept as f64 / t as f64).min(1.0) * room as f64).round() as usize)
-                    .unwrap_or(0);
+                let filled = if total > 0 {
+                    ((kept as f64 / total as f64).min(1.0) * room as f64).round() as usize
+                } else {
+                    0
+                };
                 out.push(Line::from(vec![
                     Span::raw(format!("{} ", label(*j))),
                     Span::styled("█".repeat(filled), Style::default().fg(Color::Cyan)),
