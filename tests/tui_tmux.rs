@@ -230,3 +230,110 @@ fn a_held_jog_key_moves_the_joint_and_it_stops_when_the_repeats_stop() {
     t.keys(&["q"]);
     t.wait_gone("e-stop ready", T);
 }
+
+/// The shipped example sessions (sessions/grasp holds models that grasp).
+const SESSIONS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../sessions");
+
+/// Text each screen (tabs 1-6) must show at `width`: its own title or figures, and the joints by their
+/// short names with the legend at 80 columns, by their full names at 160.
+fn screen_texts(width: u16, grasping: bool) -> Vec<(&'static str, Vec<&'static str>)> {
+    let narrow = width < 100;
+    let babbling = if grasping {
+        vec!["data and models", "inverse model: trained"]
+    } else {
+        vec!["data and models", "babble modulation: ", "kept "]
+    };
+    let mut screens = vec![
+        ("1", babbling),
+        ("2", vec!["loss (RMSE per epoch)"]),
+        // The hand cube may be out of view (where the grasp waits, it is); the target is not.
+        ("3", vec!["cubes (age", "1 target"]),
+        ("4", vec!["tactile #", "touch "]),
+        (
+            "5",
+            if grasping {
+                vec!["grasp · phase reach · waiting for step", "Δθ°", "reach", "total"]
+            } else {
+                vec!["no task (babble modulation running)"]
+            },
+        ),
+        ("6", vec!["live session: no recording is being replayed"]),
+    ];
+    if narrow {
+        screens[0]
+            .1
+            .extend(["▶ER", "SP RShoulderPitch  SR RShoulderRoll"]);
+        screens[2].1.push("position cm / rotvec °");
+        screens[4].1.push("SP RShoulderPitch");
+        if grasping {
+            screens[4].1.push("│SP ");
+        }
+    } else {
+        screens[0].1.extend(["▶RElbowRoll", "│ RShoulderPitch "]);
+        screens[2].1.push("rotvec °");
+        if grasping {
+            screens[4].1.push("│RShoulderPitch ");
+        }
+    }
+    screens
+}
+
+/// Every screen at one size, first while a modulation babble runs, then while a grasp (of the shipped
+/// models, in step mode so it waits on the screen) runs; then the grasp is run to its end.
+fn every_screen_during_a_babble_and_a_grasp(name: &str, width: u16, height: u16) {
+    let t = Tmux::start(
+        name,
+        width,
+        height,
+        &format!("--sim-speed 50 --sessions-dir {SESSIONS}"),
+    );
+    // A newcomer's first look: how to grasp at once, and how long babbling takes at this speed.
+    let s = t.wait_for_all(&["arm simulator", "nothing learned yet.", "shipped models"], T);
+    assert!(s.contains("--sim-speed 50") && s.contains("(estimate"), "{s}");
+    // Long enough to visit every screen while it runs (16 s at full pace), cancelled after.
+    t.command("babble modulation samples=1000");
+    t.wait_for("babble modulation: ", T);
+    for (tab, wants) in screen_texts(width, false) {
+        t.keys(&[tab]);
+        t.wait_for_all(&wants, T);
+    }
+    let s = t.settled();
+    assert!(
+        s.contains("babble modulation"),
+        "the babble ended before the visit did:\n{s}"
+    );
+    t.keys(&["x"]);
+    t.wait_for("babble modulation cancelled", T);
+    // The shipped models, the target picked on the camera screen, a grasp one step at a time.
+    t.command(&format!("load {SESSIONS}/grasp"));
+    t.wait_for("load done", T);
+    t.keys(&["3"]);
+    t.wait_for("1 target", T);
+    t.keys(&["Enter"]);
+    t.wait_for("> select 1", T);
+    t.keys(&["5", "G"]);
+    t.wait_for("waiting for step", SLOW);
+    for (tab, wants) in screen_texts(width, true) {
+        t.keys(&[tab]);
+        t.wait_for_all(&wants, T);
+    }
+    // Straight on to the end: the task screen says how it ended (at --sim-speed 50 the outcome is not
+    // this test's business, see whole_job_babble_train_pick_grasp_quit).
+    t.keys(&["5", "r"]);
+    let s = t.wait_until(SLOW, "the grasp's end", |s| {
+        s.contains("task finished") || s.contains("task failed")
+    });
+    assert!(s.contains("phases reach"), "{s}");
+    t.keys(&["q"]);
+    t.wait_gone("e-stop ready", T);
+}
+
+#[test]
+fn every_screen_at_80x24_during_a_babble_and_a_grasp() {
+    every_screen_during_a_babble_and_a_grasp("screens80", 80, 24);
+}
+
+#[test]
+fn every_screen_at_160x48_during_a_babble_and_a_grasp() {
+    every_screen_during_a_babble_and_a_grasp("screens160", 160, 48);
+}
