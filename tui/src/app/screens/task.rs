@@ -76,7 +76,11 @@ fn alignment_text(a: &Alignment, wide: bool) -> String {
         "y {:+.2} z {:+.2}{x} cm · {}",
         a.y_c * 100.0,
         a.z_c * 100.0,
-        if a.aligned { "aligned" } else { "not aligned" }
+        match (a.aligned, wide) {
+            (true, _) => "aligned",
+            (false, true) => "not aligned",
+            (false, false) => "not yet",
+        }
     )
 }
 
@@ -168,7 +172,7 @@ fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
     if let Some(a) = &alignment {
         facts.push(("alignment", alignment_text(a, wide)));
     }
-    let key_width = 10;
+    let key_width = 9;
     let facts_table = Table::new(
         facts
             .iter()
@@ -180,6 +184,14 @@ fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
     // The plan: Δθ and α per learned joint, θ before and after.
     let full_names = width >= 48;
     let plan_table = plan.as_ref().map(|(step, action, p)| {
+        let Some(jp) = &p.plan else {
+            // Inflating moves no joint.
+            return Table::new(
+                vec![Row::new(vec![format!("#{step} {action}: no joint moves")])],
+                [Constraint::Fill(1)],
+            )
+            .style(key_style());
+        };
         let header = Row::new(vec![
             format!("#{step} {action}"),
             "Δθ°".to_string(),
@@ -187,30 +199,26 @@ fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
             "θ → θ'°".to_string(),
         ])
         .style(key_style());
-        let rows: Vec<Row> = match &p.plan {
-            Some(jp) => LEARNED_JOINTS
-                .iter()
-                .enumerate()
-                .map(|(i, j)| {
-                    Row::new(vec![
-                        if full_names {
-                            j.name().to_string()
-                        } else {
-                            joint_abbrev(*j).to_string()
-                        },
-                        format!("{:+.1}", jp.delta[i].to_degrees()),
-                        format!("{:+.3}", jp.alpha[i]),
-                        format!(
-                            "{:.1} → {:.1}",
-                            jp.theta_init[i].to_degrees(),
-                            jp.theta_desired[i].to_degrees()
-                        ),
-                    ])
-                })
-                .collect(),
-            // Inflating moves no joint.
-            None => vec![Row::new(vec!["no joint moves".to_string()])],
-        };
+        let rows: Vec<Row> = LEARNED_JOINTS
+            .iter()
+            .enumerate()
+            .map(|(i, j)| {
+                Row::new(vec![
+                    if full_names {
+                        j.name().to_string()
+                    } else {
+                        joint_abbrev(*j).to_string()
+                    },
+                    format!("{:+.1}", jp.delta[i].to_degrees()),
+                    format!("{:+.3}", jp.alpha[i]),
+                    format!(
+                        "{:.1} → {:.1}",
+                        jp.theta_init[i].to_degrees(),
+                        jp.theta_desired[i].to_degrees()
+                    ),
+                ])
+            })
+            .collect();
         let name_width = if full_names { 14 } else { 9 };
         Table::new(
             rows,
@@ -225,7 +233,7 @@ fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
     });
     let plan_rows = plan
         .as_ref()
-        .map(|(_, _, p)| if p.plan.is_some() { 5 } else { 2 })
+        .map(|(_, _, p)| if p.plan.is_some() { 5 } else { 1 })
         .unwrap_or(0);
     // Timings: the engine's own when the task has ended, else from the phase events.
     let now = m.state.as_ref().map(|s| s.time).unwrap_or(0.0);
