@@ -4,7 +4,10 @@
 
 use softgrasp_engine::command::BabbleKind;
 use softgrasp_engine::dataset::{IkSample, ModulationSample};
+use softgrasp_engine::event::BabbleSampleData;
+use softgrasp_engine::jobs::grasp::Planned;
 use softgrasp_engine::joints::LEARNED_JOINTS;
+use softgrasp_engine::summary::{JobSummary, PhaseSeconds};
 use softgrasp_engine::{EngineState, Event};
 use std::collections::{BTreeMap, VecDeque};
 
@@ -83,42 +86,22 @@ pub enum LastSample {
 }
 
 impl BabbleTrack {
-    fn sample(&mut self, kind: &str, sample: &serde_json::Value) {
-        match kind {
-            "modulation" => {
-                let Ok(s) = serde_json::from_value::<ModulationSample>(sample.clone()) else {
-                    return;
-                };
+    fn sample(&mut self, sample: &BabbleSampleData) {
+        match *sample {
+            BabbleSampleData::Modulation(s) => {
                 if let Some(i) = LEARNED_JOINTS.iter().position(|j| *j == s.joint) {
                     self.kept[i] += 1;
                 }
                 self.last = Some(LastSample::Modulation(s));
             }
-            "ik" => {
-                let Ok(s) = serde_json::from_value::<IkSample>(sample.clone()) else {
-                    return;
-                };
+            BabbleSampleData::Ik(s) => {
                 for (span, a) in self.span.iter_mut().zip(s.joints) {
                     *span = Some(span.map_or((a, a), |(lo, hi)| (lo.min(a), hi.max(a))));
                 }
                 self.last = Some(LastSample::Ik(s));
             }
-            _ => {}
         }
     }
-}
-
-/// Seconds the grasp task spent in each phase, as its summary says when it ends.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Deserialize)]
-pub struct TaskSeconds {
-    #[serde(default)]
-    pub reach: f64,
-    #[serde(default)]
-    pub servo: f64,
-    #[serde(default)]
-    pub grasp: f64,
-    #[serde(default)]
-    pub total: Option<f64>,
 }
 
 /// Numbers written with more than four decimals (a pose printed with `{:?}`: `0.30000000000000004`)
@@ -209,10 +192,10 @@ pub struct UiModel {
     /// When the task ended (finished, failed or cancelled): its last phase's time stops there.
     pub task_ended: Option<f64>,
     /// The finished task's time in each phase, from its summary.
-    pub task_seconds: Option<TaskSeconds>,
+    pub task_seconds: Option<PhaseSeconds>,
     pub reach_errors_cm: Vec<Option<f64>>,
     /// The latest plan the task published before acting: (step, action, plan).
-    pub task_plan: Option<(usize, String, serde_json::Value)>,
+    pub task_plan: Option<(usize, String, Planned)>,
     /// How the latest task ended (`holding ...`, `failed: ...`).
     pub task_outcome: Option<String>,
     /// The last job that finished (its summary is the state's `last`).
@@ -372,11 +355,13 @@ impl UiModel {
                     test: *test_rmse,
                 });
             }
-            Event::TaskPhase { time, phase, .. } if self.task_phases.last() != Some(phase) => {
-                self.task_phases.push(phase.clone());
+            Event::TaskPhase { time, phase, .. }
+                if self.task_phases.last().map(String::as_str) != Some(phase.name()) =>
+            {
+                self.task_phases.push(phase.name().to_string());
                 self.task_phase_times.push(*time);
             }
-            Event::BabbleSample { kind, sample, .. } => self.babble.sample(kind, sample),
+            Event::BabbleSample { sample, .. } => self.babble.sample(sample),
             Event::TaskPlanned {
                 step, action, plan, ..
             } => self.task_plan = Some((*step, action.clone(), plan.clone())),
@@ -406,9 +391,9 @@ impl UiModel {
                     let last = self.task_phases.last().cloned().unwrap_or_else(|| "done".into());
                     self.task_outcome = Some(format!("finished: {last}"));
                     self.task_ended = Some(*time);
-                    self.task_seconds = detail
-                        .get("seconds")
-                        .and_then(|s| serde_json::from_value(s.clone()).ok());
+                    if let JobSummary::Grasp(g) = detail {
+                        self.task_seconds = Some(g.seconds);
+                    }
                 }
                 self.last_job = Some(job.clone());
                 self.push_log(*time, LogLevel::Info, format!("{job} done"))
@@ -424,7 +409,9 @@ impl UiModel {
                 None => self.push_log(*time, LogLevel::Info, format!("{job} paused")),
             },
             Event::JobResumed { time, job } => self.push_log(*time, LogLevel::Info, format!("{job} resumed")),
-            Event::JobFailed { time, job, reason } => {
+            Event::JobFailed {
+                time, job, reason, ..
+            } => {
                 if job == "grasp" {
                     self.task_outcome = Some(format!("failed: {reason}"));
                     self.task_ended = Some(*time);

@@ -7,6 +7,7 @@ use super::{apply_binding, prompt_key, render_to_buffer};
 use crate::setup::{build_engine, DeviceArgs, Pace};
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use softgrasp_engine::engine::Monitor;
+use softgrasp_engine::summary::{GraspStage, JobView};
 use softgrasp_engine::Command;
 
 fn text(buf: &ratatui::buffer::Buffer) -> String {
@@ -953,7 +954,7 @@ fn task_screen_shows_phase_plan_alignment_and_timings_as_tables() {
     let mut m = live_model_until(&[&load], Some("grasp step"), |s| {
         s.job
             .as_ref()
-            .is_some_and(|j| j.detail["stage"] == "waiting_for_step")
+            .is_some_and(|j| matches!(&j.detail, JobView::Grasp(g) if g.stage == GraspStage::WaitingForStep))
     });
     m.tab = Tab::Task;
     let s80 = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());

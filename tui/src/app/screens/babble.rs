@@ -12,6 +12,7 @@ use softgrasp_engine::command::BabbleKind;
 use softgrasp_engine::engine::JobInfo;
 use softgrasp_engine::joints::{Joint, LEARNED_JOINTS, RIGHT_ARM};
 use softgrasp_engine::learned::{LearnedSummary, LearningConfig};
+use softgrasp_engine::summary::JobView;
 
 /// Simulated seconds one modulation-babbling action takes on the simulator with the default CPG and
 /// settling: the CPG's 0.75 s motion and 0.1 s release, less when the arm settles early (the default 300
@@ -156,32 +157,14 @@ pub fn babble(f: &mut Frame, area: Rect, m: &UiModel, keys: &KeyMap) {
     );
 }
 
-/// The counters a babbling job publishes (its snapshot), read by name; those it does not publish stay
-/// None and are not shown.
-#[derive(Debug, Default, serde::Deserialize)]
-struct BabbleCounts {
-    #[serde(default)]
-    kept: u64,
-    dropped: Option<u64>,
-    refused: Option<u64>,
-    moves: Option<u64>,
-    undetected: Option<u64>,
-    ambiguous: Option<u64>,
-    resolved_to_other: Option<u64>,
-}
-
 /// "data and models": the babble under way (its counters, each joint's samples, the last sample), then
 /// what has been learned; on the simulator with nothing learned, how to start.
 fn data_lines(m: &UiModel, width: usize) -> Vec<Line<'static>> {
     let job = m.state.as_ref().and_then(|s| s.job.as_ref());
     let mut out = Vec::new();
-    let running = job.and_then(|j| match j.name.as_str() {
-        "babble modulation" => Some((j, BabbleKind::Modulation)),
-        "babble ik" => Some((j, BabbleKind::Ik)),
-        _ => None,
-    });
-    if let Some((j, kind)) = running {
-        babble_lines(&mut out, j, kind, &m.babble, width);
+    let running = job.filter(|j| matches!(j.detail, JobView::ModulationBabble(_) | JobView::IkBabble(_)));
+    if let Some(j) = running {
+        babble_lines(&mut out, j, &m.babble, width);
         out.push(Line::from(""));
     } else if let Some(kind) = m.babble.kind {
         // The babble just run: what it gave, until the next one starts.
@@ -211,36 +194,59 @@ fn data_lines(m: &UiModel, width: usize) -> Vec<Line<'static>> {
     out
 }
 
-fn babble_lines(
-    out: &mut Vec<Line<'static>>,
-    j: &JobInfo,
-    kind: BabbleKind,
-    track: &BabbleTrack,
-    width: usize,
-) {
-    let counts: BabbleCounts = serde_json::from_value(j.detail.clone()).unwrap_or_default();
+/// A babble under way, from its typed view: the counters, each joint's samples (the view's own count
+/// for modulation, the range babbled from the samples seen for IK) and the last sample.
+fn babble_lines(out: &mut Vec<Line<'static>>, j: &JobInfo, track: &BabbleTrack, width: usize) {
+    let (kind, parts, now) = match &j.detail {
+        JobView::ModulationBabble(v) => (
+            BabbleKind::Modulation,
+            vec![
+                format!("kept {}", v.kept),
+                format!("dropped {}", v.dropped),
+                format!("refused {}", v.refused),
+            ],
+            BabbleTrack {
+                kind: Some(BabbleKind::Modulation),
+                kept: v.per_joint.map(|n| n as u64),
+                span: track.span,
+                last: v.last.map(LastSample::Modulation),
+            },
+        ),
+        JobView::IkBabble(v) => {
+            let ambiguous = if v.resolved_to_other > 0 {
+                format!(
+                    "ambiguous {} ({} to the other pose)",
+                    v.ambiguous, v.resolved_to_other
+                )
+            } else {
+                format!("ambiguous {}", v.ambiguous)
+            };
+            (
+                BabbleKind::Ik,
+                vec![
+                    format!("kept {}", v.kept),
+                    format!("moves {}", v.moves),
+                    format!("refused {}", v.refused),
+                    format!("unseen {}", v.undetected),
+                    ambiguous,
+                ],
+                BabbleTrack {
+                    kind: Some(BabbleKind::Ik),
+                    kept: track.kept,
+                    span: track.span,
+                    last: v.last.map(LastSample::Ik),
+                },
+            )
+        }
+        _ => return,
+    };
     let (what, unit) = match kind {
         BabbleKind::Modulation => ("babble modulation", "actions"),
         BabbleKind::Ik => ("babble ik", "samples kept"),
     };
     out.push(bold(format!("{what}: {}/{} {unit}", j.done, j.total)));
-    let mut parts = vec![format!("kept {}", counts.kept)];
-    let mut add = |name: &str, v: Option<u64>| {
-        if let Some(v) = v {
-            parts.push(format!("{name} {v}"));
-        }
-    };
-    add("moves", counts.moves);
-    add("dropped", counts.dropped);
-    add("refused", counts.refused);
-    add("unseen", counts.undetected);
-    match (counts.ambiguous, counts.resolved_to_other) {
-        (Some(a), Some(r)) if r > 0 => parts.push(format!("ambiguous {a} ({r} to the other pose)")),
-        (Some(a), _) => parts.push(format!("ambiguous {a}")),
-        _ => {}
-    }
     out.push(Line::from(parts.join(" · ")));
-    joint_lines(out, kind, track, Some(j.total), width);
+    joint_lines(out, kind, &now, Some(j.total), width);
 }
 
 /// Per learned joint: modulation, the samples kept (a bar out of the actions); IK, the angles babbled so

@@ -18,13 +18,12 @@ pub fn fmt_deg(rad: f64) -> String {
     }
 }
 
-/// "JOINT DIRECTION" of a running jog job, from its snapshot.
+/// "JOINT DIRECTION" of a running jog job, from its view.
 pub fn jog_what(j: &softgrasp_engine::engine::JobInfo) -> String {
-    format!(
-        "{} {}",
-        j.detail["joint"].as_str().unwrap_or("?"),
-        j.detail["direction"].as_str().unwrap_or("")
-    )
+    match &j.detail {
+        softgrasp_engine::summary::JobView::Jog(v) => format!("{} {}", v.joint.name(), v.direction),
+        _ => "?".into(),
+    }
 }
 
 /// How a running jog shows, in the header and on the Babbling screen: it moves the arm, so it stands out.

@@ -9,53 +9,23 @@ use ratatui::symbols;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Axis, Chart, Dataset, GraphType, Paragraph, Row, Table, Wrap};
 use ratatui::Frame;
+use softgrasp_engine::jobs::grasp::Planned;
 use softgrasp_engine::joints::{Joint, LEARNED_JOINTS};
 use softgrasp_engine::servo::Alignment;
+use softgrasp_engine::summary::{GraspStage, GraspView, JobSummary, JobView};
 
-/// The grasp task's snapshot (the running job's detail), read by name.
-#[derive(Debug, Default, serde::Deserialize)]
-struct TaskView {
-    phase: Option<String>,
-    stage: Option<String>,
-    target_id: Option<u32>,
-    #[serde(default)]
-    steps: u64,
-    #[serde(default)]
-    reaches: u64,
-    #[serde(default)]
-    servo_steps: u64,
-    alignment: Option<Alignment>,
-}
-
-/// A published plan (`task_planned`): the action, and for a CPG action Δθ and α per learned joint.
-#[derive(Debug, serde::Deserialize)]
-struct PlanView {
-    plan: Option<JointPlanView>,
-    alignment: Option<Alignment>,
-}
-
-#[derive(Debug, serde::Deserialize)]
-struct JointPlanView {
-    theta_init: [f64; 4],
-    theta_desired: [f64; 4],
-    delta: [f64; 4],
-    alpha: [f64; 4],
-}
-
-/// The last finished job's summary (the state's `last`), the fields people read; the others stay out.
-#[derive(Debug, Default, serde::Deserialize)]
-struct LastView {
-    seconds: Option<serde_json::Value>,
-    error_cm: Option<f64>,
-    max_error_rad: Option<f64>,
-    settled: Option<bool>,
-    iterations: Option<u64>,
-    phase: Option<String>,
-    alignment_cm: Option<f64>,
-    kept: Option<u64>,
-    stopped_short: Option<String>,
-    #[serde(default)]
-    warnings: Vec<String>,
+/// What the task does inside its phase, for people.
+fn stage_name(s: GraspStage) -> &'static str {
+    match s {
+        GraspStage::Starting => "starting",
+        GraspStage::WaitingForStep => "waiting for step",
+        GraspStage::Planned => "planned",
+        GraspStage::Moving => "moving",
+        GraspStage::Sensing => "sensing",
+        GraspStage::Looking => "looking",
+        GraspStage::Inflating => "inflating",
+        GraspStage::Done => "done",
+    }
 }
 
 /// Below this width the joint chart's legend uses the short joint names.
@@ -105,22 +75,22 @@ pub fn task(f: &mut Frame, area: Rect, m: &UiModel) {
 fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
     let width = area.width as usize;
     let wide = width >= 56;
-    let job = m
-        .state
-        .as_ref()
-        .and_then(|s| s.job.as_ref())
-        .filter(|j| j.name == "grasp" || j.name == "servo");
-    let view: Option<TaskView> = job.map(|j| serde_json::from_value(j.detail.clone()).unwrap_or_default());
+    // The grasp task's typed view (a `servo` run has the same).
+    let (job, view): (Option<_>, Option<&GraspView>) = match m.state.as_ref().and_then(|s| s.job.as_ref()) {
+        Some(j) => match &j.detail {
+            JobView::Grasp(g) => (Some(j), Some(&**g)),
+            _ => (None, None),
+        },
+        None => (None, None),
+    };
     let mut head: Vec<Line> = Vec::new();
-    match (job, &view) {
+    match (job, view) {
         (Some(j), Some(v)) => {
-            let mut parts = vec![j.name.clone()];
-            if let Some(p) = &v.phase {
-                parts.push(format!("phase {p}"));
-            }
-            if let Some(s) = &v.stage {
-                parts.push(s.replace('_', " "));
-            }
+            let mut parts = vec![
+                j.name.clone(),
+                format!("phase {}", v.phase.name()),
+                stage_name(v.stage).to_string(),
+            ];
             if j.paused {
                 parts.push("paused".into());
             }
@@ -149,7 +119,7 @@ fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
     }
     // Target, counters and alignment: a key/value table.
     let mut facts: Vec<(&str, String)> = Vec::new();
-    if let Some(v) = &view {
+    if let Some(v) = view {
         let target = v
             .target_id
             .map(|id| format!("cube {id}"))
@@ -160,15 +130,18 @@ fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
             format!("{} done ({} reach, {} servo)", v.steps, v.reaches, v.servo_steps),
         ));
     }
-    let plan: Option<(usize, &str, PlanView)> = m.task_plan.as_ref().and_then(|(step, action, plan)| {
-        serde_json::from_value(plan.clone())
-            .ok()
-            .map(|p| (*step, action.as_str(), p))
+    // The latest plan: (step, action, Δθ and α of a CPG action, the alignment it was made on).
+    let plan = m.task_plan.as_ref().map(|(step, action, p)| {
+        let (joints, alignment) = match p {
+            Planned::Reach { plan, .. } => (Some(plan), None),
+            Planned::Servo { plan, alignment, .. } => (Some(plan), Some(*alignment)),
+            Planned::Inflate { alignment } => (None, *alignment),
+        };
+        (*step, action.as_str(), joints, alignment)
     });
     let alignment = view
-        .as_ref()
         .and_then(|v| v.alignment)
-        .or_else(|| plan.as_ref().and_then(|p| p.2.alignment));
+        .or_else(|| plan.as_ref().and_then(|p| p.3));
     if let Some(a) = &alignment {
         facts.push(("alignment", alignment_text(a, wide)));
     }
@@ -183,8 +156,8 @@ fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
     .column_spacing(1);
     // The plan: Δθ and α per learned joint, θ before and after.
     let full_names = width >= 48;
-    let plan_table = plan.as_ref().map(|(step, action, p)| {
-        let Some(jp) = &p.plan else {
+    let plan_table = plan.as_ref().map(|(step, action, joints, _)| {
+        let Some(jp) = joints else {
             // Inflating moves no joint.
             return Table::new(
                 vec![Row::new(vec![format!("#{step} {action}: no joint moves")])],
@@ -233,7 +206,7 @@ fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
     });
     let plan_rows = plan
         .as_ref()
-        .map(|(_, _, p)| if p.plan.is_some() { 5 } else { 1 })
+        .map(|p| if p.2.is_some() { 5 } else { 1 })
         .unwrap_or(0);
     // Timings: the engine's own when the task has ended, else from the phase events.
     let now = m.state.as_ref().map(|s| s.time).unwrap_or(0.0);
@@ -307,10 +280,76 @@ fn task_panel(f: &mut Frame, area: Rect, m: &UiModel) {
 
 /// The last finished job's result as `key value` lines, with units.
 fn last_lines(out: &mut Vec<Line<'static>>, m: &UiModel) {
-    let Some(last) = m.state.as_ref().map(|s| &s.last).filter(|v| !v.is_null()) else {
+    let Some(last) = m.state.as_ref().and_then(|s| s.last.as_ref()) else {
         return;
     };
-    let v: LastView = serde_json::from_value(last.clone()).unwrap_or_default();
+    let mut rows: Vec<(&str, String)> = Vec::new();
+    let mut warnings = 0;
+    match last {
+        JobSummary::Grasp(g) => {
+            if let Some(s) = g.seconds.total {
+                rows.push(("took", duration(s)));
+            }
+            rows.push(("ended in", g.phase.name().to_string()));
+            if let Some(cm) = g.alignment_cm {
+                rows.push(("alignment", format!("{cm:.2} cm off centre")));
+            }
+            rows.push((
+                "actions",
+                format!("{} ({} reach, {} servo)", g.actions, g.reaches, g.servo_steps),
+            ));
+            warnings = g.warnings.len();
+        }
+        JobSummary::Reach(r) => {
+            rows.push(("took", duration(r.seconds)));
+            if let Some(cm) = r.error_cm {
+                rows.push(("error", format!("{cm:.2} cm")));
+            }
+            rows.push(("iterations", r.iterations.to_string()));
+            if let Some(why) = &r.stopped_short {
+                rows.push(("stopped", why.clone()));
+            }
+            warnings = r.warnings.len();
+        }
+        JobSummary::Move(mv) => {
+            rows.push(("took", duration(mv.seconds)));
+            rows.push((
+                "joint error",
+                format!("{:.1}° at most", mv.max_error_rad.to_degrees()),
+            ));
+            rows.push(("settled", if mv.settled { "yes" } else { "no" }.into()));
+        }
+        JobSummary::Jog(j) => {
+            rows.push(("took", duration(j.seconds)));
+            rows.push(("ended", j.ended.clone()));
+        }
+        JobSummary::Release(r) => {
+            rows.push(("took", duration(r.seconds)));
+            rows.push(("inflation", format!("{:.0}%", r.inflation * 100.0)));
+        }
+        JobSummary::ModulationBabble(b) => {
+            rows.push(("kept", format!("{} samples", b.kept)));
+            rows.push(("refused", format!("{} moves", b.refused)));
+        }
+        JobSummary::IkBabble(b) => {
+            rows.push(("kept", format!("{} samples", b.kept)));
+            rows.push(("moves", format!("{} ({} refused)", b.moves, b.refused)));
+        }
+        JobSummary::ModulationTraining(t) => {
+            rows.push(("nets", t.joints.len().to_string()));
+        }
+        JobSummary::IkTraining(t) => {
+            rows.push(("test error", format!("{:.2}° RMS", t.test_rmse.to_degrees())));
+        }
+        JobSummary::Loaded(l) => {
+            rows.push(("from", l.dir.clone()));
+            warnings = l.warnings.len();
+        }
+        JobSummary::Other(_) => {}
+    }
+    if warnings > 0 {
+        rows.push(("warnings", warnings.to_string()));
+    }
     out.push(Line::from(""));
     out.push(Line::styled(
         match &m.last_job {
@@ -319,46 +358,8 @@ fn last_lines(out: &mut Vec<Line<'static>>, m: &UiModel) {
         },
         key_style(),
     ));
-    let mut row = |k: &str, v: String| out.push(Line::from(format!("{k:<12}{v}")));
-    match &v.seconds {
-        Some(serde_json::Value::Number(n)) => {
-            if let Some(s) = n.as_f64() {
-                row("took", duration(s));
-            }
-        }
-        Some(serde_json::Value::Object(o)) => {
-            if let Some(s) = o.get("total").and_then(|t| t.as_f64()) {
-                row("took", duration(s));
-            }
-        }
-        _ => {}
-    }
-    if let Some(p) = &v.phase {
-        row("ended in", p.clone());
-    }
-    if let Some(cm) = v.error_cm {
-        row("error", format!("{cm:.2} cm"));
-    }
-    if let Some(r) = v.max_error_rad {
-        row("joint error", format!("{:.1}° at most", r.to_degrees()));
-    }
-    if let Some(s) = v.settled {
-        row("settled", if s { "yes" } else { "no" }.into());
-    }
-    if let Some(n) = v.iterations {
-        row("iterations", n.to_string());
-    }
-    if let Some(cm) = v.alignment_cm {
-        row("alignment", format!("{cm:.2} cm off centre"));
-    }
-    if let Some(k) = v.kept {
-        row("kept", format!("{k} samples"));
-    }
-    if let Some(why) = &v.stopped_short {
-        row("stopped", why.clone());
-    }
-    if !v.warnings.is_empty() {
-        row("warnings", v.warnings.len().to_string());
+    for (k, v) in rows {
+        out.push(Line::from(format!("{k:<12}{v}")));
     }
 }
 
