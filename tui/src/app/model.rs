@@ -2,6 +2,12 @@
 //! traces, the log), and UI-only state (screen, selection, help). Pure data: the view draws it, tests
 //! build it by hand.
 
+use softgrasp_engine::command::BabbleKind;
+use softgrasp_engine::dataset::{IkSample, ModulationSample};
+use softgrasp_engine::event::BabbleSampleData;
+use softgrasp_engine::jobs::grasp::Planned;
+use softgrasp_engine::joints::LEARNED_JOINTS;
+use softgrasp_engine::summary::{JobSummary, PhaseSeconds};
 use softgrasp_engine::{EngineState, Event};
 use std::collections::{BTreeMap, VecDeque};
 
@@ -60,6 +66,100 @@ pub struct LogLine {
     pub text: String,
 }
 
+/// What the babbling jobs told through their events, for the Babbling screen: which babble runs (or ran
+/// last), the samples it kept per learned joint and the last one.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BabbleTrack {
+    pub kind: Option<BabbleKind>,
+    /// Modulation babbling: samples kept per learned joint (chain order) since the babble started.
+    pub kept: [u64; 4],
+    /// IK babbling: the lowest and highest angle of each learned joint among the samples kept, rad.
+    pub span: [Option<(f64, f64)>; 4],
+    pub last: Option<LastSample>,
+}
+
+/// The last babbling sample, as the engine's data set holds it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LastSample {
+    Modulation(ModulationSample),
+    Ik(IkSample),
+}
+
+impl BabbleTrack {
+    fn sample(&mut self, sample: &BabbleSampleData) {
+        match *sample {
+            BabbleSampleData::Modulation(s) => {
+                if let Some(i) = LEARNED_JOINTS.iter().position(|j| *j == s.joint) {
+                    self.kept[i] += 1;
+                }
+                self.last = Some(LastSample::Modulation(s));
+            }
+            BabbleSampleData::Ik(s) => {
+                for (span, a) in self.span.iter_mut().zip(s.joints) {
+                    *span = Some(span.map_or((a, a), |(lo, hi)| (lo.min(a), hi.max(a))));
+                }
+                self.last = Some(LastSample::Ik(s));
+            }
+        }
+    }
+}
+
+/// Numbers written with more than four decimals (a pose printed with `{:?}`: `0.30000000000000004`)
+/// shortened to four significant digits (`0.3000`), so a log line stays readable; everything else is
+/// left as it is.
+pub fn tidy_numbers(text: &str) -> String {
+    let b = text.as_bytes();
+    let mut out = String::with_capacity(text.len());
+    let mut i = 0;
+    let mut copied = 0;
+    while i < b.len() {
+        let starts = (b[i].is_ascii_digit()
+            || (b[i] == b'-' && b.get(i + 1).is_some_and(u8::is_ascii_digit)))
+            && (i == 0 || !(b[i - 1].is_ascii_alphanumeric() || b[i - 1] == b'.' || b[i - 1] == b'_'));
+        if !starts {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        if b[i] == b'-' {
+            i += 1;
+        }
+        while i < b.len() && b[i].is_ascii_digit() {
+            i += 1;
+        }
+        if i + 1 < b.len() && b[i] == b'.' && b[i + 1].is_ascii_digit() {
+            let point = i;
+            i += 1;
+            while i < b.len() && b[i].is_ascii_digit() {
+                i += 1;
+            }
+            let decimals = i - point - 1;
+            // A version or an address (`1.2.3`, `10.0.0.7`) goes on with another dot and digits.
+            let dotted = i + 1 < b.len() && b[i] == b'.' && b[i + 1].is_ascii_digit();
+            if decimals > 4 && !dotted {
+                // The token is ASCII digits, '-' and '.': always a valid f64 literal.
+                if let Ok(x) = text[start..i].parse::<f64>() {
+                    out.push_str(&text[copied..start]);
+                    out.push_str(&significant(x, 4));
+                    copied = i;
+                }
+            }
+        }
+    }
+    out.push_str(&text[copied..]);
+    out
+}
+
+/// `x` with `digits` significant digits, at most `digits - 1` decimals for |x| >= 1.
+fn significant(x: f64, digits: i32) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let magnitude = x.abs().log10().floor() as i32;
+    let decimals = (digits - 1 - magnitude).clamp(0, 12) as usize;
+    format!("{x:.decimals$}")
+}
+
 /// Seconds of joint history kept for the traces.
 const TRACE_SECONDS: f64 = 20.0;
 const LOG_LINES: usize = 200;
@@ -86,11 +186,28 @@ pub struct UiModel {
     /// The grasp task as its events told it: the phases entered (latest task only) and the reach errors
     /// the camera measured, so the task screen still shows how the last task went after it ended.
     pub task_phases: Vec<String>,
+    /// When the task entered each of `task_phases` (engine clock), and when it started.
+    pub task_phase_times: Vec<f64>,
+    pub task_started: Option<f64>,
+    /// When the task ended (finished, failed or cancelled): its last phase's time stops there.
+    pub task_ended: Option<f64>,
+    /// The finished task's time in each phase, from its summary.
+    pub task_seconds: Option<PhaseSeconds>,
     pub reach_errors_cm: Vec<Option<f64>>,
     /// The latest plan the task published before acting: (step, action, plan).
-    pub task_plan: Option<(usize, String, serde_json::Value)>,
+    pub task_plan: Option<(usize, String, Planned)>,
     /// How the latest task ended (`holding ...`, `failed: ...`).
     pub task_outcome: Option<String>,
+    /// The last job that finished (its summary is the state's `last`).
+    pub last_job: Option<String>,
+    /// The babble running or run last, as its events told it.
+    pub babble: BabbleTrack,
+    /// The simulator's speed (`--sim-speed`) when the app drives the simulator, for the babbling time
+    /// estimate; None on a robot or a replay.
+    pub sim_speed: Option<f64>,
+    /// The command line that loads the shipped example models (`load sessions/grasp`), when they are
+    /// there: a newcomer can grasp at once.
+    pub shipped_models: Option<String>,
     /// The camera image shown, taken from the engine's snapshots at most [`FRAME_PERIOD`] apart so a
     /// terminal over SSH is not flooded: (when taken in, camera time, frame).
     pub frame: Option<(std::time::Instant, f64, softgrasp_engine::devices::Frame)>,
@@ -133,6 +250,14 @@ impl Default for UiModel {
             history: Vec::new(),
             history_pos: None,
             task_phases: Vec::new(),
+            task_phase_times: Vec::new(),
+            task_started: None,
+            task_ended: None,
+            task_seconds: None,
+            last_job: None,
+            babble: BabbleTrack::default(),
+            sim_speed: None,
+            shipped_models: None,
             reach_errors_cm: Vec::new(),
             task_plan: None,
             task_outcome: None,
@@ -156,6 +281,7 @@ impl UiModel {
         if level != LogLevel::Info {
             self.status = text.clone();
         }
+        let text = tidy_numbers(&text);
         self.log.push_back(LogLine { time, level, text });
         while self.log.len() > LOG_LINES {
             self.log.pop_front();
@@ -167,10 +293,8 @@ impl UiModel {
     pub fn reset_history(&mut self, time: f64) {
         self.loss.clear();
         self.joints.clear();
-        self.task_phases.clear();
-        self.reach_errors_cm.clear();
-        self.task_plan = None;
-        self.task_outcome = None;
+        self.clear_task();
+        self.babble = BabbleTrack::default();
         self.job_start = None;
         self.push_log(time, LogLevel::Info, format!("replay moved to {time:.2} s"));
     }
@@ -231,36 +355,53 @@ impl UiModel {
                     test: *test_rmse,
                 });
             }
-            Event::TaskPhase { phase, .. }
+            Event::TaskPhase { time, phase, .. }
                 if self.task_phases.last().map(String::as_str) != Some(phase.name()) =>
             {
                 self.task_phases.push(phase.name().to_string());
+                self.task_phase_times.push(*time);
             }
+            Event::BabbleSample { sample, .. } => self.babble.sample(sample),
             Event::TaskPlanned {
                 step, action, plan, ..
-            } => {
-                let plan = serde_json::to_value(plan).unwrap_or_default();
-                self.task_plan = Some((*step, action.clone(), plan));
-            }
+            } => self.task_plan = Some((*step, action.clone(), plan.clone())),
             Event::ReachResult { error_cm, .. } => self.reach_errors_cm.push(*error_cm),
             Event::Command { time, line } => self.push_log(*time, LogLevel::Info, format!("> {line}")),
             Event::JobStarted { time, job } => {
                 if job == "grasp" {
-                    self.task_phases.clear();
-                    self.reach_errors_cm.clear();
-                    self.task_plan = None;
-                    self.task_outcome = None;
+                    self.clear_task();
+                    self.task_started = Some(*time);
+                }
+                let kind = match job.as_str() {
+                    "babble modulation" => Some(BabbleKind::Modulation),
+                    "babble ik" => Some(BabbleKind::Ik),
+                    _ => None,
+                };
+                // A load replaces the data sets: the last babble no longer says what they hold.
+                if kind.is_some() || job == "load" {
+                    self.babble = BabbleTrack {
+                        kind,
+                        ..BabbleTrack::default()
+                    };
                 }
                 self.push_log(*time, LogLevel::Info, format!("{job} started"))
             }
-            Event::JobFinished { time, job, .. } => {
+            Event::JobFinished { time, job, detail } => {
                 if job == "grasp" {
                     let last = self.task_phases.last().cloned().unwrap_or_else(|| "done".into());
                     self.task_outcome = Some(format!("finished: {last}"));
+                    self.task_ended = Some(*time);
+                    if let JobSummary::Grasp(g) = detail {
+                        self.task_seconds = Some(g.seconds);
+                    }
                 }
+                self.last_job = Some(job.clone());
                 self.push_log(*time, LogLevel::Info, format!("{job} done"))
             }
             Event::JobCancelled { time, job } => {
+                if job == "grasp" {
+                    self.task_ended = Some(*time);
+                }
                 self.push_log(*time, LogLevel::Info, format!("{job} cancelled"))
             }
             Event::JobPaused { time, job, reason } => match reason {
@@ -273,6 +414,7 @@ impl UiModel {
             } => {
                 if job == "grasp" {
                     self.task_outcome = Some(format!("failed: {reason}"));
+                    self.task_ended = Some(*time);
                 }
                 self.push_log(*time, LogLevel::Error, format!("{job} failed: {reason}"))
             }
@@ -287,6 +429,30 @@ impl UiModel {
             Event::Info { time, message } => self.push_log(*time, LogLevel::Info, message.clone()),
             _ => {}
         }
+    }
+
+    /// Forget the last task (a new one starts, or a replay moved).
+    fn clear_task(&mut self) {
+        self.task_phases.clear();
+        self.task_phase_times.clear();
+        self.task_started = None;
+        self.task_ended = None;
+        self.task_seconds = None;
+        self.reach_errors_cm.clear();
+        self.task_plan = None;
+        self.task_outcome = None;
+    }
+
+    /// Seconds the task spent in each phase it entered (the current one until `now`), from the phase
+    /// events: (phase, seconds).
+    pub fn task_timings(&self, now: f64) -> Vec<(&str, f64)> {
+        let end = self.task_ended.unwrap_or(now);
+        let ends = self.task_phase_times.iter().skip(1).copied().chain([end]);
+        self.task_phases
+            .iter()
+            .zip(self.task_phase_times.iter().zip(ends))
+            .map(|(p, (t0, t1))| (p.as_str(), (t1 - t0).max(0.0)))
+            .collect()
     }
 
     /// The cubes the camera sees now, in id order, for selection.

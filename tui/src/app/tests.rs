@@ -7,6 +7,7 @@ use super::{apply_binding, prompt_key, render_to_buffer};
 use crate::setup::{build_engine, DeviceArgs, Pace};
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use softgrasp_engine::engine::Monitor;
+use softgrasp_engine::summary::{GraspStage, JobView};
 use softgrasp_engine::Command;
 
 fn text(buf: &ratatui::buffer::Buffer) -> String {
@@ -22,6 +23,16 @@ fn text(buf: &ratatui::buffer::Buffer) -> String {
 
 /// A model fed by a real simulated engine after a few commands.
 fn live_model(commands: &[&str]) -> UiModel {
+    live_model_until(commands, None, |_| true)
+}
+
+/// [`live_model`], then `last` started and run until `until` holds for the engine's state (the model
+/// sees it mid-job, as the app does).
+fn live_model_until(
+    commands: &[&str],
+    last: Option<&str>,
+    until: impl Fn(&softgrasp_engine::EngineState) -> bool,
+) -> UiModel {
     let args = DeviceArgs {
         robot: "sim".into(),
         seed: 7,
@@ -29,13 +40,31 @@ fn live_model(commands: &[&str]) -> UiModel {
     };
     let mut engine = build_engine(&args, Pace::AsFastAsPossible).unwrap();
     engine.set_monitor(Some(Monitor::new(0.1, 0.05)));
-    let mut m = UiModel::default();
+    // What the app sets on the simulator (app::run): the speed and the shipped models' load line.
+    let mut m = UiModel {
+        sim_speed: Some(1.0),
+        shipped_models: Some("load sessions/grasp".into()),
+        ..UiModel::default()
+    };
     for c in commands {
         let _ = engine.submit(c.parse::<Command>().unwrap());
         let _ = engine.run_until_idle(3600.0);
     }
-    for _ in 0..3 {
-        engine.tick().unwrap();
+    match last {
+        Some(c) => {
+            engine.submit(c.parse::<Command>().unwrap()).unwrap();
+            let mut ticks = 0;
+            while !until(&engine.state()) {
+                engine.tick().unwrap();
+                ticks += 1;
+                assert!(ticks < 1_000_000, "{c}: never got there");
+            }
+        }
+        None => {
+            for _ in 0..3 {
+                engine.tick().unwrap();
+            }
+        }
     }
     for e in engine.drain_events() {
         m.apply_event(&e);
@@ -44,6 +73,9 @@ fn live_model(commands: &[&str]) -> UiModel {
     // Log times differ with the machine's speed only for wall clocks; this is a SimClock, so they are fixed.
     m
 }
+
+/// The shipped example models (`sessions/grasp`), as a newcomer loads them.
+const SHIPPED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../sessions/grasp");
 
 fn key(c: char) -> KeyEvent {
     KeyEvent::new(KeyCode::Char(c), KeyModifiers::NONE)
@@ -563,7 +595,13 @@ fn without_key_releases_a_jog_stops_a_lease_after_the_last_repeat() {
     let s = text(&render_to_buffer(&rig.m, &rig.keys, 80, 24).unwrap());
     assert!(s.contains("jog RElbowYaw  + / -  move  j / k  joint"), "{s}");
     assert!(s.contains("hold to move: release = repeat timeout"), "{s}");
-    assert!(s.contains("▶RElbowY"), "{s}");
+    // At 80x24 the joints go by their short names, with the legend; at 160x48 by their full names.
+    assert!(s.contains("▶EY") && s.contains("EY RElbowYaw"), "{s}");
+    let wide = text(&render_to_buffer(&rig.m, &rig.keys, 160, 48).unwrap());
+    assert!(
+        wide.contains("▶RElbowYaw") && !wide.contains("EY RElbowYaw"),
+        "{wide}"
+    );
     // Up: down from the start pose the hand would hit the thigh (the engine refuses that jog).
     let before = rig.angle(Joint::RElbowYaw);
     // A terminal without enhancement: the held key arrives as presses, 25 a second after a first one.
@@ -659,7 +697,7 @@ fn help_lists_every_key_at_80x24_with_the_jog_keys() {
     let s = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
     // The first and the last rows of both columns are on the screen, so every key between them is.
     for want in [
-        "keys (? closes)",
+        "keys (? or esc closes)",
         "hold: jog joint +",
         "hold: jog joint -",
         "next jog joint",
@@ -694,7 +732,8 @@ fn detected_cubes_are_outlined_on_the_camera_image_in_their_colours() {
     };
     // Nothing placed in the image (the ideal camera): nothing to draw.
     assert!(
-        super::view::outline_cubes(&grey, &[cube(0, None)], 64, |_| ratatui::style::Color::Cyan).is_none()
+        super::screens::camera::outline_cubes(&grey, &[cube(0, None)], 64, |_| ratatui::style::Color::Cyan)
+            .is_none()
     );
     let colour = |id| {
         if id == 0 {
@@ -707,7 +746,7 @@ fn detected_cubes_are_outlined_on_the_camera_image_in_their_colours() {
         cube(0, Some([10.0, 10.0, 20.0, 20.0])),
         cube(1, Some([40.0, 20.0, 50.0, 30.0])),
     ];
-    let out = super::view::outline_cubes(&grey, &cubes, 64, colour).unwrap();
+    let out = super::screens::camera::outline_cubes(&grey, &cubes, 64, colour).unwrap();
     // The box runs a line width (2 px here) outside the markers: edge coloured, inside and outside not.
     assert_eq!(px(&out, 8, 15), [0, 220, 255], "hand cube's left edge");
     assert_eq!(px(&out, 15, 15), [100, 100, 100], "inside the hand cube's box");
@@ -775,4 +814,178 @@ fn the_header_shows_a_live_cameras_rate_age_and_drops_and_a_missing_or_lost_came
     let (line, bg) = row_with(&m, "NO CAMERA");
     assert!(line.contains("--camera"), "{line}");
     assert_eq!(bg, Some(Color::Red), "{line}");
+}
+
+#[test]
+fn esc_closes_the_help_and_the_command_line() {
+    let keys = KeyMap::default();
+    let mut m = live_model(&[]);
+    let esc = press(KeyCode::Esc, KeyModifiers::NONE);
+    let mut sent = Vec::new();
+    assert!(!super::handle_key(&key('?'), &keys, &mut m, &mut |c| sent.push(c)));
+    assert!(m.help);
+    assert!(!super::handle_key(&esc, &keys, &mut m, &mut |c| sent.push(c)));
+    assert!(!m.help, "esc closes the help");
+    let s = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
+    assert!(!s.contains("keys (? or esc closes)"), "{s}");
+    assert!(!super::handle_key(&key(':'), &keys, &mut m, &mut |c| sent.push(c)));
+    assert!(m.prompt.is_some());
+    assert!(!super::handle_key(&esc, &keys, &mut m, &mut |c| sent.push(c)));
+    assert!(m.prompt.is_none(), "esc closes the command line");
+    assert!(sent.is_empty(), "{sent:?}");
+}
+
+#[test]
+fn log_lines_carry_no_sixteen_digit_numbers() {
+    use super::model::tidy_numbers;
+    assert_eq!(
+        tidy_numbers("reach: target [0.30000000000000004, -0.123456789012, 12.345678] is outside"),
+        "reach: target [0.3000, -0.1235, 12.35] is outside"
+    );
+    // Short numbers, versions, addresses and names stay as they are.
+    for same in [
+        "move 0.3,-0.2,0.5 speed=0.5",
+        "v0.1.0 at 10.0.0.7:9559",
+        "cube_12.345678x",
+        "1.5e-7",
+    ] {
+        assert_eq!(tidy_numbers(same), same);
+    }
+    let mut m = UiModel::default();
+    m.push_log(
+        1.0,
+        super::model::LogLevel::Warn,
+        "goal [0.012345678901234567, 1.0] far".into(),
+    );
+    assert_eq!(m.log.back().unwrap().text, "goal [0.01235, 1.0] far");
+}
+
+#[test]
+fn babbling_screen_shows_each_joints_samples_the_counts_and_the_last_sample() {
+    let keys = KeyMap::default();
+    let m = live_model_until(&[], Some("babble modulation samples=10"), |s| {
+        s.job.as_ref().is_some_and(|j| j.done >= 4)
+    });
+    let s80 = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
+    let s160 = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    for (s, names) in [
+        (&s80, ["SP", "SR", "EY", "ER"]),
+        (
+            &s160,
+            ["RShoulderPitch", "RShoulderRoll", "RElbowYaw", "RElbowRoll"],
+        ),
+    ] {
+        assert!(s.contains("babble modulation: 4/10 actions"), "{s}");
+        assert!(s.contains("kept ") && s.contains("dropped "), "{s}");
+        for n in names {
+            assert!(s.contains(&format!("│{n} ")), "{n}:\n{s}");
+        }
+        assert!(
+            s.contains("last ") && s.contains("α ") && s.contains("Δθ "),
+            "{s}"
+        );
+        // No JSON and no long floats anywhere.
+        assert!(!s.contains('{') && !s.contains("cpg"), "{s}");
+        assert!(!s.contains("0000"), "{s}");
+    }
+    insta::assert_snapshot!("babbling_modulation_running_80x24", s80);
+    insta::assert_snapshot!("babbling_modulation_running_160x48", s160);
+    // IK babbling: its own counters, each joint's babbled range and the hand's position in cm.
+    let m = live_model_until(
+        &["babble modulation samples=12", "train modulation epochs=50"],
+        Some("babble ik samples=40"),
+        |s| s.job.as_ref().is_some_and(|j| j.done >= 5),
+    );
+    let s = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    for want in [
+        "babble ik: 5/40 samples kept",
+        "moves ",
+        "unseen ",
+        "ambiguous ",
+        " .. ",
+        "°",
+        "hand at ",
+        " cm",
+    ] {
+        assert!(s.contains(want), "{want:?}:\n{s}");
+    }
+    assert!(!s.contains('{'), "{s}");
+}
+
+#[test]
+fn babbling_screen_tells_a_newcomer_how_to_grasp_at_once_and_how_long_babbling_takes() {
+    let keys = KeyMap::default();
+    let mut m = live_model(&[]);
+    m.sim_speed = Some(200.0);
+    for (w, h) in [(80, 24), (160, 48)] {
+        let buf = render_to_buffer(&m, &keys, w, h).unwrap();
+        let s = text(&buf);
+        // The "data and models" pane's text, its wrapped lines joined (the pane is the left 45%).
+        let pane: String = (0..h)
+            .map(|y| {
+                (1..w * 45 / 100 - 1)
+                    .map(|x| buf[(x, y)].symbol())
+                    .collect::<String>()
+                    + " "
+            })
+            .collect();
+        let flat = pane.split_whitespace().collect::<Vec<_>>().join(" ");
+        assert!(flat.contains(":load sessions/grasp, then g."), "{w}x{h}:\n{s}");
+        // 300 actions of 0.8 s and 10,000 samples of 1.03 s at 200x.
+        assert!(
+            flat.contains("m ≈ 1.2 s, then i ≈ 51.5 s at --sim-speed 200 (estimate"),
+            "{w}x{h}:\n{s}"
+        );
+    }
+    // Once something is learned it is what the screen shows.
+    let m = live_model(&[&format!("load {SHIPPED}")]);
+    let s = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    assert!(
+        !s.contains("shipped models") && s.contains("inverse model: trained"),
+        "{s}"
+    );
+}
+
+#[test]
+fn task_screen_shows_phase_plan_alignment_and_timings_as_tables() {
+    let keys = KeyMap::default();
+    let load = format!("load {SHIPPED}");
+    // Step mode: the task waits with its first plan published.
+    let mut m = live_model_until(&[&load], Some("grasp step"), |s| {
+        s.job
+            .as_ref()
+            .is_some_and(|j| matches!(&j.detail, JobView::Grasp(g) if g.stage == GraspStage::WaitingForStep))
+    });
+    m.tab = Tab::Task;
+    let s80 = text(&render_to_buffer(&m, &keys, 80, 24).unwrap());
+    let s160 = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    for s in [&s80, &s160] {
+        for want in [
+            "grasp · phase reach · waiting for step",
+            "#1 reach",
+            "Δθ°",
+            "θ → θ'°",
+            "reach",
+            "total",
+        ] {
+            assert!(s.contains(want), "{want:?}:\n{s}");
+        }
+        assert!(!s.contains('{') && !s.contains("0000"), "{s}");
+    }
+    assert!(s80.contains("│SP ") && s80.contains("SP RShoulderPitch"), "{s80}");
+    assert!(s160.contains("│RShoulderPitch "), "{s160}");
+    insta::assert_snapshot!("task_step_80x24", s80);
+    insta::assert_snapshot!("task_step_160x48", s160);
+    // Straight through to the end: the outcome, the phases and the engine's own timings.
+    let mut m = live_model(&[&load, "grasp"]);
+    m.tab = Tab::Task;
+    let s = text(&render_to_buffer(&m, &keys, 160, 48).unwrap());
+    let seconds = m.task_seconds.expect("the finished task's timings");
+    assert!(s.contains("task finished: holding"), "{s}");
+    assert!(
+        s.contains(&super::screens::common::duration(seconds.reach)),
+        "{s}"
+    );
+    assert!(s.contains("phases reach → servo"), "{s}");
+    assert!(s.contains("alignment") && s.contains(" cm"), "{s}");
 }
