@@ -147,10 +147,10 @@ pub fn workspace_check(learned: &Learned, p: &ReachPlan, what: &str) -> Result<O
     if p.nearest_sample <= radius {
         return Ok(None);
     }
+    let [x, y, z] = p.goal.position;
     let msg = format!(
-        "{what} {:?} is outside the trained workspace: the nearest training sample is {:.3} away in \
-         normalised input space (limit {:.3}), {:.1} cm in position",
-        p.goal.position,
+        "{what} [{x:.3}, {y:.3}, {z:.3}] m is outside the trained workspace: the nearest training sample \
+         is {:.3} away in normalised input space (limit {:.3}), {:.1} cm in position",
         p.nearest_sample,
         radius,
         p.nearest_sample_m * 100.0
