@@ -949,7 +949,9 @@ fn babbling_screen_tells_a_newcomer_how_to_grasp_at_once_and_how_long_babbling_t
 #[test]
 fn task_screen_shows_phase_plan_alignment_and_timings_as_tables() {
     let keys = KeyMap::default();
-    let load = format!("load {SHIPPED}");
+    // Relative to the package (cargo runs tests there), so the log line in the snapshot is the same in
+    // every checkout.
+    let load = "load ../sessions/grasp".to_string();
     // Step mode: the task waits with its first plan published.
     let mut m = live_model_until(&[&load], Some("grasp step"), |s| {
         s.job
@@ -974,11 +976,8 @@ fn task_screen_shows_phase_plan_alignment_and_timings_as_tables() {
     }
     assert!(s80.contains("│SP ") && s80.contains("SP RShoulderPitch"), "{s80}");
     assert!(s160.contains("│RShoulderPitch "), "{s160}");
-    // The log shows the `load` line with this checkout's path: the snapshots name it SHIPPED, so they
-    // do not depend on where the repository lies (the line is that much shorter).
-    let here = |s: &str| s.replace(SHIPPED, "SHIPPED");
-    insta::assert_snapshot!("task_step_80x24", here(&s80));
-    insta::assert_snapshot!("task_step_160x48", here(&s160));
+    insta::assert_snapshot!("task_step_80x24", s80);
+    insta::assert_snapshot!("task_step_160x48", s160);
     // Straight through to the end: the outcome, the phases and the engine's own timings.
     let mut m = live_model(&[&load, "grasp"]);
     m.tab = Tab::Task;
