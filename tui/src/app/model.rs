@@ -3,7 +3,6 @@
 //! build it by hand.
 
 use softgrasp_engine::command::BabbleKind;
-use softgrasp_engine::dataset::{IkSample, ModulationSample};
 use softgrasp_engine::event::BabbleSampleData;
 use softgrasp_engine::jobs::grasp::Planned;
 use softgrasp_engine::joints::LEARNED_JOINTS;
@@ -75,14 +74,7 @@ pub struct BabbleTrack {
     pub kept: [u64; 4],
     /// IK babbling: the lowest and highest angle of each learned joint among the samples kept, rad.
     pub span: [Option<(f64, f64)>; 4],
-    pub last: Option<LastSample>,
-}
-
-/// The last babbling sample, as the engine's data set holds it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum LastSample {
-    Modulation(ModulationSample),
-    Ik(IkSample),
+    pub last: Option<BabbleSampleData>,
 }
 
 impl BabbleTrack {
@@ -92,13 +84,13 @@ impl BabbleTrack {
                 if let Some(i) = LEARNED_JOINTS.iter().position(|j| *j == s.joint) {
                     self.kept[i] += 1;
                 }
-                self.last = Some(LastSample::Modulation(s));
+                self.last = Some(BabbleSampleData::Modulation(s));
             }
             BabbleSampleData::Ik(s) => {
                 for (span, a) in self.span.iter_mut().zip(s.joints) {
                     *span = Some(span.map_or((a, a), |(lo, hi)| (lo.min(a), hi.max(a))));
                 }
-                self.last = Some(LastSample::Ik(s));
+                self.last = Some(BabbleSampleData::Ik(s));
             }
         }
     }

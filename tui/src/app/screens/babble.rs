@@ -1,7 +1,7 @@
 //! Screen 1, Babbling: the running job's progress, the data and models, the joints and the jog keys.
 
 use super::super::keymap::KeyMap;
-use super::super::model::{BabbleTrack, LastSample, UiModel};
+use super::super::model::{BabbleTrack, UiModel};
 use super::common::*;
 use ratatui::layout::{Constraint, Direction, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
@@ -10,6 +10,7 @@ use ratatui::widgets::{Gauge, Paragraph, Row, Table, Wrap};
 use ratatui::Frame;
 use softgrasp_engine::command::BabbleKind;
 use softgrasp_engine::engine::JobInfo;
+use softgrasp_engine::event::BabbleSampleData;
 use softgrasp_engine::joints::{Joint, LEARNED_JOINTS, RIGHT_ARM};
 use softgrasp_engine::learned::{LearnedSummary, LearningConfig};
 use softgrasp_engine::summary::JobView;
@@ -209,7 +210,7 @@ fn babble_lines(out: &mut Vec<Line<'static>>, j: &JobInfo, track: &BabbleTrack, 
                 kind: Some(BabbleKind::Modulation),
                 kept: v.per_joint.map(|n| n as u64),
                 span: track.span,
-                last: v.last.map(LastSample::Modulation),
+                last: v.last.map(BabbleSampleData::Modulation),
             },
         ),
         JobView::IkBabble(v) => {
@@ -234,7 +235,7 @@ fn babble_lines(out: &mut Vec<Line<'static>>, j: &JobInfo, track: &BabbleTrack, 
                     kind: Some(BabbleKind::Ik),
                     kept: track.kept,
                     span: track.span,
-                    last: v.last.map(LastSample::Ik),
+                    last: v.last.map(BabbleSampleData::Ik),
                 },
             )
         }
@@ -298,14 +299,14 @@ fn joint_lines(
         }
     }
     match track.last {
-        Some(LastSample::Modulation(s)) => out.push(Line::from(format!(
+        Some(BabbleSampleData::Modulation(s)) => out.push(Line::from(format!(
             "last {}: α {:+.3} → Δθ {} from {}",
             joint_label(s.joint, if width >= 40 { 14 } else { 2 }),
             s.alpha,
             deg(s.delta),
             deg(s.theta_init)
         ))),
-        Some(LastSample::Ik(s)) => {
+        Some(BabbleSampleData::Ik(s)) => {
             let angles: Vec<String> = LEARNED_JOINTS
                 .iter()
                 .zip(s.joints)
