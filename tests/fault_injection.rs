@@ -99,6 +99,46 @@ fn frozen_camera_stops_babbling_and_no_sample_pairs_joints_with_a_stale_pose() {
 }
 
 #[test]
+fn a_camera_late_for_seconds_holds_babbling_with_a_warning_and_it_goes_on_without_a_stale_pose() {
+    // A stream that falls behind on a loaded machine (no image for 3 s, then images again): the job
+    // waits with a warning instead of failing, and the move in hand gets an image of its own.
+    let (ok, events, out) =
+        run_script("fault camera freeze after=3\nfault camera thaw after=6\nbabble ik samples=30\n");
+    assert!(ok, "a late camera does not fail the job: {out}");
+    assert_eq!(of(&events, "job_finished").len(), 1, "{out}");
+    let late: Vec<&Value> = of(&events, "warning")
+        .into_iter()
+        .filter(|w| {
+            w["message"]
+                .as_str()
+                .is_some_and(|m| m.contains("the arm holds and the job waits"))
+        })
+        .collect();
+    assert_eq!(late.len(), 1, "one warning for the one late image: {out}");
+    let warned_at = late[0]["time"].as_f64().unwrap();
+    assert!((4.0..6.0).contains(&warned_at), "warned at {warned_at} s: {out}");
+    let back: Vec<&Value> = of(&events, "info")
+        .into_iter()
+        .filter(|i| i["message"].as_str().is_some_and(|m| m.contains("going on")))
+        .collect();
+    assert_eq!(back.len(), 1, "{out}");
+    let back_at = back[0]["time"].as_f64().unwrap();
+    assert!(
+        (6.0..6.2).contains(&back_at),
+        "images again at {back_at} s: {out}"
+    );
+    // No sample was taken between the freeze and the thaw: the frozen image was never used.
+    for s in of(&events, "babble_sample") {
+        let t = s["time"].as_f64().unwrap();
+        assert!(
+            !(3.0 + 1e-6..6.0).contains(&t),
+            "sample at {t} s while frozen: {s}"
+        );
+    }
+    assert_eq!(of(&events, "babble_sample").len(), 30, "{out}");
+}
+
+#[test]
 fn camera_frozen_during_a_reach_is_caught_when_the_hand_is_looked_at() {
     // A pose babbling saw (the first sample of the shipped grasp session), so the reach is one the models
     // know; the camera freezes while the arm is on its way.

@@ -30,25 +30,35 @@ pub struct JobCtx<'a> {
 }
 
 /// How long, in wall-clock seconds, a job waits for an image taken after it asked (after the arm
-/// settled) before it calls the camera frozen. A live camera delivers one within a frame period or two
+/// settled) before it says the camera is late. A live camera delivers one within a frame period or two
 /// (5 frames at 5 fps); the simulator's and a file's answer at once. On a clock with no wall rate
 /// (simulated time) it is this many simulated seconds.
 pub const FRAME_WAIT: f64 = 1.0;
+
+/// How long, in wall-clock seconds, a job holds the arm waiting for an image taken after it asked before
+/// it calls the camera frozen and fails. A stream on a loaded machine can fall a second or two behind
+/// (measured: the server, FFmpeg and the engine sharing two cores with a build) and then catch up; failing
+/// a long babble for that loses the operator's time. A source that stops delivering altogether is caught
+/// sooner by the capture's own read timeout, as a lost link (the job pauses until the camera is back).
+pub const FRAME_STALL_LIMIT: f64 = 10.0;
 
 /// A job's request for a camera image taken at or after `not_before` (clock seconds): kept by the job
 /// across control periods until [`JobCtx::look`] answers it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameRequest {
     pub not_before: f64,
-    /// When the wait ends; set by the first look, and again after the camera's link came back.
-    deadline: Option<f64>,
+    /// When the wait began; set by the first look, and again after the camera's link came back.
+    since: Option<f64>,
+    /// The wait outlasted [`FRAME_WAIT`] and a warning said so (an info follows when the image comes).
+    late: bool,
 }
 
 impl FrameRequest {
     pub fn after(not_before: f64) -> FrameRequest {
         FrameRequest {
             not_before,
-            deadline: None,
+            since: None,
+            late: false,
         }
     }
 }
@@ -61,36 +71,70 @@ impl JobCtx<'_> {
     /// The camera's observation of an image taken at or after `request.not_before` (e.g. when the arm
     /// settled), or None while no such image has come: the job holds the arm and looks again next control
     /// period. A stale image is never handed out, so no pose pairs the joints with where the hand was
-    /// before. After [`FRAME_WAIT`] without one the camera looks frozen: bad data, the job fails. A
-    /// camera whose link is down gives [`EngineError::CameraLost`]: the engine pauses the job until the
-    /// camera is back.
+    /// before. After [`FRAME_WAIT`] a warning says the camera is late; after [`FRAME_STALL_LIMIT`]
+    /// without one the camera looks frozen: bad data, the job fails. A camera whose link is down gives
+    /// [`EngineError::CameraLost`]: the engine pauses the job until the camera is back.
     pub fn look(
         &mut self,
         request: &mut FrameRequest,
     ) -> Result<Option<crate::devices::CameraObservation>, EngineError> {
         let now = self.clock.now();
-        let wait = FRAME_WAIT * self.clock.wall_rate().unwrap_or(1.0);
-        let deadline = *request.deadline.get_or_insert(now + wait);
+        let rate = self.clock.wall_rate().unwrap_or(1.0);
+        let since = *request.since.get_or_insert(now);
         match self.devices.camera.observe_since(request.not_before) {
-            Ok(Sighting::Seen(obs)) => Ok(Some(obs)),
-            Ok(Sighting::NotYet { .. }) if now <= deadline => Ok(None),
+            Ok(Sighting::Seen(obs)) => {
+                if request.late {
+                    self.emit(Event::Info {
+                        time: now,
+                        message: format!(
+                            "{}: an image taken after {:.3} s came after {:.1} s; going on",
+                            self.devices.camera.describe(),
+                            request.not_before,
+                            now - since,
+                        ),
+                    });
+                }
+                Ok(Some(obs))
+            }
             Ok(Sighting::NotYet { newest }) => {
+                let waited = now - since;
+                if waited <= FRAME_WAIT * rate {
+                    return Ok(None);
+                }
                 let newest = match newest {
                     Some(t) => format!("the newest was taken at {t:.3} s, {:.2} s before now", now - t),
                     None => "it has none".to_string(),
                 };
+                if waited <= FRAME_STALL_LIMIT * rate {
+                    if !request.late {
+                        request.late = true;
+                        self.emit(Event::Warning {
+                            time: now,
+                            message: format!(
+                                "{}: no image taken after {:.3} s came within {:.1} s ({newest}): the arm \
+                                 holds and the job waits up to {FRAME_STALL_LIMIT:.0} s for one; no older \
+                                 image is used",
+                                self.devices.camera.describe(),
+                                request.not_before,
+                                FRAME_WAIT * rate,
+                            ),
+                        });
+                    }
+                    return Ok(None);
+                }
                 Err(EngineError::Device(DeviceError::BadData {
                     device: self.devices.camera.describe(),
                     reason: format!(
-                        "no image taken after {:.3} s came within {wait:.1} s ({newest}): the camera looks \
+                        "no image taken after {:.3} s came within {:.1} s ({newest}): the camera looks \
                          frozen, its poses are not used",
                         request.not_before,
+                        FRAME_STALL_LIMIT * rate,
                     ),
                 }))
             }
             Err(e) if e.is_link_loss() => {
                 // The wait starts again once the link is back.
-                request.deadline = None;
+                request.since = None;
                 Err(EngineError::CameraLost(e))
             }
             Err(e) => Err(e.into()),
