@@ -3,7 +3,7 @@
 //! keep these fast; the paper-sized goal runs are release-mode commands (docs/PERFORMANCE.md).
 
 use serde_json::Value;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::sync::OnceLock;
 
@@ -175,5 +175,45 @@ fn bad_inputs_are_clear_errors() {
         String::from_utf8_lossy(&o.stderr).contains("--trials"),
         "{}",
         text(&o)
+    );
+}
+
+/// `eval camera`: one frame's hand-cube error at random arm poses, through the ideal camera and through
+/// rendered images (the shipped webcam model is worse than round 1's renderer: it must show).
+#[test]
+fn eval_camera_measures_one_frames_error_through_each_camera() {
+    let run = |args: &[&str]| -> serde_json::Value {
+        let o = bin()
+            .args(args)
+            .args(["eval", "camera", "--poses", "20", "--json"])
+            .output()
+            .expect("eval camera");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).expect("json")
+    };
+    let median = |r: &serde_json::Value| r["summary"]["position_median_mm"].as_f64().expect("median");
+    let ideal = run(&[]);
+    assert_eq!(ideal["summary"]["seen"], 20, "{ideal}");
+    assert_eq!(ideal["trials"].as_array().expect("trials").len(), 20);
+    assert!(median(&ideal) < 2.5, "{}", ideal["summary"]);
+    let rendered = run(&["--camera", "sim-render"]);
+    assert!(
+        rendered["summary"]["seen"].as_u64().expect("seen") >= 17,
+        "{}",
+        rendered["summary"]
+    );
+    assert!(median(&rendered) < 4.0, "{}", rendered["summary"]);
+    let webcam = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/webcam.toml");
+    let webcam = run(&[
+        "--camera",
+        "sim-render",
+        "--sim-config",
+        webcam.to_str().expect("utf8"),
+    ]);
+    assert!(
+        median(&webcam) > median(&rendered),
+        "{} vs {}",
+        webcam["summary"],
+        rendered["summary"]
     );
 }

@@ -7,6 +7,7 @@
 //! to measure where the hand really went. That is why this is a crate of its own: the engine does not
 //! depend on the simulator or the kinematics, so no learner can reach them.
 
+pub mod camera;
 pub mod grasp;
 
 pub use softgrasp_engine::stats::{histogram, joint_error, stats, Histogram, JointError};

@@ -146,6 +146,69 @@ pub struct CameraConfig {
     /// the hand's axis is hidden behind the arm; 0 turns occlusion by the arm off. The soft fingers
     /// beyond the hand frame do not hide anything.
     pub arm_radius: f64,
+    /// How `--camera sim-render` and `sim-stream` turn the scene into a webcam's images.
+    pub image: ImageModel,
+}
+
+/// The faults of a webcam that `--camera sim-render` and `--camera sim-stream` put into the rendered
+/// images. The defaults are round 1's renderer (a perfect lens, 0.7 px blur, 2.5 grey levels of noise,
+/// no compression, even light); [`ImageModel::webcam`] (the shipped `config/webcam.toml`) is a typical
+/// 640x480 MJPG USB webcam indoors, which the detection does not yet cope with (docs/PERFORMANCE.md,
+/// "The webcam model"). The simulator's own camera (the ideal detector, `--camera sim`) ignores them.
+/// Motion blur is not modelled: every image the engine uses is taken after the arm settled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImageModel {
+    /// OpenCV's lens distortion (k1, k2, p1, p2, k3) of the pinhole intrinsics (default none). The
+    /// detector never gets these: it uses intrinsics from a ChArUco calibration on rendered board views,
+    /// as a user would.
+    pub distortion: [f64; 5],
+    /// Defocus: Gaussian blur of the image, pixels (default 0.7).
+    pub defocus_px: f64,
+    /// Sensor noise: standard deviation of additive Gaussian noise, grey levels (default 2.5).
+    pub noise: f64,
+    /// JPEG quality of each frame as an MJPG webcam delivers it (default 0 = no compression).
+    pub jpeg_quality: u8,
+    /// Brightness lost at the image corners against the centre (lens vignetting), 0-1 (default 0).
+    pub vignetting: f64,
+    /// Light falling off across the workspace: brightness at the image's right edge against its left
+    /// edge is 1 - light_gradient (default 0).
+    pub light_gradient: f64,
+    /// Frame-to-frame variation of the exposure (auto-exposure hunting): standard deviation of the
+    /// gain, as a fraction (default 0).
+    pub exposure_jitter: f64,
+}
+
+impl Default for ImageModel {
+    fn default() -> Self {
+        ImageModel {
+            distortion: [0.0; 5],
+            defocus_px: 0.7,
+            noise: 2.5,
+            jpeg_quality: 0,
+            vignetting: 0.0,
+            light_gradient: 0.0,
+            exposure_jitter: 0.0,
+        }
+    }
+}
+
+impl ImageModel {
+    /// A typical 640x480 MJPG USB webcam indoors: a wide lens's barrel distortion (k1 = 0.09, k2 = -0.22,
+    /// p1 = 0.0012, p2 = -0.0009, k3 = 0.10, the size of published calibrations of common 60-70° USB
+    /// webcams), 0.8 px defocus, 3 grey levels of noise, JPEG at quality 80, 30 % vignetting, light
+    /// falling off by 25 % across the image, 3 % exposure hunting. `config/webcam.toml` sets the same.
+    pub fn webcam() -> ImageModel {
+        ImageModel {
+            distortion: [0.09, -0.22, 0.0012, -0.0009, 0.10],
+            defocus_px: 0.8,
+            noise: 3.0,
+            jpeg_quality: 80,
+            vignetting: 0.3,
+            light_gradient: 0.25,
+            exposure_jitter: 0.03,
+        }
+    }
 }
 
 impl Default for CameraConfig {
@@ -163,6 +226,7 @@ impl Default for CameraConfig {
             orientation_noise: 0.5f64.to_radians(),
             cube_edge: 0.04,
             arm_radius: 0.02,
+            image: ImageModel::default(),
         }
     }
 }
@@ -380,6 +444,9 @@ impl SimConfig {
             ("camera.position_noise", self.camera.position_noise),
             ("camera.orientation_noise", self.camera.orientation_noise),
             ("camera.arm_radius", self.camera.arm_radius),
+            ("camera.image.defocus_px", self.camera.image.defocus_px),
+            ("camera.image.noise", self.camera.image.noise),
+            ("camera.image.exposure_jitter", self.camera.image.exposure_jitter),
             ("tactile.touch_amplitude", self.tactile.touch_amplitude),
             ("tactile.noise", self.tactile.noise),
             ("tactile.poke_radius", self.tactile.poke_radius),
@@ -392,6 +459,29 @@ impl SimConfig {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(field, v.to_string(), "must be a number >= 0");
             }
+        }
+        let image = &self.camera.image;
+        for (field, v) in [
+            ("camera.image.vignetting", image.vignetting),
+            ("camera.image.light_gradient", image.light_gradient),
+        ] {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return bad(field, v.to_string(), "must be a fraction in [0, 1)");
+            }
+        }
+        if image.jpeg_quality > 100 {
+            return bad(
+                "camera.image.jpeg_quality",
+                image.jpeg_quality.to_string(),
+                "must be 1-100, or 0 for no compression",
+            );
+        }
+        if let Some(d) = image.distortion.iter().find(|d| !d.is_finite() || d.abs() > 2.0) {
+            return bad(
+                "camera.image.distortion",
+                d.to_string(),
+                "each coefficient must be a number within ±2",
+            );
         }
         if self.arm.step > self.arm.control_period {
             return bad(

@@ -23,7 +23,7 @@ pub use softgrasp_body::kinematics;
 pub mod world;
 
 pub use config::{
-    ArmConfig, CameraConfig, CubePlacement, GripperConfig, HandConfig, SceneConfig, SimConfig,
+    ArmConfig, CameraConfig, CubePlacement, GripperConfig, HandConfig, ImageModel, SceneConfig, SimConfig,
     SimConfigError, TactileConfig,
 };
 pub use world::World;

@@ -656,3 +656,34 @@ fn hand_cube_is_seen_over_most_of_the_trained_workspace_and_hidden_by_the_arm_el
     h.set_joints(&hidden_pose.expect("a hidden pose"));
     assert!(cam.observe().unwrap().cube(HAND_CUBE_ID).is_none());
 }
+
+/// The shipped webcam configuration is the model's typical webcam, and it parses.
+#[test]
+fn config_webcam_toml_is_the_typical_webcam() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/webcam.toml");
+    let config = SimConfig::load(&path).expect("config/webcam.toml");
+    assert_eq!(config.camera.image, crate::ImageModel::webcam());
+    // Only the image model differs from the defaults.
+    let mut rest = config.clone();
+    rest.camera.image = crate::ImageModel::default();
+    assert_eq!(rest, SimConfig::default());
+}
+
+#[test]
+fn image_model_values_out_of_range_are_refused_by_name() {
+    for (text, field) in [
+        ("[camera.image]\nvignetting = 1.5\n", "camera.image.vignetting"),
+        (
+            "[camera.image]\njpeg_quality = 101\n",
+            "camera.image.jpeg_quality",
+        ),
+        (
+            "[camera.image]\ndistortion = [0.1, 9.0, 0.0, 0.0, 0.0]\n",
+            "camera.image.distortion",
+        ),
+        ("[camera.image]\nnoise = -1.0\n", "camera.image.noise"),
+    ] {
+        let e = SimConfig::parse(text, "t.toml").expect_err(text).to_string();
+        assert!(e.contains(field), "{text}: {e}");
+    }
+}

@@ -144,11 +144,18 @@ pub fn serve_sim_stream(handle: SimHandle, listen: &str, args: &DeviceArgs) -> R
     Ok(SimStream { server, scene })
 }
 
-/// The detector of the simulator's stream: the simulator camera's intrinsics and cube size.
-fn sim_stream_detector(handle: &SimHandle, cubes: &[PathBuf]) -> Result<Detector> {
+/// The detector of the simulator's stream: `intrinsics` (the simulator camera's calibration,
+/// [`crate::sim_camera::sim_intrinsics`]) and the simulator's cube size.
+fn sim_stream_detector(handle: &SimHandle, cubes: &[PathBuf], intrinsics: &Intrinsics) -> Result<Detector> {
     let camera = handle.config().camera;
     let set = crate::sim_camera::sim_cubes(&camera, &load_cubes(cubes)?);
-    Ok(Detector::new(&crate::sim_camera::sim_intrinsics(&camera), &set)?)
+    Ok(Detector::new(intrinsics, &set)?)
+}
+
+/// The simulator camera's calibration for `--camera sim-render`/`sim-stream`, made once for a run.
+fn sim_detector_intrinsics(camera: &softgrasp_sim::CameraConfig, seed: u64) -> Result<Intrinsics> {
+    crate::sim_camera::sim_intrinsics(camera, seed)
+        .context("calibrating the simulated webcam on rendered ChArUco views")
 }
 
 /// The TargetCamera for `choice` with a simulated arm; None keeps the simulator's own camera.
@@ -178,9 +185,10 @@ pub fn build_camera(
                     choice.name()
                 );
             }
+            let intr = sim_detector_intrinsics(&sim.config().camera, args.seed)?;
             if *choice == CameraChoice::SimRender {
                 let set = load_cubes(cubes)?;
-                let cam = crate::sim_camera::sim_render_camera(sim, &set, args.seed)
+                let cam = crate::sim_camera::sim_render_camera(sim, &set, &intr, args.seed)
                     .context("--camera sim-render")?;
                 return Ok(Some(Box::new(cam)));
             }
@@ -191,7 +199,7 @@ pub fn build_camera(
             let source = Source::parse(&url)?;
             let capture = Capture::open(source, clock, capture_config(args)?)
                 .with_context(|| format!("--camera sim-stream ({url})"))?;
-            let detector = sim_stream_detector(&sim, cubes)?;
+            let detector = sim_stream_detector(&sim, cubes, &intr)?;
             Ok(Some(Box::new(CubeCamera::new(Arc::new(capture), detector, true))))
         }
         CameraChoice::Capture(source) => {
@@ -224,11 +232,14 @@ pub fn eval_camera(devices: &crate::setup::DeviceArgs) -> Result<Option<softgras
                 );
             }
             let set = load_cubes(cubes)?;
-            // The cube set's dictionaries load (any intrinsics do for that).
-            Detector::new(&Intrinsics::pinhole(640, 480, 554.0), &set).context("--camera sim-render")?;
+            let camera = eval_sim_config(devices)?.camera;
+            // One calibration for every world, as one camera is calibrated once.
+            let intr = sim_detector_intrinsics(&camera, devices.seed)?;
+            // The cube set's dictionaries load.
+            Detector::new(&intr, &set).context("--camera sim-render")?;
             Ok(Some(softgrasp_eval::CameraFactory::on_demand(
                 move |handle: SimHandle, seed: u64| -> Box<dyn TargetCamera> {
-                    match crate::sim_camera::sim_render_camera(handle, &set, seed) {
+                    match crate::sim_camera::sim_render_camera(handle, &set, &intr, seed) {
                         Ok(cam) => Box::new(cam),
                         Err(e) => Box::new(FailedCamera(format!("--camera sim-render: {e}"))),
                     }
@@ -245,11 +256,8 @@ pub fn eval_camera(devices: &crate::setup::DeviceArgs) -> Result<Option<softgras
             // One stream and one capture for every world the evaluation builds: each new world is
             // shown on the stream when its camera is made, so the capture's stamps keep the frames of
             // the world before it out of every observation.
-            let config = match &devices.sim_config {
-                Some(p) => softgrasp_sim::SimConfig::load(p)
-                    .with_context(|| format!("--sim-config {}", p.display()))?,
-                None => softgrasp_sim::SimConfig::default(),
-            };
+            let config = eval_sim_config(devices)?;
+            let intr = sim_detector_intrinsics(&config.camera, devices.seed)?;
             let placeholder = softgrasp_sim::Simulator::new(
                 config,
                 devices.seed,
@@ -275,7 +283,7 @@ pub fn eval_camera(devices: &crate::setup::DeviceArgs) -> Result<Option<softgras
             Ok(Some(softgrasp_eval::CameraFactory {
                 make: Arc::new(move |handle: SimHandle, _seed: u64| -> Box<dyn TargetCamera> {
                     stream.scene.show(handle.clone());
-                    match sim_stream_detector(&handle, &cubes) {
+                    match sim_stream_detector(&handle, &cubes, &intr) {
                         // The stream's server lives as long as a world's camera watches it.
                         Ok(detector) => {
                             Box::new(CubeCamera::new(capture.clone(), detector, true).keeping(stream.clone()))
@@ -291,6 +299,14 @@ pub fn eval_camera(devices: &crate::setup::DeviceArgs) -> Result<Option<softgras
              sim-render (or sim-stream) for real detection on rendered images",
             source.describe()
         ),
+    }
+}
+
+/// The simulator configuration of the `eval` commands' worlds (`--sim-config`, or the defaults).
+fn eval_sim_config(devices: &crate::setup::DeviceArgs) -> Result<softgrasp_sim::SimConfig> {
+    match &devices.sim_config {
+        Some(p) => softgrasp_sim::SimConfig::load(p).with_context(|| format!("--sim-config {}", p.display())),
+        None => Ok(softgrasp_sim::SimConfig::default()),
     }
 }
 

@@ -69,6 +69,15 @@ pub enum EvalCmd {
         #[command(flatten)]
         models: Models,
     },
+    /// One frame's hand-cube pose against the truth at random arm poses 0.5-0.9 m from the camera
+    /// (median and 90th percentile of the position and orientation errors, gross errors over 2 cm):
+    /// what the camera, e.g. `--camera sim-render`'s webcam model, gives the learner.
+    Camera {
+        #[arg(long, default_value_t = 60)]
+        poses: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Per-joint modulation error (paper: about 0.0003 rad) and the IK net's per-joint error histograms.
     Modulation {
         /// CPG actions to random configurations.
@@ -207,6 +216,32 @@ pub(crate) fn prepared(
     Ok((engine, handle))
 }
 
+fn print_camera(report: &eval::camera::CameraReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(report)?);
+        return Ok(());
+    }
+    let s = &report.summary;
+    let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    println!(
+        "eval camera (seed {}): hand cube seen in {} of {} poses at {:.1}-{:.1} m; position error median {} mm, \
+         p90 {} mm; orientation median {} deg, p90 {} deg; {} gross (over {:.0} mm), {} ambiguous",
+        report.seed,
+        s.seen,
+        s.poses,
+        eval::camera::DISTANCE_RANGE.0,
+        eval::camera::DISTANCE_RANGE.1,
+        f(s.position_median_mm),
+        f(s.position_p90_mm),
+        f(s.orientation_median_deg),
+        f(s.orientation_p90_deg),
+        s.gross,
+        eval::camera::GROSS_ERROR * 1000.0,
+        s.ambiguous
+    );
+    Ok(())
+}
+
 fn load_targets(path: &Path) -> Result<Vec<Pose>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("--targets {}", path.display()))?;
     let targets: Vec<Pose> = serde_json::from_str(&text).with_context(|| {
@@ -285,6 +320,25 @@ pub fn run_eval(devices: &DeviceArgs, cmd: &EvalCmd) -> Result<ExitCode> {
             .map_err(|e| anyhow::anyhow!("{e}"))?;
             bar.clear();
             print_reach(&report, json)?;
+        }
+        EvalCmd::Camera { poses, json } => {
+            if *poses == 0 {
+                bail!("--poses must be at least 1");
+            }
+            let camera = crate::cli_camera::eval_camera(devices)?;
+            let live = eval_live("camera", *json);
+            let bar = &live.bar;
+            bar.show("eval camera: poses", 0, *poses as u64);
+            let report = eval::camera::eval_camera(
+                &sim_config(devices)?,
+                devices.seed,
+                camera.as_ref(),
+                *poses,
+                &mut |t| bar.show("eval camera: poses", t.trial as u64 + 1, *poses as u64),
+            )
+            .map_err(|e| anyhow::anyhow!("eval camera: {e}"))?;
+            bar.clear();
+            print_camera(&report, *json)?;
         }
         EvalCmd::Trajectory {
             shape,

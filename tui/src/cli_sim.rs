@@ -109,16 +109,27 @@ pub fn run(devices: &DeviceArgs, args: &SimArgs) -> Result<ExitCode> {
         SimCmd::Observe { joints, after, json } => observe(devices, joints.as_deref(), *after, *json),
         SimCmd::Intrinsics { out } => {
             let config = load_config(devices)?;
-            let intr = crate::sim_camera::sim_intrinsics(&config.camera);
-            intr.save(out, &[])
-                .with_context(|| format!("--out {}", out.display()))?;
+            let cal = crate::sim_camera::sim_calibration(&config.camera, devices.seed)
+                .context("calibrating the simulated webcam on rendered ChArUco views")?;
+            let intr = cal.intrinsics;
+            intr.save(
+                out,
+                &[
+                    ("avg_reprojection_error", cal.rms_px),
+                    ("views", cal.views.len() as f64),
+                ],
+            )
+            .with_context(|| format!("--out {}", out.display()))?;
             println!(
-                "wrote {}: {}x{}, fx {:.2} px (the simulator's camera; its stream's detection also needs \
+                "wrote {}: {}x{}, fx {:.2} px, RMS {:.3} px over {} views (a ChArUco calibration of the \
+                 simulator's webcam, as `camera calibrate` makes one; its stream's detection also needs \
                  the simulator's cube edge, {} m: --cubes files scaled to it, or --camera sim-stream)",
                 out.display(),
                 intr.width,
                 intr.height,
                 intr.fx(),
+                cal.rms_px,
+                cal.views.len(),
                 config.camera.cube_edge
             );
             Ok(ExitCode::SUCCESS)

@@ -3,6 +3,7 @@
 //! OpenCV ([`crate::detect`]), so the engine sees what a detector makes of a picture, not the
 //! simulator's ideal pose plus Gaussian noise.
 
+use softgrasp_camera::calibrate::{calibrate, render_board_view_with, Calibration, CharucoSpec};
 use softgrasp_camera::camera::{RenderedCamera, SceneRenderer};
 use softgrasp_camera::error::Result;
 use softgrasp_camera::{CubeSet, Detector, Intrinsics, RenderOptions};
@@ -10,15 +11,76 @@ use softgrasp_hal::devices::{CameraObservation, CubeDetection, HAND_CUBE_ID};
 use softgrasp_hal::{DeviceError, TargetCamera};
 use softgrasp_sim::{CameraConfig, SimHandle};
 
-/// The simulator camera's intrinsics: square pixels, principal point at the image centre, the focal
-/// length of its horizontal field of view. The simulator projects with `u = w/2 + f x/z` (pixel edges at
-/// integers), so the principal point is `w/2`, not OpenCV's pixel-centre `(w-1)/2`.
-pub fn sim_intrinsics(camera: &CameraConfig) -> Intrinsics {
+/// The simulator camera's lens: square pixels, principal point at the image centre, the focal length of
+/// its horizontal field of view, and the image model's lens distortion. The simulator projects with
+/// `u = w/2 + f x/z` (pixel edges at integers), so the principal point is `w/2`, not OpenCV's
+/// pixel-centre `(w-1)/2`. Only the renderer uses it: the detector gets [`sim_intrinsics`].
+pub fn sim_lens(camera: &CameraConfig) -> Intrinsics {
     let f = camera.focal_px();
     let mut intr = Intrinsics::pinhole(camera.width, camera.height, f);
     intr.camera_matrix[0][2] = 0.5 * camera.width as f64;
     intr.camera_matrix[1][2] = 0.5 * camera.height as f64;
+    intr.distortion = camera.image.distortion.to_vec();
     intr
+}
+
+/// The webcam faults of the simulator's image model as the renderer's options.
+pub fn sim_render_options(camera: &CameraConfig) -> RenderOptions {
+    let m = &camera.image;
+    RenderOptions {
+        blur_sigma_px: m.defocus_px,
+        noise_sigma: m.noise,
+        vignetting: m.vignetting,
+        light_gradient: m.light_gradient,
+        exposure_jitter: m.exposure_jitter,
+        jpeg_quality: (m.jpeg_quality > 0).then_some(m.jpeg_quality),
+        ..RenderOptions::default()
+    }
+}
+
+/// Where a person holds the ChArUco board for `softgrasp camera calibrate`: 0.35-0.6 m away, tilted up
+/// to about 35° both ways, moved about the image so the corners see the distortion. (The board is the
+/// default A4 one, 21 x 15 cm.)
+const BOARD_POSES: [([f64; 3], [f64; 3]); 16] = [
+    ([0.0, 0.0, 0.45], [0.0, 0.0, 0.0]),
+    ([-0.10, -0.06, 0.5], [0.45, 0.3, 0.1]),
+    ([0.10, -0.06, 0.5], [0.45, -0.35, -0.1]),
+    ([-0.10, 0.07, 0.5], [-0.4, 0.35, 0.05]),
+    ([0.10, 0.07, 0.5], [-0.4, -0.4, 0.2]),
+    ([0.0, 0.0, 0.6], [0.6, 0.0, 0.0]),
+    ([0.0, 0.0, 0.6], [0.0, 0.6, 0.3]),
+    ([0.05, 0.03, 0.42], [0.2, -0.2, 1.2]),
+    ([-0.05, -0.02, 0.55], [-0.3, 0.1, -0.8]),
+    ([0.0, 0.09, 0.55], [0.5, 0.5, 0.0]),
+    ([0.0, -0.09, 0.55], [-0.5, -0.5, 0.0]),
+    ([0.12, 0.0, 0.6], [0.0, -0.55, 0.0]),
+    ([-0.17, -0.11, 0.6], [0.3, 0.3, 0.0]),
+    ([0.17, -0.11, 0.6], [0.3, -0.3, 0.0]),
+    ([-0.17, 0.11, 0.6], [-0.3, 0.3, 0.0]),
+    ([0.17, 0.11, 0.6], [-0.3, -0.3, 0.0]),
+];
+
+/// The intrinsics the simulator camera's detector uses: a ChArUco calibration ([`calibrate`]) of board
+/// views rendered through the simulated webcam (its lens and faults), as a user calibrates a real one
+/// with `softgrasp camera calibrate`. So the detector carries the calibration's errors, not the lens's
+/// true parameters. `seed` fixes the views' noise.
+pub fn sim_calibration(camera: &CameraConfig, seed: u64) -> Result<Calibration> {
+    let lens = sim_lens(camera);
+    let options = sim_render_options(camera);
+    let spec = CharucoSpec::default();
+    let mut views = Vec::with_capacity(BOARD_POSES.len());
+    for (i, (p, r)) in BOARD_POSES.iter().enumerate() {
+        let pose = softgrasp_hal::Pose::new(*p, *r);
+        let seed = seed.wrapping_mul(1_000_003).wrapping_add(i as u64 + 1);
+        let img = render_board_view_with(&spec, &lens, &pose, &options, seed)?;
+        views.push((format!("board view {}", i + 1), img));
+    }
+    calibrate(&spec, &views)
+}
+
+/// The intrinsics of the simulator camera's detector ([`sim_calibration`]).
+pub fn sim_intrinsics(camera: &CameraConfig, seed: u64) -> Result<Intrinsics> {
+    Ok(sim_calibration(camera, seed)?.intrinsics)
 }
 
 /// True poses of the cubes the simulated camera can see (in view, near enough, a marked face toward
@@ -73,17 +135,23 @@ pub fn sim_cubes(camera: &CameraConfig, cubes: &CubeSet) -> CubeSet {
     out
 }
 
-/// `--camera sim-render`: the simulator's scene rendered at the simulator camera's intrinsics and size,
-/// detected with the cubes of `cubes` at the simulator's cube edge ([`sim_cubes`]). `seed` fixes the
-/// image noise (same seed, same run).
-pub fn sim_render_camera(handle: SimHandle, cubes: &CubeSet, seed: u64) -> Result<RenderedCamera> {
+/// `--camera sim-render`: the simulator's scene rendered through its webcam model ([`sim_lens`],
+/// [`sim_render_options`]), detected at `intrinsics` (from [`sim_intrinsics`]: computed once, as a
+/// calibration is made once for a camera) with the cubes of `cubes` at the simulator's cube edge
+/// ([`sim_cubes`]). `seed` fixes the image noise (same seed, same run).
+pub fn sim_render_camera(
+    handle: SimHandle,
+    cubes: &CubeSet,
+    intrinsics: &Intrinsics,
+    seed: u64,
+) -> Result<RenderedCamera> {
     let camera = handle.config().camera;
-    let intr = sim_intrinsics(&camera);
-    let detector = Detector::new(&intr, &sim_cubes(&camera, cubes))?;
+    let detector = Detector::new(intrinsics, &sim_cubes(&camera, cubes))?;
     RenderedCamera::new(
         Box::new(SimTruthCamera::new(handle)),
+        &sim_lens(&camera),
         detector,
-        RenderOptions::default(),
+        sim_render_options(&camera),
         seed,
     )
 }
@@ -121,7 +189,12 @@ pub fn sim_stream(
     fps: f64,
     seed: u64,
 ) -> Result<softgrasp_camera::stream::MjpegServer> {
-    let intr = sim_intrinsics(camera);
+    let lens = sim_lens(camera);
+    // The stream's own JPEG is the compression; the model's would be a second one.
+    let options = RenderOptions {
+        jpeg_quality: None,
+        ..sim_render_options(camera)
+    };
     let cubes = sim_cubes(camera, cubes);
     let mut drawn: Option<(SimHandle, SceneRenderer)> = None;
     let mut seed = seed;
@@ -132,9 +205,9 @@ pub fn sim_stream(
             seed = seed.wrapping_add(1_000_003);
             let r = SceneRenderer::new(
                 Box::new(SimTruthCamera::new(handle.clone())),
-                &intr,
+                &lens,
                 cubes.clone(),
-                RenderOptions::default(),
+                options.clone(),
                 seed,
             )
             .map_err(|e| e.to_string())?;
@@ -150,6 +223,95 @@ pub fn sim_stream(
 mod tests {
     use super::*;
     use opencv::prelude::*;
+
+    /// Pixels of `points` (camera frame, metres) through `intr`, distortion included (OpenCV's own
+    /// projection).
+    fn project(intr: &Intrinsics, points: &[[f64; 3]]) -> Vec<[f64; 2]> {
+        use opencv::core::{Point3d, Vector};
+        let obj: Vector<Point3d> = points.iter().map(|p| Point3d::new(p[0], p[1], p[2])).collect();
+        let zero = opencv::core::Mat::from_slice(&[0.0f64; 3])
+            .expect("zero")
+            .try_clone()
+            .expect("zero");
+        let mut px: Vector<opencv::core::Point2d> = Vector::new();
+        opencv::calib3d::project_points_def(
+            &obj,
+            &zero,
+            &zero,
+            &intr.camera_mat().expect("K"),
+            &intr.distortion_mat().expect("D"),
+            &mut px,
+        )
+        .expect("project");
+        px.iter().map(|p| [p.x, p.y]).collect()
+    }
+
+    /// The detector's intrinsics come from a ChArUco calibration on board views rendered through the
+    /// simulated webcam, not from its lens: close to the lens over the whole image (where cubes are
+    /// seen), with the calibration's own small errors.
+    #[test]
+    fn the_detector_gets_a_calibration_of_the_simulated_webcam_that_matches_its_lens() {
+        let mut camera = softgrasp_sim::SimConfig::default().camera;
+        camera.image = softgrasp_sim::ImageModel::webcam();
+        let cal = sim_calibration(&camera, 1).expect("calibration");
+        assert!(
+            cal.views.len() >= 12,
+            "views used: {:?}, skipped {:?}",
+            cal.views,
+            cal.skipped
+        );
+        assert!(cal.rms_px < 0.5, "RMS {} px", cal.rms_px);
+        let lens = sim_lens(&camera);
+        // Points over the image at 0.5-0.9 m (the workspace's distance), out to 90 % of the half-field.
+        let (hx, hy) = (
+            0.9 * 0.5 * camera.width as f64 / camera.focal_px(),
+            0.9 * 0.5 * camera.height as f64 / camera.focal_px(),
+        );
+        let mut points = Vec::new();
+        for z in [0.5, 0.7, 0.9] {
+            for i in 0..9 {
+                for j in 0..7 {
+                    let (u, v) = (-hx + 2.0 * hx * i as f64 / 8.0, -hy + 2.0 * hy * j as f64 / 6.0);
+                    points.push([u * z, v * z, z]);
+                }
+            }
+        }
+        let truth = project(&lens, &points);
+        let calibrated = project(&cal.intrinsics, &points);
+        let mut off: Vec<f64> = truth
+            .iter()
+            .zip(&calibrated)
+            .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
+            .collect();
+        off.sort_by(f64::total_cmp);
+        let (median, max) = (off[off.len() / 2], off[off.len() - 1]);
+        // A calibration's principal point is its least certain part: this one is 1.2 px off in y (seed 1:
+        // fx 553.3 against 554.3, cy 241.2 against 240), so points come out 1.3 px off (median), 2.2 px at
+        // worst, as with a real calibration of this quality (RMS 0.12 px over 16 views).
+        assert!(
+            median < 2.0 && max < 3.5,
+            "calibration vs lens: median {median:.3} px, max {max:.3} px"
+        );
+        let k = &cal.intrinsics;
+        assert!((k.fx() / lens.fx() - 1.0).abs() < 0.005 && (k.fy() / lens.fy() - 1.0).abs() < 0.005);
+        assert!((k.cx() - lens.cx()).abs() < 3.0 && (k.cy() - lens.cy()).abs() < 3.0);
+        // And it is a real estimate, not the lens handed over.
+        assert!(cal.intrinsics.distortion != lens.distortion);
+        // Without the calibration's distortion the same points are pixels off at the edges: the lens
+        // does distort, and the detector must know it.
+        let mut undistorted = cal.intrinsics.clone();
+        undistorted.distortion = vec![0.0; 5];
+        let pinhole = project(&undistorted, &points);
+        let worst = truth
+            .iter()
+            .zip(&pinhole)
+            .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
+            .fold(0.0, f64::max);
+        assert!(
+            worst > 3.0,
+            "the webcam's lens moves the image's edges by only {worst:.2} px"
+        );
+    }
 
     /// `--camera sim-render` draws the simulator's cubes at the simulator's own edge (4 cm; the shipped
     /// files describe the printed 6 cm cubes) and detects them at that size: the detected hand cube is where
@@ -173,7 +335,8 @@ mod tests {
         for c in &scaled.cubes {
             assert_eq!(c.edge, config.camera.cube_edge, "cube {}", c.id);
         }
-        let mut cam = sim_render_camera(handle.clone(), &files, 5).expect("sim-render camera");
+        let intr = sim_intrinsics(&config.camera, 1).expect("calibration");
+        let mut cam = sim_render_camera(handle.clone(), &files, &intr, 5).expect("sim-render camera");
         let obs = cam.observe().expect("observe");
         let truth = handle.hand_cube_in_camera();
         let seen = obs.cube(0).expect("the hand cube is detected");
@@ -194,7 +357,7 @@ mod tests {
             .expect("reshape");
         let mut bgr = opencv::core::Mat::default();
         opencv::imgproc::cvt_color_def(&rgb, &mut bgr, opencv::imgproc::COLOR_RGB2BGR).expect("bgr");
-        let files_detector = Detector::new(&sim_intrinsics(&config.camera), &files).expect("detector");
+        let files_detector = Detector::new(&intr, &files).expect("detector");
         let det = files_detector.detect(&bgr).expect("detect");
         let as_files = det
             .cubes

@@ -291,8 +291,25 @@ pub fn calibrate(spec: &CharucoSpec, views: &[(String, Mat)]) -> Result<Calibrat
 /// A synthetic view of the board at `pose` (the board's centre and orientation in the camera frame;
 /// identity = facing the camera, its rows along the image rows) through a camera with `intr`, drawn
 /// with OpenCV alone: the board image from `CharucoBoard::draw`, warped by the plane's homography at
-/// 3x resolution and area-averaged down, then lens distortion, blur and noise.
+/// 3x resolution and area-averaged down, then lens distortion, blur (0.6 px) and noise (2 grey levels).
 pub fn render_board_view(spec: &CharucoSpec, intr: &Intrinsics, pose: &Pose, seed: u64) -> Result<Mat> {
+    let sensor = crate::render::RenderOptions {
+        blur_sigma_px: 0.6,
+        noise_sigma: 2.0,
+        ..crate::render::RenderOptions::default()
+    };
+    render_board_view_with(spec, intr, pose, &sensor, seed)
+}
+
+/// [`render_board_view`] through the webcam faults of `sensor` ([`crate::sensor::degrade`]: light,
+/// exposure, blur, noise, JPEG), so a calibration sees the camera the detector will.
+pub fn render_board_view_with(
+    spec: &CharucoSpec,
+    intr: &Intrinsics,
+    pose: &Pose,
+    sensor: &crate::render::RenderOptions,
+    seed: u64,
+) -> Result<Mat> {
     const SS: f64 = 3.0;
     let px_per_square = 160u32;
     let board_img = spec.draw(px_per_square)?;
@@ -372,31 +389,8 @@ pub fn render_board_view(spec: &CharucoSpec, intr: &Intrinsics, pose: &Pose, see
         .cv("lens distortion")?;
         small = d;
     }
-    let mut blurred = Mat::default();
-    imgproc::gaussian_blur(
-        &small,
-        &mut blurred,
-        Size::new(0, 0),
-        0.6,
-        0.6,
-        core::BORDER_REPLICATE,
-    )
-    .cv("blur")?;
-    let mut noise =
-        Mat::new_rows_cols_with_default(blurred.rows(), blurred.cols(), core::CV_32FC1, Scalar::all(0.0))
-            .cv("noise buffer")?;
-    let mut rng = core::RNG::new(seed.max(1)).cv("noise generator")?;
-    rng.fill(
-        &mut noise,
-        core::RNG_NORMAL,
-        &Scalar::all(0.0),
-        &Scalar::all(2.0),
-        false,
-    )
-    .cv("noise")?;
-    let mut noisy = Mat::default();
-    core::add(&blurred, &noise, &mut noisy, &core::no_array(), core::CV_8U).cv("adding noise")?;
-    Ok(noisy)
+    let light = crate::sensor::light_map(small.cols(), small.rows(), small.channels(), sensor)?;
+    crate::sensor::degrade(&small, sensor, light.as_ref(), seed)
 }
 
 /// Calibrate and write OpenCV's FileStorage file (with the RMS error and the number of views).

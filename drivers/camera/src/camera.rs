@@ -200,15 +200,17 @@ pub struct RenderedCamera {
 }
 
 impl RenderedCamera {
+    /// Images drawn through `lens` (the true intrinsics, distortion included), detected at the
+    /// detector's intrinsics (a calibration of that lens, or the lens itself).
     pub fn new(
         source: Box<dyn TargetCamera>,
+        lens: &Intrinsics,
         detector: Detector,
         options: RenderOptions,
         seed: u64,
     ) -> Result<RenderedCamera> {
-        let intr = detector.intrinsics().clone();
         let cubes = detector.cubes().clone();
-        let scene = SceneRenderer::new(source, &intr, cubes, options, seed)?;
+        let scene = SceneRenderer::new(source, lens, cubes, options, seed)?;
         Ok(RenderedCamera { scene, detector })
     }
 }

@@ -16,6 +16,7 @@ pub mod intrinsics;
 pub mod native_log;
 pub mod refine;
 pub mod render;
+pub mod sensor;
 pub mod sheets;
 pub mod stream;
 

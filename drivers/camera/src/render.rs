@@ -2,7 +2,8 @@
 //! each face is a texture of `aruco::drawMarker` markers on white, warped with `warpPerspective` into the
 //! face's projected quad, faces painted far to near. The scene is drawn at 3x resolution and area-averaged
 //! down (so edges have the partial-pixel coverage a sensor gives), then lens distortion (when the
-//! intrinsics have some), blur and Gaussian noise are applied.
+//! intrinsics have some) and the webcam's faults of [`crate::sensor`] (light, exposure, blur, noise,
+//! JPEG) are applied.
 
 use crate::cube::{CubeSpec, Side};
 use crate::error::{CameraError, CvContext, Result};
@@ -34,6 +35,14 @@ pub struct RenderOptions {
     /// Grey level of the white paper and of the black marker squares when facing the camera.
     pub paper: f64,
     pub ink: f64,
+    /// Brightness lost at the corners against the centre, 0-1 ([`crate::sensor::light_map`]).
+    pub vignetting: f64,
+    /// Brightness lost from the left edge to the right edge, 0-1.
+    pub light_gradient: f64,
+    /// Standard deviation of each frame's exposure gain, as a fraction.
+    pub exposure_jitter: f64,
+    /// JPEG quality each frame is compressed at (an MJPG webcam's), or None for none.
+    pub jpeg_quality: Option<u8>,
 }
 
 impl Default for RenderOptions {
@@ -44,6 +53,10 @@ impl Default for RenderOptions {
             background: (95.0, 140.0),
             paper: 225.0,
             ink: 30.0,
+            vignetting: 0.0,
+            light_gradient: 0.0,
+            exposure_jitter: 0.0,
+            jpeg_quality: None,
         }
     }
 }
@@ -57,6 +70,8 @@ pub struct Renderer {
     textures: HashMap<(u32, Side, String), Mat>,
     /// For each output pixel, where to sample the undistorted render (only with distortion).
     distort_map: Option<Mat>,
+    /// The uneven light's gain per output pixel ([`crate::sensor::light_map`]), made on first use.
+    light: Option<Option<Mat>>,
 }
 
 struct FaceDraw {
@@ -86,10 +101,13 @@ impl Renderer {
             options,
             textures: HashMap::new(),
             distort_map,
+            light: None,
         })
     }
 
     pub fn options_mut(&mut self) -> &mut RenderOptions {
+        // The light map follows the options.
+        self.light = None;
         &mut self.options
     }
 
@@ -183,38 +201,16 @@ impl Renderer {
             .cv("lens distortion")?;
             small = distorted;
         }
-        if self.options.blur_sigma_px > 0.0 {
-            let mut blurred = Mat::default();
-            let s = self.options.blur_sigma_px;
-            imgproc::gaussian_blur(
-                &small,
-                &mut blurred,
-                Size::new(0, 0),
-                s,
-                s,
-                core::BORDER_REPLICATE,
-            )
-            .cv("blur")?;
-            small = blurred;
+        if self.light.is_none() {
+            self.light = Some(crate::sensor::light_map(
+                self.width,
+                self.height,
+                3,
+                &self.options,
+            )?);
         }
-        if self.options.noise_sigma > 0.0 {
-            let mut noise =
-                Mat::new_rows_cols_with_default(self.height, self.width, core::CV_32FC3, Scalar::all(0.0))
-                    .cv("noise buffer")?;
-            let mut rng = core::RNG::new(seed.max(1)).cv("noise generator")?;
-            rng.fill(
-                &mut noise,
-                core::RNG_NORMAL,
-                &Scalar::all(0.0),
-                &Scalar::all(self.options.noise_sigma),
-                false,
-            )
-            .cv("noise")?;
-            let mut noisy = Mat::default();
-            core::add(&small, &noise, &mut noisy, &core::no_array(), core::CV_8U).cv("adding noise")?;
-            small = noisy;
-        }
-        Ok(small)
+        let light = self.light.as_ref().and_then(|l| l.as_ref());
+        crate::sensor::degrade(&small, &self.options, light, seed)
     }
 }
 

@@ -153,6 +153,7 @@ fn rendered_camera_detects_what_the_pose_source_reports() {
     ]);
     let mut cam = RenderedCamera::new(
         Box::new(src),
+        &intr,
         Detector::new(&intr, &set).expect("det"),
         RenderOptions::default(),
         3,
