@@ -11,6 +11,7 @@
 //! ([`crate::refine`]).
 
 mod candidates;
+mod contours;
 
 use crate::cube::{CubeSet, CubeSpec, MarkerPlacement, Side};
 use crate::dictionary::ArucoDict;

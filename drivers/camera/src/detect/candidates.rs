@@ -13,13 +13,15 @@
 //!   the edge refinement. Here each threshold is OpenCV's box filter and a comparison loop the
 //!   compiler vectorises, the same binary image in about half the time.
 //!
-//! The rest follows OpenCV: contours (`findContours`, every contour of every window), polygons
+//! The rest follows OpenCV: contours (`findContours`'s, every contour of every window, traced by the
+//! port in [`super::contours`], which keeps only those of a marker's length), polygons
 //! (`approxPolyDP`), the size, convexity, corner distance and image-border tests, clockwise corners, and
 //! the bits read from the quad's perspective-free image (OpenCV's own `getPerspectiveTransform` and
 //! nearest-pixel `warpPerspective`, Otsu's threshold, a cell white when more than half of its pixels
 //! are), then OpenCV's `Dictionary::identify`, ported ([`Codes`]; a unit test holds it to OpenCV's). All
 //! parameters come from OpenCV's `DetectorParameters`.
 
+use super::contours::Contours;
 use crate::error::{CvContext, Result};
 use opencv::aruco;
 use opencv::core::{self, Mat, Point, Point2f, Ptr, Size, Vector};
@@ -106,32 +108,21 @@ impl Candidates {
         let min_len = (params.min_perimeter_rate * side) as usize;
         let max_len = (params.max_perimeter_rate * side) as usize;
         let mut mean = Mat::default();
-        let mut bin = Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(0.0))
-            .cv("threshold image")?;
-        let mut contours: Vector<Vector<Point>> = Vector::new();
+        let mut image = Contours::new(w as usize, h as usize);
         let mut approx: Vector<Point> = Vector::new();
         let mut quads = Vec::new();
         for &win in &params.windows {
-            adaptive_threshold(gray, win, params.constant, &mut mean, &mut bin)?;
-            imgproc::find_contours(
-                &bin,
-                &mut contours,
-                imgproc::RETR_LIST,
-                imgproc::CHAIN_APPROX_NONE,
-                Point::new(0, 0),
-            )
-            .cv("contours")?;
-            for c in contours.iter() {
-                let len = c.len();
-                if len < min_len || len > max_len {
-                    continue;
-                }
-                imgproc::approx_poly_dp(&c, &mut approx, len as f64 * params.approx_rate, true)
+            adaptive_threshold(gray, win, params.constant, &mut mean, &mut image)?;
+            image.trace(min_len, max_len);
+            for c in image.iter() {
+                // A header over the contour's points, no copy.
+                let points = Mat::from_slice(c).cv("contour")?;
+                imgproc::approx_poly_dp(&points, &mut approx, c.len() as f64 * params.approx_rate, true)
                     .cv("polygon")?;
                 if approx.len() != 4 || !imgproc::is_contour_convex(&approx).cv("convexity")? {
                     continue;
                 }
-                if let Some(q) = quad_of(&approx, len, w, h, &params) {
+                if let Some(q) = quad_of(&approx, c.len(), w, h, &params) {
                     quads.push(q);
                 }
             }
@@ -381,10 +372,16 @@ impl Codes {
 const MIN_GROUP_DISTANCE: f64 = 0.21;
 
 /// OpenCV's `adaptiveThreshold(gray, 255, ADAPTIVE_THRESH_MEAN_C, THRESH_BINARY_INV, win, constant)`
-/// into `bin` (a continuous 8-bit image of gray's size): OpenCV's box filter for the mean (`mean` is its
-/// buffer), then a comparison the compiler vectorises where OpenCV looks each pixel up in a table. A
-/// pixel is set when it is at most the mean minus the constant's floor, as in OpenCV.
-fn adaptive_threshold(gray: &Mat, win: i32, constant: f64, mean: &mut Mat, bin: &mut Mat) -> Result<()> {
+/// into `image` (of gray's size; foreground where OpenCV's is 255): OpenCV's box filter for the mean
+/// (`mean` is its buffer), then a comparison the compiler vectorises where OpenCV looks each pixel up in
+/// a table. A pixel is set when it is at most the mean minus the constant's floor, as in OpenCV.
+fn adaptive_threshold(
+    gray: &Mat,
+    win: i32,
+    constant: f64,
+    mean: &mut Mat,
+    image: &mut Contours,
+) -> Result<()> {
     imgproc::box_filter(
         gray,
         mean,
@@ -396,11 +393,13 @@ fn adaptive_threshold(gray: &Mat, win: i32, constant: f64, mean: &mut Mat, bin: 
     )
     .cv("adaptive threshold mean")?;
     let delta = constant.floor() as i16;
+    let w = gray.cols().max(1) as usize;
     let src = gray.data_bytes().cv("grey image")?;
     let m = mean.data_bytes().cv("threshold mean")?;
-    let out = bin.data_bytes_mut().cv("threshold image")?;
-    for ((d, &s), &mm) in out.iter_mut().zip(src).zip(m) {
-        *d = if s as i16 <= mm as i16 - delta { 255 } else { 0 };
+    for ((row, s), mm) in image.rows_mut().zip(src.chunks_exact(w)).zip(m.chunks_exact(w)) {
+        for ((d, &s), &mm) in row.iter_mut().zip(s).zip(mm) {
+            *d = i8::from(s as i16 <= mm as i16 - delta);
+        }
     }
     Ok(())
 }
@@ -651,11 +650,14 @@ mod tests {
                 )
                 .expect("OpenCV threshold");
                 let mut mean = Mat::default();
-                let mut bin =
-                    Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, 0.0.into()).expect("image");
-                adaptive_threshold(&gray, win, constant, &mut mean, &mut bin).expect("threshold");
+                let mut image = Contours::new(w as usize, h as usize);
+                adaptive_threshold(&gray, win, constant, &mut mean, &mut image).expect("threshold");
+                let ours: Vec<u8> = image
+                    .rows_mut()
+                    .flat_map(|r| r.iter().map(|&v| v as u8 * 255).collect::<Vec<u8>>())
+                    .collect();
                 assert_eq!(
-                    bin.data_bytes().expect("ours"),
+                    ours,
                     expected.data_bytes().expect("OpenCV's"),
                     "window {win}, constant {constant}"
                 );
