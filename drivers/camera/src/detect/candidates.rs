@@ -398,7 +398,7 @@ fn adaptive_threshold(
     let m = mean.data_bytes().cv("threshold mean")?;
     for ((row, s), mm) in image.rows_mut().zip(src.chunks_exact(w)).zip(m.chunks_exact(w)) {
         for ((d, &s), &mm) in row.iter_mut().zip(s).zip(mm) {
-            *d = i8::from(s as i16 <= mm as i16 - delta);
+            *d = u8::from(s as i16 <= mm as i16 - delta);
         }
     }
     Ok(())
@@ -654,7 +654,7 @@ mod tests {
                 adaptive_threshold(&gray, win, constant, &mut mean, &mut image).expect("threshold");
                 let ours: Vec<u8> = image
                     .rows_mut()
-                    .flat_map(|r| r.iter().map(|&v| v as u8 * 255).collect::<Vec<u8>>())
+                    .flat_map(|r| r.iter().map(|&v| v * 255).collect::<Vec<u8>>())
                     .collect();
                 assert_eq!(
                     ours,

@@ -32,9 +32,9 @@ const STEP: [(i32, i32); 8] = [
 ];
 
 /// OpenCV's marks of a followed pixel (8-bit images, every border one label): 2, or 2 | -128 where
-/// the border leaves the pixel on its right side.
-const MARK: i8 = 2;
-const MARK_RIGHT: i8 = 2 | -128;
+/// the border leaves the pixel on its right side (OpenCV's `schar` -126, stored here as its byte).
+const MARK: u8 = 2;
+const MARK_RIGHT: u8 = 0x82;
 
 /// A binary image to trace (with OpenCV's one-pixel frame of zeros) and the contours kept from it.
 pub struct Contours {
@@ -42,7 +42,7 @@ pub struct Contours {
     w: usize,
     h: usize,
     /// (w + 2) x (h + 2) pixels: 0 background, 1 foreground, or a mark once followed.
-    img: Vec<i8>,
+    img: Vec<u8>,
     /// The kept contours' points, one after another, and where each ends.
     points: Vec<Point>,
     ends: Vec<usize>,
@@ -62,7 +62,7 @@ impl Contours {
 
     /// The image's rows, top to bottom, to write in place: foreground 1, background 0. The frame is not
     /// among them, so it stays zero.
-    pub fn rows_mut(&mut self) -> impl Iterator<Item = &mut [i8]> {
+    pub fn rows_mut(&mut self) -> impl Iterator<Item = &mut [u8]> {
         let (w, h, stride) = (self.w, self.h, self.w + 2);
         self.img[stride..stride * (h + 1)]
             .chunks_exact_mut(stride)
@@ -82,19 +82,36 @@ impl Contours {
         let deltas: [isize; 16] = std::array::from_fn(|k| d8[k % 8]);
         for y in 1..=h {
             let row = y * stride;
-            let mut prev: i8 = 0;
+            let mut prev: u8 = 0;
             let mut x = 1;
             while x <= w {
+                // Runs of one value, eight pixels at a time (noise-free rows are mostly runs): the
+                // first byte that differs from `prev`, or the frame past the row's end.
+                let rep = u64::from(prev) * 0x0101_0101_0101_0101;
+                while x + 7 <= w + 1 {
+                    let i = row + x;
+                    let mut word = [0u8; 8];
+                    word.copy_from_slice(&self.img[i..i + 8]);
+                    let diff = u64::from_le_bytes(word) ^ rep;
+                    if diff != 0 {
+                        x += diff.trailing_zeros() as usize / 8;
+                        break;
+                    }
+                    x += 8;
+                }
+                if x > w {
+                    break;
+                }
                 let p = self.img[row + x];
                 if p == prev {
                     x += 1;
                     continue;
                 }
                 // An outer border starts at 0 then 1; a hole border at a 1 or a followed pixel not on a
-                // border's right side (positive), then 0.
+                // border's right side (positive as OpenCV's `schar`), then 0.
                 let hole = if prev == 0 && p == 1 {
                     false
-                } else if p == 0 && prev >= 1 {
+                } else if p == 0 && (1..0x80).contains(&prev) {
                     true
                 } else {
                     prev = p;
@@ -131,7 +148,7 @@ impl Contours {
 
 /// `icvFetchContour` with CHAIN_APPROX_NONE: follow the border through pixel `i0` (an outer border's
 /// first pixel, or the foreground pixel left of a hole's), marking it, every point into `out`.
-fn follow(img: &mut [i8], i0: usize, mut pt: Point, hole: bool, deltas: &[isize; 16], out: &mut Vec<Point>) {
+fn follow(img: &mut [u8], i0: usize, mut pt: Point, hole: bool, deltas: &[isize; 16], out: &mut Vec<Point>) {
     // Indices stay inside the image: every followed pixel is foreground, so not on the zero frame, and
     // its eight neighbours exist.
     let at = |i: usize, s: usize| (i as isize + deltas[s]) as usize;
@@ -208,7 +225,7 @@ mod tests {
         let mut ours = Contours::new(w, h);
         for (y, row) in ours.rows_mut().enumerate() {
             for (x, v) in row.iter_mut().enumerate() {
-                *v = i8::from(px[y * w + x] != 0);
+                *v = u8::from(px[y * w + x] != 0);
             }
         }
         ours.trace(0, usize::MAX);
@@ -222,7 +239,7 @@ mod tests {
         ours.rows_mut().enumerate().for_each(|(y, row)| {
             row.iter_mut()
                 .enumerate()
-                .for_each(|(x, v)| *v = i8::from(px[y * w + x] != 0))
+                .for_each(|(x, v)| *v = u8::from(px[y * w + x] != 0))
         });
         ours.trace(8, 40);
         let kept: Vec<Vec<Point>> = ours.iter().map(|c| c.to_vec()).collect();
