@@ -17,7 +17,10 @@
 //!    bias from 0.093 to 0.060 px and the cube position's median error from 3.0 mm (two stage-1
 //!    passes, the code before) to 1.85 mm; on two other sets of 50 poses, 2.4 and 1.8 mm.
 
+mod model;
+
 use crate::error::{CvContext, Result};
+use model::fit_marker_edge;
 use opencv::core::{self, Mat};
 use opencv::prelude::*;
 
@@ -28,9 +31,12 @@ use opencv::prelude::*;
 /// (Before stage 2 existed, 0.2 px cost a millimetre: the bilinear profile's gradient is piecewise
 /// constant, and the parabola fit's offset alone then decided the line.)
 const FINE_STEP: f64 = 0.2;
-/// Profile samples kept on the stack (a reach up to 6.3 px, a module up to 10 px; beyond, the profile
-/// is allocated).
+/// Stage 1's points of one edge kept on the stack for the robust fit (an edge has at most 60 samples).
 const MAX_PROFILE: usize = 64;
+/// Stage 1's profile samples kept on the stack: the whole reach, 2 * MAX_REACH / FINE_STEP + 1 = 121
+/// samples. (At 64, a marker with modules over 10 px, a single marker at 0.3 m, allocated the profile
+/// for each of its samples.)
+const FINE_PROFILE: usize = 128;
 /// The farthest an edge is searched from the contour's edge, pixels (0.6 of a 20-px module: a marker
 /// filling a third of the image).
 const MAX_REACH: f64 = 12.0;
@@ -140,21 +146,23 @@ impl<'a> Sampler<'a> {
             return None;
         }
         let (w, data) = (self.w, self.data);
-        for (k, v) in prof.iter_mut().enumerate() {
-            let off = from + k as f64 * step;
+        // The sample index as a float, counted (exact for whole numbers, so `off` is what the bounds
+        // test above computed), which saves an unsigned-to-float conversion per sample.
+        let mut kf = 0.0;
+        for v in prof.iter_mut() {
+            let off = from + kf * step;
+            kf += 1.0;
             let (x, y) = (p[0] + n[0] * off, p[1] + n[1] * off);
             // Non-negative and inside the image (the ends were checked): truncation is floor, and unlike
             // `f64::floor` one instruction without SSE4.1 (floor is a libm call on the baseline x86-64
-            // target).
-            let (x0, y0) = (x as usize, y as usize);
+            // target). Through i32 (an OpenCV image's sides are i32): a single conversion each way,
+            // where usize costs a saturating sequence; the value is the same.
+            let (x0, y0) = (x as i32, y as i32);
             let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-            let i = y0 * w + x0;
-            let (a, b, c, d) = (
-                data[i] as f64,
-                data[i + 1] as f64,
-                data[i + w] as f64,
-                data[i + w + 1] as f64,
-            );
+            let i = y0 as usize * w + x0 as usize;
+            // The four pixels, with one bounds check.
+            let px = &data[i..i + w + 2];
+            let (a, b, c, d) = (px[0] as f64, px[1] as f64, px[w] as f64, px[w + 1] as f64);
             let top = a + (b - a) * fx;
             let bottom = c + (d - c) * fx;
             *v = top + (bottom - top) * fy;
@@ -186,25 +194,31 @@ impl<'a> Sampler<'a> {
         if count < 5 {
             return None;
         }
-        let mut fine = [0.0; MAX_PROFILE];
-        let mut long = Vec::new();
-        let prof: &mut [f64] = if count <= MAX_PROFILE {
-            &mut fine[..count]
+        // Profile and gradient on the stack up to the longest reach (MAX_REACH), so no sample allocates.
+        let mut fine = [0.0; FINE_PROFILE];
+        let mut grad = [0.0; FINE_PROFILE];
+        let mut long = (Vec::new(), Vec::new());
+        let (prof, grad): (&mut [f64], &mut [f64]) = if count <= FINE_PROFILE {
+            (&mut fine[..count], &mut grad[..count - 2])
         } else {
-            long.resize(count, 0.0);
-            &mut long
+            long.0.resize(count, 0.0);
+            long.1.resize(count - 2, 0.0);
+            (&mut long.0, &mut long.1)
         };
         let from = -reach + first as f64 * FINE_STEP;
         self.profile(p, n, from, FINE_STEP, prof)?;
-        // Derivative along the outward normal (dark inside to bright outside: positive); g(k) is at
-        // profile sample k + 1.
-        let g = |k: usize| (prof[k + 2] - prof[k]) / (2.0 * FINE_STEP);
+        // Derivative along the outward normal (dark inside to bright outside: positive); grad[k] is at
+        // profile sample k + 1. Once per sample: the searches below read it up to three times.
+        for (k, g) in grad.iter_mut().enumerate() {
+            *g = (prof[k + 2] - prof[k]) / (2.0 * FINE_STEP);
+        }
+        let g = |k: usize| grad[k];
         let glen = count - 2;
         // The peak of the hill nearest the contour's line (offset 0) among those above HILL_FRACTION of
         // the strongest: outside a marker's edge the next dark-to-bright step (a shaded face's edge on a
         // brighter table, 0.6 module out) can be the stronger one, and took up to half an edge's
         // profiles at close range.
-        let top = (0..glen).map(g).fold(f64::MIN, f64::max);
+        let top = grad.iter().copied().fold(f64::MIN, f64::max);
         let hill = top * HILL_FRACTION;
         let offset = |k: usize| from + (k as f64 + 1.0) * FINE_STEP;
         let mut best: Option<(usize, f64)> = None;
@@ -305,190 +319,6 @@ impl<'a> Sampler<'a> {
         corners_of(&lines)
     }
 }
-
-/// exp(-z²/2) and Φ(z), the standard normal CDF, from one exponential (Abramowitz & Stegun 7.1.26 erf,
-/// |error| < 1.5e-7; the profile is 8-bit, so this is exact for the fit).
-/// [`gauss_and_cdf`] from a table, linearly interpolated: within 3.1e-5 of it (1/64 steps over
-/// |z| <= 8, the Gaussian's h²/8 bound; beyond, 0 and 0 or 1), under 0.01 grey level of the model. It
-/// took 5.5 % off `detect_markers` on the bench frame (paired runs in one process) and moved no result
-/// of the accuracy test by 0.01 mm.
-fn gauss_and_cdf_fast(z: f64) -> (f64, f64) {
-    let table = CDF_TABLE.get_or_init(|| {
-        (0..=CDF_STEPS)
-            .map(|k| gauss_and_cdf(-CDF_RANGE + k as f64 / CDF_PER_UNIT))
-            .collect()
-    });
-    let u = (z + CDF_RANGE) * CDF_PER_UNIT;
-    if u.is_nan() || u < 0.0 {
-        return (0.0, 0.0);
-    }
-    // u >= 0 and finite here, so the truncation is floor.
-    let k = u as usize;
-    if k >= CDF_STEPS {
-        return (0.0, 1.0);
-    }
-    let f = u - k as f64;
-    let (a, b) = (table[k], table[k + 1]);
-    (a.0 + (b.0 - a.0) * f, a.1 + (b.1 - a.1) * f)
-}
-
-const CDF_RANGE: f64 = 8.0;
-const CDF_PER_UNIT: f64 = 64.0;
-const CDF_STEPS: usize = (2.0 * CDF_RANGE * CDF_PER_UNIT) as usize;
-static CDF_TABLE: std::sync::OnceLock<Vec<(f64, f64)>> = std::sync::OnceLock::new();
-
-fn gauss_and_cdf(z: f64) -> (f64, f64) {
-    let g = (-0.5 * z * z).exp();
-    let t = 1.0 / (1.0 + 0.3275911 * z.abs() * std::f64::consts::FRAC_1_SQRT_2);
-    let poly =
-        t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))));
-    let erf = 1.0 - poly * g;
-    (
-        g,
-        if z >= 0.0 {
-            0.5 * (1.0 + erf)
-        } else {
-            0.5 * (1.0 - erf)
-        },
-    )
-}
-
-/// The edge model of a mean profile: intensity at offset x = c + Σ_j a_j Φ((x - e_j) / blur) for three
-/// steps j: the border's inner edge (e_in, about a module inside; a_in < 0 where bits are white), the
-/// marker edge (e_edge; a_edge > 0, black border to white margin) and the next edge outside (e_out: the
-/// face's edge or a neighbouring marker; a_out ~ 0 when there is none in the window). The levels c and
-/// a_j enter linearly, so for given positions and blur they are solved exactly (variable projection),
-/// and Gauss-Newton moves the positions and blur.
-struct EdgeModel<'a> {
-    from: f64,
-    step: f64,
-    ys: &'a [f64],
-}
-
-/// Positions and blur of the edge model: [e_in, e_edge, e_out, ln blur].
-type Shape = nalgebra::Vector4<f64>;
-
-impl EdgeModel<'_> {
-    /// For `shape`: the best levels, the sum of squared residuals, and the Gauss-Newton normal
-    /// equations for the shape (levels held at their best: the residuals' gradient w.r.t. the shape is
-    /// exact there, and JᵀJ is the usual approximation).
-    fn solve(&self, shape: &Shape) -> Option<(f64, nalgebra::Matrix4<f64>, Shape)> {
-        let blur = shape[3].exp();
-        let n = self.ys.len();
-        // Φ and the density per point and step, kept for the second sweep.
-        let mut cdf = [[0.0; 3]; MAX_MODEL_PROFILE];
-        let mut pdf = [[0.0; 3]; MAX_MODEL_PROFILE];
-        let mut z = [[0.0; 3]; MAX_MODEL_PROFILE];
-        let mut ata = nalgebra::Matrix4::<f64>::zeros();
-        let mut atb = nalgebra::Vector4::<f64>::zeros();
-        for k in 0..n {
-            let x = self.from + k as f64 * self.step;
-            for j in 0..3 {
-                let zz = (x - shape[j]) / blur;
-                let (g, c) = gauss_and_cdf_fast(zz);
-                z[k][j] = zz;
-                cdf[k][j] = c;
-                // d/dz Φ = exp(-z²/2) / √(2π).
-                pdf[k][j] = g * 0.398_942_280_401_432_7;
-            }
-            let row = nalgebra::Vector4::new(1.0, cdf[k][0], cdf[k][1], cdf[k][2]);
-            ata += row * row.transpose();
-            atb += row * self.ys[k];
-        }
-        // A little ridge: a step with next to no support in the window gets a small level, not a wild one.
-        for j in 1..4 {
-            ata[(j, j)] += 1e-6 * n as f64;
-        }
-        let chol = ata.cholesky()?;
-        let lv = chol.solve(&atb);
-        // The residuals' derivatives w.r.t. the shape, levels held: D (n x 4). Variable projection's
-        // Jacobian (Kaufman's form) is D with its part in the span of the basis A removed,
-        // D - A (AᵀA)⁻¹ AᵀD: a shift of an edge that a change of levels could imitate is no shift.
-        let mut rows = [Shape::zeros(); MAX_MODEL_PROFILE];
-        let mut atd = nalgebra::Matrix4::<f64>::zeros();
-        let mut sse = 0.0;
-        let mut jtr = Shape::zeros();
-        for k in 0..n {
-            let basis = nalgebra::Vector4::new(1.0, cdf[k][0], cdf[k][1], cdf[k][2]);
-            let f = lv.dot(&basis);
-            let r = f - self.ys[k];
-            sse += r * r;
-            let row = &mut rows[k];
-            for j in 0..3 {
-                row[j] = -lv[1 + j] * pdf[k][j] / blur;
-                row[3] -= lv[1 + j] * pdf[k][j] * z[k][j];
-            }
-            atd += basis * row.transpose();
-            // The residuals are orthogonal to the basis at the best levels, so Jᵀr needs no projection.
-            jtr += *row * r;
-        }
-        let coef = chol.solve(&atd);
-        let mut jtj = nalgebra::Matrix4::<f64>::zeros();
-        for k in 0..n {
-            let basis = nalgebra::Vector4::new(1.0, cdf[k][0], cdf[k][1], cdf[k][2]);
-            let projected = rows[k] - coef.transpose() * basis;
-            jtj += projected * projected.transpose();
-        }
-        // The marker edge's level must be the dominant dark-to-bright step, or this is not the edge.
-        let edge = lv[2];
-        let strongest = edge > 0.0 && edge > lv[1].abs() && edge > lv[3].abs();
-        Some((if strongest { sse } else { f64::INFINITY }, jtj, jtr))
-    }
-}
-
-/// The marker edge's offset in a mean edge profile (offsets `from + k * step`, dark inside at negative
-/// offsets; offset 0 is the stage-1 line), by the three-step model; None when it finds no dark-to-bright
-/// edge within `0.6 * module` of the line that is stronger than the steps beside it.
-fn fit_marker_edge(from: f64, step: f64, ys: &[f64], module: f64) -> Option<f64> {
-    let last = from + (ys.len() - 1) as f64 * step;
-    let model = EdgeModel { from, step, ys };
-    // Keep the steps in order and apart (0.3 module), the marker edge near the line, the outer step
-    // inside the window, the blur physical.
-    let project = |s: &mut Shape| {
-        s[1] = s[1].clamp(-0.6 * module, 0.6 * module);
-        s[0] = s[0].clamp(from - module, s[1] - 0.3 * module);
-        s[2] = s[2].clamp(s[1] + 0.3 * module, last + 2.0 * module);
-        s[3] = s[3].clamp(0.25f64.ln(), 3.0f64.ln());
-    };
-    // Start: the inner edge a module in, the marker edge on the line, an outer edge a module out, 0.8 px.
-    // (Starting the other two where the profile falls most steeply changed nothing: 3.3 iterations on
-    // average either way.)
-    let mut shape = Shape::new(-module, 0.0, module.min(last), 0.8f64.ln());
-    let (mut sse, mut jtj, mut jtr) = model.solve(&shape)?;
-    let mut lambda = 1e-3;
-    for _ in 0..MODEL_ITERATIONS {
-        let mut next = None;
-        for _ in 0..4 {
-            let mut m = jtj;
-            for j in 0..4 {
-                // Marquardt's scaling, with a floor for a position the profile does not constrain.
-                m[(j, j)] += lambda * jtj[(j, j)].max(1e-9) + 1e-12;
-            }
-            if let Some(ch) = m.cholesky() {
-                let mut t = shape - ch.solve(&jtr);
-                project(&mut t);
-                if let Some(sol) = model.solve(&t).filter(|sol| sol.0 < sse) {
-                    next = Some((t, sol));
-                    break;
-                }
-            }
-            lambda *= 10.0;
-        }
-        let Some((t, (s2, j2, r2))) = next else { break };
-        let moved = (t[1] - shape[1]).abs();
-        (shape, sse, jtj, jtr) = (t, s2, j2, r2);
-        lambda = (lambda * 0.1).max(1e-9);
-        if moved < MODEL_TOLERANCE_PX {
-            break;
-        }
-    }
-    (sse.is_finite() && shape[1].abs() < 0.6 * module).then_some(shape[1])
-}
-
-/// Gauss-Newton iterations of the edge model at most, and the marker edge's move that ends them: it
-/// starts a few tenths of a pixel from the answer (the stage-1 line).
-const MODEL_ITERATIONS: usize = 5;
-const MODEL_TOLERANCE_PX: f64 = 2e-3;
 
 /// The module of a marker with corners `c` (TL, TR, BR, BL) and `cells` modules a side, across its
 /// edge `i`: the mean length of the two edges beside it over `cells`. Along an edge's normal the black
@@ -642,21 +472,6 @@ fn intersect(l1: ([f64; 2], [f64; 2]), l2: ([f64; 2], [f64; 2])) -> Option<[f64;
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_normal_table_matches_the_formula() {
-        let mut worst: f64 = 0.0;
-        for k in -1000..=1000 {
-            let z = k as f64 * 0.0097;
-            let (g, c) = gauss_and_cdf(z);
-            let (tg, tc) = gauss_and_cdf_fast(z);
-            worst = worst.max((g - tg).abs()).max((c - tc).abs());
-        }
-        assert!(worst < 3.1e-5, "table off by {worst}");
-        assert_eq!(gauss_and_cdf_fast(-9.0), (0.0, 0.0));
-        assert_eq!(gauss_and_cdf_fast(9.0), (0.0, 1.0));
-        assert_eq!(gauss_and_cdf_fast(f64::NAN), (0.0, 0.0));
-    }
 
     #[test]
     fn a_non_grey_image_is_refused_with_its_type() {
