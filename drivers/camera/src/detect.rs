@@ -12,6 +12,7 @@
 
 mod candidates;
 mod contours;
+mod polygon;
 
 use crate::cube::{CubeSet, CubeSpec, MarkerPlacement, Side};
 use crate::dictionary::ArucoDict;

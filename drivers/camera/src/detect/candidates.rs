@@ -14,14 +14,15 @@
 //!   compiler vectorises, the same binary image in about half the time.
 //!
 //! The rest follows OpenCV: contours (`findContours`'s, every contour of every window, traced by the
-//! port in [`super::contours`], which keeps only those of a marker's length), polygons
-//! (`approxPolyDP`), the size, convexity, corner distance and image-border tests, clockwise corners, and
+//! port in [`super::contours`], which keeps only those of a marker's length), polygons (`approxPolyDP`
+//! and `isContourConvex`, ported in [`super::polygon`]), the size, convexity, corner distance and image-border tests, clockwise corners, and
 //! the bits read from the quad's perspective-free image (OpenCV's own `getPerspectiveTransform` and
 //! nearest-pixel `warpPerspective`, Otsu's threshold, a cell white when more than half of its pixels
 //! are), then OpenCV's `Dictionary::identify`, ported ([`Codes`]; a unit test holds it to OpenCV's). All
 //! parameters come from OpenCV's `DetectorParameters`.
 
 use super::contours::Contours;
+use super::polygon::{is_convex, Approx};
 use crate::error::{CvContext, Result};
 use opencv::aruco;
 use opencv::core::{self, Mat, Point, Point2f, Ptr, Size, Vector};
@@ -109,20 +110,17 @@ impl Candidates {
         let max_len = (params.max_perimeter_rate * side) as usize;
         let mut mean = Mat::default();
         let mut image = Contours::new(w as usize, h as usize);
-        let mut approx: Vector<Point> = Vector::new();
+        let mut approx = Approx::default();
         let mut quads = Vec::new();
         for &win in &params.windows {
             adaptive_threshold(gray, win, params.constant, &mut mean, &mut image)?;
             image.trace(min_len, max_len);
             for c in image.iter() {
-                // A header over the contour's points, no copy.
-                let points = Mat::from_slice(c).cv("contour")?;
-                imgproc::approx_poly_dp(&points, &mut approx, c.len() as f64 * params.approx_rate, true)
-                    .cv("polygon")?;
-                if approx.len() != 4 || !imgproc::is_contour_convex(&approx).cv("convexity")? {
+                approx.approx_closed(c, c.len() as f64 * params.approx_rate);
+                if approx.out.len() != 4 || !is_convex(&approx.out) {
                     continue;
                 }
-                if let Some(q) = quad_of(&approx, c.len(), w, h, &params) {
+                if let Some(q) = quad_of(&approx.out, c.len(), w, h, &params) {
                     quads.push(q);
                 }
             }
@@ -404,10 +402,9 @@ fn adaptive_threshold(
     Ok(())
 }
 
-/// A quad from an approximated contour of `len` points, or None when it fails OpenCV's tests (corner
-/// distance, image border).
-fn quad_of(approx: &Vector<Point>, len: usize, w: i32, h: i32, p: &Params) -> Option<Quad> {
-    let pts: Vec<Point> = approx.iter().collect();
+/// A quad from the four vertices `pts` of an approximated contour of `len` points (the caller checks
+/// there are four), or None when it fails OpenCV's tests (corner distance, image border).
+fn quad_of(pts: &[Point], len: usize, w: i32, h: i32, p: &Params) -> Option<Quad> {
     let min_d = len as f64 * p.min_corner_distance_rate;
     for j in 0..4 {
         let (a, b) = (pts[j], pts[(j + 1) % 4]);
