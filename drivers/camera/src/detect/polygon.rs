@@ -99,6 +99,8 @@ impl Approx {
         }
         // 4. Drop a vertex that lies within half the tolerance of the line through its neighbours,
         // between them, on a run that is neither horizontal nor vertical.
+        // Step 2 wrote a point or pushed two slices, each of which writes at least one: `out` is not
+        // empty, and `count - 1` below is in range.
         let count = out.len();
         let next = |p: usize| if p + 1 >= count { 0 } else { p + 1 };
         let mut new_count = count;

@@ -132,9 +132,9 @@ impl EdgeModel<'_> {
         let chol = ata.cholesky()?;
         let lv = chol.solve(&atb);
         let mut sse = 0.0;
-        for k in 0..n {
-            let basis = nalgebra::Vector4::new(1.0, cdf[k][0], cdf[k][1], cdf[k][2]);
-            let r = lv.dot(&basis) - self.ys[k];
+        for (c, &y) in cdf.iter().zip(self.ys) {
+            let basis = nalgebra::Vector4::new(1.0, c[0], c[1], c[2]);
+            let r = lv.dot(&basis) - y;
             sse += r * r;
         }
         // The marker edge's level must be the dominant dark-to-bright step, or this is not the edge.
