@@ -4,7 +4,7 @@
 Needs the venv with OpenCV's contrib bindings (scripts/install-deps.sh makes it), at the workspace root:
     python3 -m venv .venv && .venv/bin/pip install "opencv-contrib-python-headless>=4.7,<5" numpy
 
-Two modes:
+Modes:
 
   reference JOB.json OUT.json
       The accuracy test's reference (drivers/camera/tests/accuracy.rs writes JOB.json): for each image,
@@ -18,6 +18,12 @@ Two modes:
       `camera_bench` example, built in release mode), plus softgrasp's capture-to-pose latency from a
       video file. Prints a table. --clock cpu times each run on its thread's CPU time instead of the
       wall clock, steadier on a shared machine.
+
+  sweep IMAGE... [--runs N] [--rounds R]
+      The goal's ratio on many frames (e.g. the recall fixture's, tests/fixtures/real_images.py): per
+      image, softgrasp's markers (camera_bench, as built) against the pip wheel's ArucoDetector with
+      default parameters and sub-pixel corners, both on one thread, in rounds taken in turn; one line per
+      image (p10 and median of each, the p10 ratio), then the worst ratios.
 
   time IMAGE RUNS DICTIONARY [PARAMS_JSON]
       One Python timing (what `bench` runs under the other interpreter): JSON on stdout.
@@ -283,6 +289,30 @@ def bench(args):
         print("| %s | %.2f | %.2f |" % (k, lat[k + "_median_ms"], lat[k + "_p90_ms"]))
 
 
+def sweep(args):
+    exe = os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(REPO, "target")), "release", "examples", "camera_bench")
+    ratios = []
+    for image in args.images:
+        img = cv2.imread(image, cv2.IMREAD_COLOR)
+        if img is None:
+            sys.exit("camera_compare.py: cannot read %s" % image)
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        ours, ref = [], []
+        for _ in range(max(1, args.rounds)):
+            out = subprocess.run([exe, "detect", image, str(args.runs)], check=True, capture_output=True, text=True).stdout
+            ours += json.loads(out)["samples_ms"]["markers"]
+            times, _ = time_python(gray, args.dictionary, args.runs)
+            ref += [t * 1000.0 for t in times]
+        (r_med, _, _, r10), (o_med, _, _, o10) = summary_ms(ref), summary_ms(ours)
+        ratios.append((o10 / r10, os.path.basename(image)))
+        print("%s: reference p10 %.2f median %.2f ms, softgrasp markers p10 %.2f median %.2f ms, p10 ratio %.2fx" % (
+            os.path.basename(image), r10, r_med, o10, o_med, o10 / r10), flush=True)
+    ratios.sort(reverse=True)
+    print("%d images, p10 ratio median %.2fx, above 1.2x: %d; worst: %s" % (
+        len(ratios), statistics.median(r for r, _ in ratios), sum(r > 1.2 for r, _ in ratios),
+        ", ".join("%s %.2fx" % (n, r) for r, n in ratios[:5])))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="mode", required=True)
@@ -302,13 +332,20 @@ def main():
                    help="time detection runs on the wall clock or on each thread's CPU time (steadier on a loaded machine)")
     b.add_argument("--system-python", default="/usr/bin/python3",
                    help="interpreter with Debian's python3-opencv (the OpenCV the Rust code links)")
+    w = sub.add_parser("sweep")
+    w.add_argument("images", nargs="+")
+    w.add_argument("--runs", type=int, default=30)
+    w.add_argument("--rounds", type=int, default=2)
+    w.add_argument("--dictionary", default="DICT_4X4_100")
+    w.add_argument("--threads", type=int, default=1)
+    w.add_argument("--clock", choices=["wall", "cpu"], default="wall")
     t = sub.add_parser("time")
     t.add_argument("image")
     t.add_argument("runs", type=int)
     t.add_argument("dictionary")
     t.add_argument("params", nargs="?")
     args = ap.parse_args()
-    if args.mode == "bench":
+    if args.mode in ("bench", "sweep"):
         # Every pipeline, Python and Rust, in this process and the ones it starts, runs OpenCV on this many
         # threads (cv::setNumThreads; -1 = OpenCV's default, all cores).
         os.environ["SOFTGRASP_BENCH_THREADS"] = str(args.threads)
@@ -317,6 +354,8 @@ def main():
         reference(args.job, args.out)
     elif args.mode == "time":
         time_mode(args.image, args.runs, args.dictionary, args.params)
+    elif args.mode == "sweep":
+        sweep(args)
     else:
         bench(args)
 
