@@ -11,6 +11,8 @@
 //! ([`crate::refine`]).
 
 mod candidates;
+mod contours;
+mod polygon;
 
 use crate::cube::{CubeSet, CubeSpec, MarkerPlacement, Side};
 use crate::dictionary::ArucoDict;
