@@ -3,7 +3,9 @@
 //! OpenCV ([`crate::detect`]), so the engine sees what a detector makes of a picture, not the
 //! simulator's ideal pose plus Gaussian noise.
 
-use softgrasp_camera::calibrate::{calibrate, render_board_view_with, Calibration, CharucoSpec};
+use softgrasp_camera::calibrate::{
+    calibrate, render_board_view_with, Calibration, CharucoSpec, HANDHELD_BOARD_POSES,
+};
 use softgrasp_camera::camera::{RenderedCamera, SceneRenderer};
 use softgrasp_camera::error::Result;
 use softgrasp_camera::{CubeSet, Detector, Intrinsics, RenderOptions};
@@ -38,28 +40,6 @@ pub fn sim_render_options(camera: &CameraConfig) -> RenderOptions {
     }
 }
 
-/// Where a person holds the ChArUco board for `softgrasp camera calibrate`: 0.35-0.6 m away, tilted up
-/// to about 35° both ways, moved about the image so the corners see the distortion. (The board is the
-/// default A4 one, 21 x 15 cm.)
-const BOARD_POSES: [([f64; 3], [f64; 3]); 16] = [
-    ([0.0, 0.0, 0.45], [0.0, 0.0, 0.0]),
-    ([-0.10, -0.06, 0.5], [0.45, 0.3, 0.1]),
-    ([0.10, -0.06, 0.5], [0.45, -0.35, -0.1]),
-    ([-0.10, 0.07, 0.5], [-0.4, 0.35, 0.05]),
-    ([0.10, 0.07, 0.5], [-0.4, -0.4, 0.2]),
-    ([0.0, 0.0, 0.6], [0.6, 0.0, 0.0]),
-    ([0.0, 0.0, 0.6], [0.0, 0.6, 0.3]),
-    ([0.05, 0.03, 0.42], [0.2, -0.2, 1.2]),
-    ([-0.05, -0.02, 0.55], [-0.3, 0.1, -0.8]),
-    ([0.0, 0.09, 0.55], [0.5, 0.5, 0.0]),
-    ([0.0, -0.09, 0.55], [-0.5, -0.5, 0.0]),
-    ([0.12, 0.0, 0.6], [0.0, -0.55, 0.0]),
-    ([-0.17, -0.11, 0.6], [0.3, 0.3, 0.0]),
-    ([0.17, -0.11, 0.6], [0.3, -0.3, 0.0]),
-    ([-0.17, 0.11, 0.6], [-0.3, 0.3, 0.0]),
-    ([0.17, 0.11, 0.6], [-0.3, -0.3, 0.0]),
-];
-
 /// The intrinsics the simulator camera's detector uses: a ChArUco calibration ([`calibrate`]) of board
 /// views rendered through the simulated webcam (its lens and faults), as a user calibrates a real one
 /// with `softgrasp camera calibrate`. So the detector carries the calibration's errors, not the lens's
@@ -68,8 +48,8 @@ pub fn sim_calibration(camera: &CameraConfig, seed: u64) -> Result<Calibration> 
     let lens = sim_lens(camera);
     let options = sim_render_options(camera);
     let spec = CharucoSpec::default();
-    let mut views = Vec::with_capacity(BOARD_POSES.len());
-    for (i, (p, r)) in BOARD_POSES.iter().enumerate() {
+    let mut views = Vec::with_capacity(HANDHELD_BOARD_POSES.len());
+    for (i, (p, r)) in HANDHELD_BOARD_POSES.iter().enumerate() {
         let pose = softgrasp_hal::Pose::new(*p, *r);
         let seed = seed.wrapping_mul(1_000_003).wrapping_add(i as u64 + 1);
         let img = render_board_view_with(&spec, &lens, &pose, &options, seed)?;

@@ -288,6 +288,29 @@ pub fn calibrate(spec: &CharucoSpec, views: &[(String, Mat)]) -> Result<Calibrat
     })
 }
 
+/// Where a person holds the ChArUco board for `softgrasp camera calibrate` (board centre in the camera
+/// frame, metres; rotation vector, radians): 0.35-0.6 m away, tilted up
+/// to about 35° both ways, moved about the image so the corners see the distortion. (The board is the
+/// default A4 one, 21 x 15 cm.)
+pub const HANDHELD_BOARD_POSES: [([f64; 3], [f64; 3]); 16] = [
+    ([0.0, 0.0, 0.45], [0.0, 0.0, 0.0]),
+    ([-0.10, -0.06, 0.5], [0.45, 0.3, 0.1]),
+    ([0.10, -0.06, 0.5], [0.45, -0.35, -0.1]),
+    ([-0.10, 0.07, 0.5], [-0.4, 0.35, 0.05]),
+    ([0.10, 0.07, 0.5], [-0.4, -0.4, 0.2]),
+    ([0.0, 0.0, 0.6], [0.6, 0.0, 0.0]),
+    ([0.0, 0.0, 0.6], [0.0, 0.6, 0.3]),
+    ([0.05, 0.03, 0.42], [0.2, -0.2, 1.2]),
+    ([-0.05, -0.02, 0.55], [-0.3, 0.1, -0.8]),
+    ([0.0, 0.09, 0.55], [0.5, 0.5, 0.0]),
+    ([0.0, -0.09, 0.55], [-0.5, -0.5, 0.0]),
+    ([0.12, 0.0, 0.6], [0.0, -0.55, 0.0]),
+    ([-0.17, -0.11, 0.6], [0.3, 0.3, 0.0]),
+    ([0.17, -0.11, 0.6], [0.3, -0.3, 0.0]),
+    ([-0.17, 0.11, 0.6], [-0.3, 0.3, 0.0]),
+    ([0.17, 0.11, 0.6], [-0.3, -0.3, 0.0]),
+];
+
 /// A synthetic view of the board at `pose` (the board's centre and orientation in the camera frame;
 /// identity = facing the camera, its rows along the image rows) through a camera with `intr`, drawn
 /// with OpenCV alone: the board image from `CharucoBoard::draw`, warped by the plane's homography at

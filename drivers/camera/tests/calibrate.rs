@@ -4,7 +4,9 @@
 
 mod common;
 
-use softgrasp_camera::calibrate::{calibrate, calibrate_to_file, render_board_view, CharucoSpec};
+use softgrasp_camera::calibrate::{
+    calibrate, calibrate_to_file, render_board_view, CharucoSpec, HANDHELD_BOARD_POSES,
+};
 use softgrasp_camera::Intrinsics;
 use softgrasp_hal::Pose;
 
@@ -17,28 +19,13 @@ fn truth() -> Intrinsics {
     }
 }
 
-/// Board poses a person holding a board in front of a camera would give: 0.4-0.6 m away, tilted up to
-/// about 35 degrees both ways, moved around the image so the corners see the distortion.
+/// Board poses a person holding a board in front of a camera would give: the first 12 of the crate's
+/// handheld set (0.4-0.6 m away, tilted up to about 35 degrees both ways, moved around the image).
 fn poses() -> Vec<Pose> {
-    let mut out = Vec::new();
-    let spots = [
-        ([0.0, 0.0, 0.45], [0.0, 0.0, 0.0]),
-        ([-0.10, -0.06, 0.5], [0.45, 0.3, 0.1]),
-        ([0.10, -0.06, 0.5], [0.45, -0.35, -0.1]),
-        ([-0.10, 0.07, 0.5], [-0.4, 0.35, 0.05]),
-        ([0.10, 0.07, 0.5], [-0.4, -0.4, 0.2]),
-        ([0.0, 0.0, 0.6], [0.6, 0.0, 0.0]),
-        ([0.0, 0.0, 0.6], [0.0, 0.6, 0.3]),
-        ([0.05, 0.03, 0.42], [0.2, -0.2, 1.2]),
-        ([-0.05, -0.02, 0.55], [-0.3, 0.1, -0.8]),
-        ([0.0, 0.09, 0.55], [0.5, 0.5, 0.0]),
-        ([0.0, -0.09, 0.55], [-0.5, -0.5, 0.0]),
-        ([0.12, 0.0, 0.6], [0.0, -0.55, 0.0]),
-    ];
-    for (p, r) in spots {
-        out.push(Pose::new(p, r));
-    }
-    out
+    HANDHELD_BOARD_POSES[..12]
+        .iter()
+        .map(|(p, r)| Pose::new(*p, *r))
+        .collect()
 }
 
 fn views(spec: &CharucoSpec, intr: &Intrinsics) -> Vec<(String, opencv::core::Mat)> {
