@@ -292,7 +292,7 @@ pub fn calibrate(spec: &CharucoSpec, views: &[(String, Mat)]) -> Result<Calibrat
 /// frame, metres; rotation vector, radians): 0.35-0.6 m away, tilted up
 /// to about 35° both ways, moved about the image so the corners see the distortion. (The board is the
 /// default A4 one, 21 x 15 cm.)
-pub const HANDHELD_BOARD_POSES: [([f64; 3], [f64; 3]); 16] = [
+pub const HANDHELD_BOARD_POSES: [([f64; 3], [f64; 3]); 24] = [
     ([0.0, 0.0, 0.45], [0.0, 0.0, 0.0]),
     ([-0.10, -0.06, 0.5], [0.45, 0.3, 0.1]),
     ([0.10, -0.06, 0.5], [0.45, -0.35, -0.1]),
@@ -309,6 +309,16 @@ pub const HANDHELD_BOARD_POSES: [([f64; 3], [f64; 3]); 16] = [
     ([0.17, -0.11, 0.6], [0.3, -0.3, 0.0]),
     ([-0.17, 0.11, 0.6], [-0.3, 0.3, 0.0]),
     ([0.17, 0.11, 0.6], [-0.3, -0.3, 0.0]),
+    // Strongly tilted and at other depths: perspective that separates the focal length from the
+    // distance (fronto-parallel views leave the two tied) and from the radial terms.
+    ([0.0, 0.0, 0.35], [0.85, 0.0, 0.0]),
+    ([0.0, 0.0, 0.35], [0.0, 0.85, 0.0]),
+    ([0.0, 0.0, 0.75], [-0.85, 0.0, 0.2]),
+    ([0.0, 0.0, 0.75], [0.0, -0.85, -0.2]),
+    ([-0.08, 0.05, 0.4], [0.6, 0.6, 0.4]),
+    ([0.08, -0.05, 0.4], [-0.6, -0.6, -0.4]),
+    ([0.10, 0.08, 0.8], [0.7, -0.5, 0.0]),
+    ([-0.10, -0.08, 0.8], [-0.7, 0.5, 0.0]),
 ];
 
 /// A synthetic view of the board at `pose` (the board's centre and orientation in the camera frame;
