@@ -44,6 +44,9 @@ pub struct Engine {
     events: Vec<Event>,
     scene: Option<Box<dyn SceneControl>>,
     recorder: Option<Box<dyn Recorder>>,
+    /// A live view (the Foxglove server of `--foxglove`): fed everything the recorder is fed, whether or
+    /// not a session is being recorded. It must not block (see [`Engine::set_live_view`]).
+    live: Option<Box<dyn Recorder>>,
     /// The device taps feeding the recording (installed by whoever built the devices), and where
     /// `record NAME` puts sessions.
     tap: Option<crate::session::tap::Tap>,
@@ -124,6 +127,7 @@ impl Engine {
             events: Vec::new(),
             scene,
             recorder: None,
+            live: None,
             tap: None,
             session_settings: crate::session::SessionSettings::default(),
             session_store: Box::new(crate::session::McapStore),
@@ -526,9 +530,9 @@ impl Engine {
         match self.devices.arm.read() {
             Ok(state) => {
                 self.last_arm = Some(state);
-                if let (Some(rec), None) = (self.recorder.as_mut(), &self.tap) {
+                if self.tap.is_none() && self.is_observed() {
                     if let Ok(v) = serde_json::to_value(state) {
-                        rec.record("joint_readings", state.time, &v);
+                        self.record_all("joint_readings", state.time, &v);
                     }
                 }
             }
@@ -560,12 +564,12 @@ impl Engine {
             let mut ctx = self.ctx();
             job.step(&mut ctx)
         };
-        if let Some(rec) = self.recorder.as_mut() {
+        if self.is_observed() {
             if let Some(state) = job.cpg_state() {
                 let now = self.clock.now();
                 // The CPG's state at 4 significant digits (see `cpg_message`); the recorder leaves out
                 // a state that has not changed.
-                rec.record("cpg", now, &crate::session::record::cpg_message(now, &state));
+                self.record_all("cpg", now, &crate::session::record::cpg_message(now, &state));
             }
         }
         match result {
@@ -683,6 +687,9 @@ impl Engine {
         }
         if self.recorder.is_some() {
             self.stop_recording()?;
+        }
+        if let Some(mut live) = self.live.take() {
+            let _ = live.finish();
         }
         Ok(())
     }

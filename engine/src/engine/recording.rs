@@ -4,16 +4,43 @@ use super::*;
 
 impl Engine {
     pub fn set_recorder(&mut self, recorder: Option<Box<dyn Recorder>>) -> Option<Box<dyn Recorder>> {
+        let old = std::mem::replace(&mut self.recorder, recorder);
+        self.update_tap();
+        old
+    }
+
+    /// A live view of the run (the front end's Foxglove server): it gets every message a recorder
+    /// would get, recording or not, on the engine's thread, so its `record` must only hand the message
+    /// on (a bounded queue that drops when full), never encode or send. While a live view is installed
+    /// the taps are active, so arm readings and targets are on the 0.1 mrad grid as in a recording.
+    pub fn set_live_view(&mut self, live: Option<Box<dyn Recorder>>) -> Option<Box<dyn Recorder>> {
+        let old = std::mem::replace(&mut self.live, live);
+        self.update_tap();
+        old
+    }
+
+    fn update_tap(&self) {
         if let Some(tap) = &self.tap {
-            tap.set_active(recorder.is_some());
+            tap.set_active(self.is_observed());
         }
-        std::mem::replace(&mut self.recorder, recorder)
+    }
+
+    /// True when a recorder or a live view wants the run's messages.
+    pub(super) fn is_observed(&self) -> bool {
+        self.recorder.is_some() || self.live.is_some()
+    }
+
+    /// One message to the recorder and the live view.
+    pub(super) fn record_all(&mut self, stream: &str, time: f64, message: &serde_json::Value) {
+        for r in self.recorder.iter_mut().chain(self.live.iter_mut()) {
+            r.record(stream, time, message);
+        }
     }
 
     /// The taps around the devices (see [`crate::session::tap`]): with them a recording holds every
     /// device answer, and replays reproduce runs exactly.
     pub fn set_device_tap(&mut self, tap: crate::session::tap::Tap) {
-        tap.set_active(self.recorder.is_some());
+        tap.set_active(self.is_observed());
         self.tap = Some(tap);
     }
 
@@ -116,10 +143,11 @@ impl Engine {
     }
 
     pub(super) fn flush_taps(&mut self) {
-        if let (Some(tap), Some(rec)) = (&self.tap, self.recorder.as_mut()) {
-            for e in tap.drain() {
-                rec.record(e.stream, e.time, &e.message);
-            }
+        let Some(tap) = &self.tap else {
+            return;
+        };
+        for e in tap.drain() {
+            self.record_all(e.stream, e.time, &e.message);
         }
     }
 
@@ -134,20 +162,23 @@ impl Engine {
         }
         self.flush_taps();
         let tapped = self.tap.is_some();
-        if let Some(rec) = self.recorder.as_mut() {
-            for e in &self.events[from..] {
-                // The taps already recorded what the devices answered; these events are views of it.
-                if tapped && crate::session::tap::TAP_STREAMS.contains(&e.stream()) {
-                    continue;
-                }
-                if let Ok(v) = serde_json::to_value(e) {
-                    let t = v
-                        .get("time")
-                        .and_then(|t| t.as_f64())
-                        .unwrap_or_else(|| self.clock.now());
-                    rec.record(e.stream(), t, &v);
-                }
+        if !self.is_observed() {
+            return;
+        }
+        let events = std::mem::take(&mut self.events);
+        for e in &events[from..] {
+            // The taps already recorded what the devices answered; these events are views of it.
+            if tapped && crate::session::tap::TAP_STREAMS.contains(&e.stream()) {
+                continue;
+            }
+            if let Ok(v) = serde_json::to_value(e) {
+                let t = v
+                    .get("time")
+                    .and_then(|t| t.as_f64())
+                    .unwrap_or_else(|| self.clock.now());
+                self.record_all(e.stream(), t, &v);
             }
         }
+        self.events = events;
     }
 }

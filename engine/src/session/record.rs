@@ -92,6 +92,23 @@ fn log_level(event: &str) -> Option<u8> {
     }
 }
 
+/// The foxglove.Log message (JSON) of an event that goes to the `log` channel: infos, warnings, device
+/// faults, failed jobs and e-stops; None for the others.
+pub fn log_message(time: f64, message: &Value) -> Option<Value> {
+    let event = message.get("event").and_then(|e| e.as_str())?;
+    let level = log_level(event)?;
+    let text = message
+        .get("message")
+        .or_else(|| message.get("reason"))
+        .and_then(|m| m.as_str())
+        .map(|m| m.to_string())
+        .unwrap_or_else(|| message.to_string());
+    Some(serde_json::json!({
+        "timestamp": super::schemas::foxglove_stamp(time), "level": level,
+        "message": text, "name": event, "file": "", "line": 0,
+    }))
+}
+
 pub struct McapRecorder {
     name: String,
     path: PathBuf,
@@ -110,6 +127,9 @@ pub struct McapRecorder {
     last_cpg: Option<Value>,
     /// `cpg` messages not written because the state had not changed.
     cpg_unchanged: u64,
+    /// Channels derived from the streams (Foxglove's well-known schemas), when the front end gave one.
+    deriver: Option<Box<dyn Deriver>>,
+    derived: Vec<DerivedMessage>,
 }
 
 impl McapRecorder {
@@ -191,7 +211,15 @@ impl McapRecorder {
             buf: Vec::with_capacity(512),
             last_cpg: None,
             cpg_unchanged: 0,
+            deriver: None,
+            derived: Vec::new(),
         })
+    }
+
+    /// Also write what `deriver` makes of every recorded message, on its own channels of this file.
+    pub fn with_deriver(mut self, deriver: Box<dyn Deriver>) -> McapRecorder {
+        self.deriver = Some(deriver);
+        self
     }
 
     pub fn path(&self) -> &Path {
@@ -238,6 +266,21 @@ impl McapRecorder {
     }
 
     fn write(&mut self, stream: &str, time: f64, message: &Value) -> Result<(), mcap::McapError> {
+        let channel_id = self.channel(stream)?;
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        let r = serde_json::to_writer(&mut buf, message)
+            .map_err(|e| mcap::McapError::Io(e.into()))
+            .and_then(|_| self.write_bytes(channel_id, time, &buf));
+        self.buf = buf;
+        r?;
+        *self.counts.entry(stream.to_string()).or_insert(0) += 1;
+        Ok(())
+    }
+
+    /// One encoded message on channel `channel_id` at clock time `time`, closing the open chunk first
+    /// when it holds [`CHUNK_SECONDS`] of clock time or [`CHUNK_MESSAGES`] messages.
+    fn write_bytes(&mut self, channel_id: u16, time: f64, data: &[u8]) -> Result<(), mcap::McapError> {
         let log_time = to_ns(time);
         if let Some(start) = self.chunk_start {
             if log_time.saturating_sub(start) >= to_ns(CHUNK_SECONDS) || self.chunk_messages >= CHUNK_MESSAGES
@@ -250,7 +293,6 @@ impl McapRecorder {
                 self.chunk_messages = 0;
             }
         }
-        let channel_id = self.channel(stream)?;
         let seq = self.sequences.entry(channel_id).or_insert(0);
         *seq = seq.wrapping_add(1);
         let header = mcap::records::MessageHeader {
@@ -259,17 +301,84 @@ impl McapRecorder {
             log_time,
             publish_time: log_time,
         };
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, message).map_err(|e| mcap::McapError::Io(e.into()))?;
         let Some(w) = self.writer.as_mut() else {
             return Err(mcap::McapError::UnexpectedEof);
         };
-        w.write_to_known_channel(&header, &self.buf)?;
+        w.write_to_known_channel(&header, data)?;
         self.chunk_start.get_or_insert(log_time);
         self.chunk_messages += 1;
-        *self.counts.entry(stream.to_string()).or_insert(0) += 1;
         Ok(())
     }
+
+    /// The MCAP channel of a derived topic, registered with its schema the first time.
+    fn derived_channel(&mut self, c: &DerivedChannel) -> Result<u16, mcap::McapError> {
+        if let Some(id) = self.channels.get(&c.topic) {
+            return Ok(*id);
+        }
+        let Some(w) = self.writer.as_mut() else {
+            return Err(mcap::McapError::UnexpectedEof);
+        };
+        let schema_id = w.add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)?;
+        let id = w.add_channel(schema_id, &c.topic, &c.message_encoding, &BTreeMap::new())?;
+        self.channels.insert(c.topic.clone(), id);
+        Ok(id)
+    }
+
+    /// What the deriver makes of one recorded message, written on its own channels.
+    fn write_derived(&mut self, stream: &str, time: f64, message: &Value) -> Result<(), mcap::McapError> {
+        let Some(d) = self.deriver.as_mut() else {
+            return Ok(());
+        };
+        let mut out = std::mem::take(&mut self.derived);
+        out.clear();
+        d.derive(stream, time, message, &mut out);
+        let mut r = Ok(());
+        for m in &out {
+            r = self
+                .derived_channel(&m.channel)
+                .and_then(|id| self.write_bytes(id, m.time, &m.data));
+            if r.is_err() {
+                break;
+            }
+            match self.counts.get_mut(&m.channel.topic) {
+                Some(n) => *n += 1,
+                None => {
+                    self.counts.insert(m.channel.topic.clone(), 1);
+                }
+            }
+        }
+        out.clear();
+        self.derived = out;
+        r
+    }
+}
+
+/// A channel another layer derives from the recorded streams (Foxglove's well-known schemas, written by
+/// the front end's `viz` crate): its topic and schema as MCAP's records want them. The engine knows no
+/// Foxglove type; it writes the bytes in the same file, chunks and crash-safety as its own streams.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DerivedChannel {
+    /// Never a stream name: derived topics start with `/`.
+    pub topic: String,
+    pub schema_name: String,
+    /// `protobuf`, `jsonschema` ...
+    pub schema_encoding: String,
+    pub schema_data: Vec<u8>,
+    pub message_encoding: String,
+}
+
+/// One encoded message on a derived channel, at clock time `time` (seconds).
+#[derive(Debug, Clone)]
+pub struct DerivedMessage {
+    pub channel: std::sync::Arc<DerivedChannel>,
+    pub time: f64,
+    pub data: Vec<u8>,
+}
+
+/// Makes derived messages from the recorded ones, on the recorder's (the engine's) thread: it must be
+/// cheap per message. Called once per message written, in recording order, after the message itself.
+pub trait Deriver: Send {
+    fn derive(&mut self, stream: &str, time: f64, message: &Value, out: &mut Vec<DerivedMessage>);
 }
 
 impl Recorder for McapRecorder {
@@ -283,20 +392,12 @@ impl Recorder for McapRecorder {
         }
         let mut r = self.write(stream, time, message);
         if r.is_ok() {
-            let event = message.get("event").and_then(|e| e.as_str());
-            if let Some(level) = event.and_then(log_level) {
-                let text = message
-                    .get("message")
-                    .or_else(|| message.get("reason"))
-                    .and_then(|m| m.as_str())
-                    .map(|m| m.to_string())
-                    .unwrap_or_else(|| message.to_string());
-                let log = serde_json::json!({
-                    "timestamp": super::schemas::foxglove_stamp(time), "level": level,
-                    "message": text, "name": event.unwrap_or("softgrasp"), "file": "", "line": 0,
-                });
+            if let Some(log) = log_message(time, message) {
                 r = self.write("log", time, &log);
             }
+        }
+        if r.is_ok() {
+            r = self.write_derived(stream, time, message);
         }
         if let Err(e) = r {
             tracing::error!(session = %self.name, error = %e, "recording stopped");
