@@ -1,0 +1,377 @@
+//! The recorded streams (the engine's JSON messages) as Foxglove's well-known schemas: one
+//! [`Converter`] per session or live server, fed every message in order. It keeps the little state the
+//! views need (the last arm reading, the cubes seen, the last tactile colours, the camera registration)
+//! and rate-limits what it derives, so the derived channels stay a small part of a session.
+
+use crate::frames::{self, Registration};
+use crate::image::{self, CameraIntrinsics};
+use crate::scene;
+use foxglove::messages::{FrameTransform, FrameTransforms, Quaternion, SceneUpdate, Timestamp, Vector3};
+use foxglove::Encode;
+use nalgebra::{Isometry3, Vector3 as V3};
+use serde_json::Value;
+use softgrasp_engine::session::record::{DerivedChannel, DerivedMessage, Deriver};
+use softgrasp_hal::joints::JointAngles;
+use std::collections::{BTreeSet, HashMap};
+use std::sync::Arc;
+
+pub const TOPIC_TF: &str = "/tf";
+pub const TOPIC_SCENE: &str = "/scene";
+pub const TOPIC_IMAGE: &str = "/camera/image";
+pub const TOPIC_ANNOTATIONS: &str = "/camera/annotations";
+pub const TOPIC_CALIBRATION: &str = "/camera/calibration";
+
+/// What the views are drawn with, and how often they are derived.
+#[derive(Debug, Clone)]
+pub struct VizConfig {
+    /// Seconds between arm transforms while the arm moves, and between a cube's transforms.
+    pub transform_period: f64,
+    /// Seconds between full scene updates and arm transforms of a still arm (what a viewer seeking into
+    /// the file finds within one chunk).
+    pub refresh_period: f64,
+    /// Seconds between tactile patch updates (only when a colour changed).
+    pub tactile_period: f64,
+    /// Edge of the cubes, metres.
+    pub cube_edge: f64,
+    /// The hand cube's centre in the hand frame (the registration's assumption), metres.
+    pub cube_offset: [f64; 3],
+    /// The gripper centre in the hand frame, metres.
+    pub gripper_centre: [f64; 3],
+    /// The tactile electrodes in the gripper frame, index = channel, metres.
+    pub sensors: Vec<[f64; 3]>,
+    /// The camera's intrinsics, when known: foxglove.CameraCalibration beside every image.
+    pub intrinsics: Option<CameraIntrinsics>,
+    pub jpeg_quality: u8,
+}
+
+impl Default for VizConfig {
+    fn default() -> Self {
+        VizConfig {
+            transform_period: 0.1,
+            refresh_period: 1.0,
+            tactile_period: 0.1,
+            cube_edge: 0.06,
+            cube_offset: softgrasp_body::kinematics::DEFAULT_CUBE_OFFSET,
+            gripper_centre: softgrasp_body::kinematics::DEFAULT_GRIPPER_CENTRE,
+            sensors: Vec::new(),
+            intrinsics: None,
+            jpeg_quality: 75,
+        }
+    }
+}
+
+/// `N` numbers from a JSON array, or None.
+pub fn numbers<const N: usize>(v: Option<&Value>) -> Option<[f64; N]> {
+    let a = v?.as_array()?;
+    if a.len() != N {
+        return None;
+    }
+    let mut out = [0.0; N];
+    for (o, x) in out.iter_mut().zip(a) {
+        *o = x.as_f64()?;
+    }
+    Some(out)
+}
+
+/// On a 2^-20 grid (~1e-6): display values need no more, and the zero low mantissa bits let zstd
+/// compress the protobuf doubles.
+fn grid(x: f64) -> f64 {
+    const STEPS: f64 = 1_048_576.0;
+    (x * STEPS).round() / STEPS
+}
+
+fn transform(parent: &str, child: &str, t: &Isometry3<f64>, stamp: Option<Timestamp>) -> FrameTransform {
+    let v = t.translation.vector;
+    let q = t.rotation.quaternion();
+    FrameTransform {
+        timestamp: stamp,
+        parent_frame_id: parent.to_string(),
+        child_frame_id: child.to_string(),
+        translation: Some(Vector3 {
+            x: grid(v.x),
+            y: grid(v.y),
+            z: grid(v.z),
+        }),
+        rotation: Some(Quaternion {
+            x: grid(q.i),
+            y: grid(q.j),
+            z: grid(q.k),
+            w: grid(q.w),
+        }),
+    }
+}
+
+/// The channel of a well-known schema `T` on `topic`.
+pub fn channel_of<T: Encode>(topic: &str) -> Arc<DerivedChannel> {
+    let (schema_name, schema_encoding, schema_data) = match T::get_schema() {
+        Some(s) => (s.name, s.encoding, s.data.into_owned()),
+        None => (String::new(), String::new(), Vec::new()),
+    };
+    Arc::new(DerivedChannel {
+        topic: topic.to_string(),
+        schema_name,
+        schema_encoding,
+        schema_data,
+        message_encoding: T::get_message_encoding(),
+    })
+}
+
+struct Channels {
+    tf: Arc<DerivedChannel>,
+    scene: Arc<DerivedChannel>,
+    image: Arc<DerivedChannel>,
+    annotations: Arc<DerivedChannel>,
+    calibration: Arc<DerivedChannel>,
+}
+
+/// Arm readings closer than this (rad, any joint) count as a still arm: the reading can be paired with
+/// a detection for the registration.
+const STILL: f64 = 3e-3;
+/// A moved arm: transforms are derived again (rad, any joint).
+const MOVED: f64 = 1e-3;
+
+pub struct Converter {
+    cfg: VizConfig,
+    ch: Channels,
+    /// The last reading: time, angles, and whether the arm was still since the reading before.
+    last_q: Option<(f64, JointAngles, bool)>,
+    /// Angles and time of the last arm transforms.
+    tf_q: Option<(f64, JointAngles)>,
+    cube_tf: HashMap<u32, f64>,
+    cubes_seen: BTreeSet<u32>,
+    last_scene: f64,
+    tactile_levels: Vec<u8>,
+    last_tactile: f64,
+    registration: Registration,
+    /// The last detections message: the next camera frame's annotations.
+    last_detections: Option<Value>,
+    /// Messages that could not be converted (and why the last did), for the log.
+    pub errors: u64,
+    pub last_error: Option<String>,
+}
+
+impl Converter {
+    pub fn new(cfg: VizConfig) -> Converter {
+        use foxglove::messages::{CameraCalibration, CompressedImage, ImageAnnotations};
+        Converter {
+            ch: Channels {
+                tf: channel_of::<FrameTransforms>(TOPIC_TF),
+                scene: channel_of::<SceneUpdate>(TOPIC_SCENE),
+                image: channel_of::<CompressedImage>(TOPIC_IMAGE),
+                annotations: channel_of::<ImageAnnotations>(TOPIC_ANNOTATIONS),
+                calibration: channel_of::<CameraCalibration>(TOPIC_CALIBRATION),
+            },
+            tactile_levels: vec![0; cfg.sensors.len()],
+            cfg,
+            last_q: None,
+            tf_q: None,
+            cube_tf: HashMap::new(),
+            cubes_seen: BTreeSet::new(),
+            last_scene: f64::NEG_INFINITY,
+            last_tactile: f64::NEG_INFINITY,
+            registration: Registration::default(),
+            last_detections: None,
+            errors: 0,
+            last_error: None,
+        }
+    }
+
+    /// The display-only camera placement, once the hand cube was seen from enough arm poses.
+    pub fn torso_from_camera(&self) -> Option<Isometry3<f64>> {
+        self.registration.estimate()
+    }
+
+    fn push<T: Encode>(out: &mut Vec<DerivedMessage>, channel: &Arc<DerivedChannel>, time: f64, msg: &T) {
+        let mut data = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
+        // Encoding into a Vec cannot run out of room (it grows), the one error prost reports.
+        if msg.encode(&mut data).is_ok() {
+            out.push(DerivedMessage {
+                channel: channel.clone(),
+                time,
+                data,
+            });
+        }
+    }
+
+    fn arm_transforms(&mut self, time: f64, q: &JointAngles, out: &mut Vec<DerivedMessage>) {
+        let stamp = Some(image::stamp(time));
+        let mut msg = FrameTransforms {
+            transforms: frames::arm_links(q, self.cfg.gripper_centre)
+                .iter()
+                .map(|(p, c, t)| transform(p, c, t, stamp))
+                .collect(),
+        };
+        if let Some(t) = self.registration.estimate() {
+            msg.transforms
+                .push(transform(frames::TORSO, frames::CAMERA, &t, stamp));
+        }
+        Self::push(out, &self.ch.tf, time, &msg);
+        self.tf_q = Some((time, *q));
+    }
+
+    fn on_reading(&mut self, time: f64, m: &Value, out: &mut Vec<DerivedMessage>) {
+        // Tapped readings are {time, reading: ArmState}; untapped ones (no device taps) the ArmState.
+        let reading = m.get("reading").unwrap_or(m);
+        let Some(q) = numbers::<5>(reading.get("measured")).map(JointAngles) else {
+            return;
+        };
+        let still = self
+            .last_q
+            .is_some_and(|(_, p, _)| p.0.iter().zip(q.0).all(|(a, b)| (a - b).abs() < STILL));
+        self.last_q = Some((time, q, still));
+        let due = match self.tf_q {
+            None => true,
+            Some((t, p)) => {
+                let moved = p.0.iter().zip(q.0).any(|(a, b)| (a - b).abs() > MOVED);
+                (moved && time - t >= self.cfg.transform_period) || time - t >= self.cfg.refresh_period
+            }
+        };
+        if due {
+            self.arm_transforms(time, &q, out);
+        }
+    }
+
+    fn on_detections(&mut self, time: f64, m: &Value, out: &mut Vec<DerivedMessage>) {
+        let Some(cubes) = m.get("cubes").and_then(|c| c.as_array()) else {
+            return;
+        };
+        self.last_detections = Some(m.clone());
+        let stamp = Some(image::stamp(time));
+        let mut msg = FrameTransforms::default();
+        let mut new_cube = false;
+        let mut registered = false;
+        for c in cubes {
+            let Some(id) = c
+                .get("id")
+                .and_then(|i| i.as_u64())
+                .and_then(|i| u32::try_from(i).ok())
+            else {
+                continue;
+            };
+            let pose = c.get("pose");
+            let (Some(p), Some(r)) = (
+                numbers::<3>(pose.and_then(|p| p.get("position"))),
+                numbers::<3>(pose.and_then(|p| p.get("rotvec"))),
+            ) else {
+                continue;
+            };
+            new_cube |= self.cubes_seen.insert(id);
+            if id == softgrasp_hal::devices::HAND_CUBE_ID {
+                // Babbling and reaching look after the arm settled: the last reading is the pose seen.
+                if let Some((tq, q, true)) = self.last_q {
+                    if (time - tq).abs() < 0.1 {
+                        let torso = frames::hand_cube_in_torso(&q, self.cfg.cube_offset);
+                        registered |= self.registration.add(torso, V3::from(p));
+                    }
+                }
+            }
+            let last = self.cube_tf.get(&id).copied().unwrap_or(f64::NEG_INFINITY);
+            if time - last >= self.cfg.transform_period {
+                self.cube_tf.insert(id, time);
+                let t = frames::isometry(p, r);
+                msg.transforms
+                    .push(transform(frames::CAMERA, &frames::cube_frame(id), &t, stamp));
+            }
+        }
+        if !msg.transforms.is_empty() {
+            Self::push(out, &self.ch.tf, time, &msg);
+        }
+        if registered {
+            // The camera moved in the torso frame: say so at once, with the arm where it is.
+            if let Some((_, q, _)) = self.last_q {
+                self.arm_transforms(time, &q, out);
+            }
+        }
+        if new_cube {
+            self.scene(time, out);
+        }
+    }
+
+    fn on_tactile(&mut self, time: f64, m: &Value, out: &mut Vec<DerivedMessage>) {
+        let Some(n) = m.get("normalised").and_then(|n| n.as_array()) else {
+            return;
+        };
+        let levels: Vec<u8> = (0..self.cfg.sensors.len())
+            .map(|c| scene::tactile_level(n.get(c).and_then(|x| x.as_f64()).unwrap_or(0.0)))
+            .collect();
+        if levels != self.tactile_levels && time - self.last_tactile >= self.cfg.tactile_period {
+            self.tactile_levels = levels;
+            self.last_tactile = time;
+            let e = scene::tactile(&self.cfg.sensors, &self.tactile_levels, Some(image::stamp(time)));
+            Self::push(
+                out,
+                &self.ch.scene,
+                time,
+                &SceneUpdate {
+                    deletions: vec![],
+                    entities: vec![e],
+                },
+            );
+        }
+    }
+
+    fn on_camera(&mut self, time: f64, m: &Value, out: &mut Vec<DerivedMessage>) {
+        match image::jpeg_from_raw(m, self.cfg.jpeg_quality) {
+            Ok((img, w, h)) => {
+                let stamp = img.timestamp;
+                Self::push(out, &self.ch.image, time, &img);
+                if let Some(d) = &self.last_detections {
+                    Self::push(out, &self.ch.annotations, time, &image::annotations(d, stamp));
+                }
+                if let Some(i) = &self.cfg.intrinsics {
+                    let mut i = i.clone();
+                    (i.width, i.height) = (w, h);
+                    Self::push(out, &self.ch.calibration, time, &image::calibration(&i, stamp));
+                }
+            }
+            Err(e) => {
+                self.errors += 1;
+                self.last_error = Some(e.to_string());
+            }
+        }
+    }
+
+    /// The whole scene: arm, every cube seen so far, the tactile patches.
+    fn scene(&mut self, time: f64, out: &mut Vec<DerivedMessage>) {
+        let stamp = Some(image::stamp(time));
+        let mut entities = scene::arm(stamp);
+        entities.extend(
+            self.cubes_seen
+                .iter()
+                .map(|&id| scene::cube(id, self.cfg.cube_edge, stamp)),
+        );
+        if !self.cfg.sensors.is_empty() {
+            entities.push(scene::tactile(&self.cfg.sensors, &self.tactile_levels, stamp));
+        }
+        Self::push(
+            out,
+            &self.ch.scene,
+            time,
+            &SceneUpdate {
+                deletions: vec![],
+                entities,
+            },
+        );
+        self.last_scene = time;
+    }
+
+    /// Everything derived from one message of `stream` at clock time `time`, appended to `out`.
+    pub fn convert(&mut self, stream: &str, time: f64, m: &Value, out: &mut Vec<DerivedMessage>) {
+        if time - self.last_scene >= self.cfg.refresh_period {
+            self.scene(time, out);
+        }
+        match stream {
+            "joint_readings" => self.on_reading(time, m, out),
+            "detections" => self.on_detections(time, m, out),
+            "tactile" => self.on_tactile(time, m, out),
+            "camera" => self.on_camera(time, m, out),
+            _ => {}
+        }
+    }
+}
+
+impl Deriver for Converter {
+    fn derive(&mut self, stream: &str, time: f64, message: &Value, out: &mut Vec<DerivedMessage>) {
+        self.convert(stream, time, message, out);
+    }
+}
