@@ -13,7 +13,10 @@ cd "$(dirname "$0")/.."
 # links) beside the pip wheel.
 APT_PACKAGES=(libopencv-dev libopencv-contrib-dev clang libclang-dev pkg-config socat tmux python3-venv
   g++ arduino-core-avr arduino-builder universal-ctags procps python3-opencv)
-PIP_PACKAGES=(qi==3.1.5 mcap "opencv-contrib-python-headless>=4.7,<5" numpy)
+# mcap-protobuf-support, foxglove-schemas-protobuf and websockets: the independent Foxglove checks
+# (tests/foxglove_check.py decodes the protobuf channels, tests/foxglove_ws_client.py speaks the protocol).
+PIP_PACKAGES=(qi==3.1.5 mcap "opencv-contrib-python-headless>=4.7,<5" numpy mcap-protobuf-support
+  foxglove-schemas-protobuf websockets)
 
 missing=()
 for p in "${APT_PACKAGES[@]}"; do

@@ -8,9 +8,11 @@ Prints one JSON report on stdout:
    "channels": {topic: {"schema": name, "schema_encoding": .., "message_encoding": .., "count": n}},
    "statistics": {topic: n} | null, "metadata": {name: {k: v}}, "first_ns": n, "last_ns": n,
    "problems": [str]}
-and exits 1 when a problem was found: a message that is not JSON, a JSON schema that is not JSON, a
-channel without the jsonschema/json encodings, statistics that disagree with the messages read, or (without
---allow-truncated) a file that is not finished cleanly.
+and exits 1 when a problem was found: a message that does not decode (JSON channels: not JSON; protobuf
+channels, the Foxglove ones of issue #21: not decodable with the file's own schema by `mcap-protobuf-support`),
+a JSON schema that is not JSON, a channel with encodings other than jsonschema/json or protobuf/protobuf,
+statistics that disagree with the messages read, or (without --allow-truncated) a file that is not finished
+cleanly. tests/foxglove_check.py checks the protobuf channels further against Foxglove's published schemas.
 """
 import json
 import sys
@@ -18,10 +20,11 @@ import sys
 try:
     from mcap.reader import make_reader
     from mcap.exceptions import McapError
+    from mcap_protobuf.decoder import DecoderFactory
 except ImportError:
     print(
-        "mcap_check.py: the PyPI `mcap` package is missing; install it with "
-        "`.venv/bin/pip install mcap` (or scripts/install-deps.sh)",
+        "mcap_check.py: the PyPI `mcap` or `mcap-protobuf-support` package is missing; install them with "
+        "`.venv/bin/pip install mcap mcap-protobuf-support` (or scripts/install-deps.sh)",
         file=sys.stderr,
     )
     sys.exit(2)
@@ -77,6 +80,8 @@ def main():
         report["finished"] = summary is not None
         counts = {}
         seen = {}
+        protobuf = DecoderFactory()
+        decoders = {}
         try:
             messages = (
                 reader.iter_messages(log_time_order=False)
@@ -94,7 +99,16 @@ def main():
                         "count": 0,
                     }
                     report["channels"][topic] = entry
-                    if schema is None or schema.encoding != "jsonschema":
+                    if schema is not None and schema.encoding == "protobuf":
+                        if channel.message_encoding != "protobuf":
+                            problems.append(f"{topic}: protobuf schema, message encoding {channel.message_encoding!r}")
+                        try:
+                            decoders[topic] = protobuf.decoder_for("protobuf", schema)
+                        except Exception as e:  # noqa: BLE001 - a broken descriptor is the problem reported
+                            problems.append(f"{topic}: protobuf schema {schema.name} does not load: {e}")
+                        if decoders.get(topic) is None:
+                            problems.append(f"{topic}: no protobuf decoder for schema {schema.name}")
+                    elif schema is None or schema.encoding != "jsonschema":
                         problems.append(f"{topic}: schema encoding is not jsonschema")
                     else:
                         try:
@@ -103,14 +117,21 @@ def main():
                                 problems.append(f"{topic}: schema type is {s.get('type')!r}, not object")
                         except ValueError as e:
                             problems.append(f"{topic}: schema is not JSON: {e}")
-                    if channel.message_encoding != "json":
+                    if topic not in decoders and channel.message_encoding != "json":
                         problems.append(f"{topic}: message encoding is {channel.message_encoding!r}")
                 report["channels"][topic]["count"] += 1
                 counts[topic] = counts.get(topic, 0) + 1
-                try:
-                    json.loads(message.data)
-                except ValueError as e:
-                    problems.append(f"{topic}: message {message.sequence} is not JSON: {e}")
+                if topic in decoders:
+                    if decoders[topic] is not None:
+                        try:
+                            decoders[topic](message.data)
+                        except Exception as e:  # noqa: BLE001 - any decode failure is the finding
+                            problems.append(f"{topic}: message {message.sequence} does not decode: {e}")
+                else:
+                    try:
+                        json.loads(message.data)
+                    except ValueError as e:
+                        problems.append(f"{topic}: message {message.sequence} is not JSON: {e}")
                 t = message.log_time
                 if report["first_ns"] is None or t < report["first_ns"]:
                     report["first_ns"] = t

@@ -10,6 +10,7 @@ mod cli_sessions;
 mod cli_sim;
 mod cli_tactile;
 mod cli_vision;
+mod foxglove;
 mod headless;
 mod live;
 mod setup;
@@ -141,6 +142,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Cmd::Tactile { command }) => cli_tactile::run(&command, &cli.devices),
         Some(Cmd::Arm { command }) => cli_arm::run(&cli.devices, &command),
         Some(Cmd::Sessions { command }) => cli_sessions::run(&cli.devices.sessions_dir, &command),
+        Some(Cmd::Replay(args)) if cli.devices.foxglove.is_some() => {
+            let path = softgrasp_engine::session::resolve(&cli.devices.sessions_dir, &args.session);
+            foxglove::replay(&path, &cli.devices, args.speed, args.from).map(|_| ExitCode::SUCCESS)
+        }
         Some(Cmd::Replay(args)) => cli_sessions::replay(&cli.devices.sessions_dir, &args, &cli.app),
         Some(Cmd::Vision { command }) => cli_vision::run(&command, &cli.devices),
         Some(Cmd::Camera { command }) => cli_camera::run(&command),

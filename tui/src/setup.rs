@@ -88,6 +88,17 @@ pub struct DeviceArgs {
     /// the TUI, and a live camera watching the simulator (--camera sim-stream).
     #[arg(long, global = true, default_value_t = 1.0)]
     pub sim_speed: f64,
+    /// Serve the run live to Foxglove (WebSocket, read-only) at ADDR, default 127.0.0.1:8765: loopback
+    /// only, so watch from a laptop through `ssh -L 8765:127.0.0.1:8765 HOST`. Before a subcommand
+    /// write `--foxglove=ADDR` (or put it after the subcommand's arguments). With `replay SESSION`: plays
+    /// the recording into the server.
+    #[arg(long, global = true, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = softgrasp_viz::live::DEFAULT_ADDR)]
+    pub foxglove: Option<String>,
+    /// Let --foxglove bind an address other machines reach. Off by default: the server has no
+    /// authentication, and whoever reaches the port sees the camera and the whole run.
+    #[arg(long, global = true)]
+    pub foxglove_allow_remote: bool,
 }
 
 /// The real-time priority the engine thread takes, set once at start by [`check_realtime`].
@@ -211,6 +222,7 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
         ),
         (_, None) => None,
     };
+    let sim_config = sim.as_ref().map(|s| s.handle().config());
     let mut parts = sim.as_ref().map(|s| s.parts());
     let camera: Box<dyn softgrasp_engine::TargetCamera> = match (&sim, camera_choice) {
         (None, crate::cli_camera::CameraChoice::Capture(source)) => crate::cli_camera::capture_camera(
@@ -320,6 +332,13 @@ pub fn build_engine(args: &DeviceArgs, pace: Pace) -> Result<Engine> {
             ("camera".to_string(), args.camera.clone()),
         ],
     });
+    // Sessions carry Foxglove's well-known channels; --foxglove serves the same live.
+    let viz = crate::foxglove::viz_config(args, sim_config.as_ref())?;
+    engine.set_session_store(Box::new(softgrasp_viz::FoxgloveStore { config: viz.clone() }));
+    if let Some(server) = crate::foxglove::start_live(args, viz)? {
+        engine.set_live_view(Some(Box::new(server.view())));
+        engine.keep_alive(Box::new(server));
+    }
     if let Some(name) = &args.record {
         let cmd: softgrasp_engine::Command = format!("record {name}")
             .parse()

@@ -197,7 +197,8 @@ impl LiveServer {
 impl Drop for LiveServer {
     fn drop(&mut self) {
         // The publisher ends on Stop (queued behind what is left) or when every sender is gone.
-        let _ = self.tx.try_send(Item::Stop);
+        // A blocking send: the publisher drains the queue, so there is room soon (Err: it is gone).
+        let _ = self.tx.send(Item::Stop);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
