@@ -1,6 +1,8 @@
 //! The crate graph docs/ARCHITECTURE.md draws, checked against `cargo metadata`: no learner crate
 //! (engine, cpg, mlp) reaches the simulator or the body model through a normal dependency, drivers
-//! depend on hal alone, and hal depends on no other softgrasp crate.
+//! depend on hal alone, hal depends on no other softgrasp crate, and the Foxglove views (`viz`, which
+//! draw the arm with the body model and place the camera by a display-only fit) reach nothing that
+//! controls the arm: only the binary depends on them.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::process::Command;
@@ -75,4 +77,17 @@ fn learners_never_reach_the_simulator_and_drivers_know_only_hal() {
         );
     }
     assert!(reachable(&g, "softgrasp-hal").is_empty());
+    for (crate_name, _) in g.iter().filter(|(c, _)| c.as_str() != "softgrasp") {
+        let r = reachable(&g, crate_name);
+        assert!(
+            !r.contains("softgrasp-viz"),
+            "{crate_name} reaches the display-only viz crate: {r:?}"
+        );
+    }
+    assert!(
+        g["softgrasp"]
+            .iter()
+            .any(|(d, k)| d == "softgrasp-viz" && k.is_none()),
+        "the binary draws sessions and the live server with softgrasp-viz"
+    );
 }

@@ -3,7 +3,7 @@
 reader and its protobuf decoder (`mcap-protobuf-support`, from the schema in the file), and again with
 Foxglove's published schemas (`foxglove-schemas-protobuf`), never with our Rust code.
 
-Usage: foxglove_check.py FILE [--cube-offset X,Y,Z] [--images]
+Usage: foxglove_check.py FILE [--cube-offset X,Y,Z] [--images] [--layout LAYOUT.json]
 
 Checks, each a problem when it fails:
 - every channel decodes: JSON ones as JSON, protobuf ones with the file's schema *and* with Foxglove's
@@ -17,6 +17,10 @@ Checks, each a problem when it fails:
 - /scene: a box entity per detected cube id, the tactile patches on the gripper;
 - with --images: /camera/image JPEGs that OpenCV decodes to the recorded frame size, annotations and
   calibration with the images' timestamps.
+
+- with --layout: every topic the Foxglove layout draws that the session has exists with the schema the
+  panel needs, and every plotted path resolves to a number in the messages; the layout's topics the
+  session lacks are listed in "layout_topics_absent".
 
 Prints a JSON report {"channels": {topic: {"schema", "encoding", "count"}}, "hand_cube_error_m":
 {"median", "max", "n"}, "problems": [...]} and exits 1 on any problem.
@@ -159,11 +163,15 @@ def main():
     if "--cube-offset" in args:
         offset = [float(x) for x in args[args.index("--cube-offset") + 1].split(",")]
     want_images = "--images" in args
+    layout_path = args[args.index("--layout") + 1] if "--layout" in args else None
+    if layout_path:
+        paths = [p for p in paths if p != layout_path]
     if len(paths) != 1:
         print(__doc__, file=sys.stderr)
         return 2
     report = {"channels": {}, "problems": [], "hand_cube_error_m": None}
     problems = report["problems"]
+    json_samples = {}  # topic -> a few decoded JSON messages, for the layout's plot paths
     detections = []  # (ns, cubes)
     tf = []  # (log ns, [FrameTransform])
     scenes = []
@@ -180,6 +188,9 @@ def main():
             entry["count"] += 1
             if channel.message_encoding == "json":
                 m = decoded
+                samples = json_samples.setdefault(topic, [])
+                if len(samples) < 50:
+                    samples.append(m)
                 if topic == "detections" and m.get("cubes"):
                     detections.append((message.log_time, m["cubes"]))
                 if topic == "camera":
@@ -317,8 +328,67 @@ def main():
         if not calibrations or any(len(c.K) != 9 or c.width == 0 for c in calibrations):
             problems.append("no camera calibration with a 3x3 K and a size")
         report["images"] = len(images)
+    if layout_path:
+        check_layout(layout_path, report, json_samples)
     print(json.dumps(report, indent=1, sort_keys=True))
     return 1 if problems else 0
+
+
+def resolve(message, path):
+    """The value at a plot path's field part (`reading.measured[0]`), or None."""
+    v = message
+    for part in path.split("."):
+        name, _, index = part.partition("[")
+        if name:
+            if not isinstance(v, dict) or name not in v:
+                return None
+            v = v[name]
+        if index:
+            i = int(index.rstrip("]"))
+            if not isinstance(v, list) or i >= len(v):
+                return None
+            v = v[i]
+    return v
+
+
+def check_layout(layout_path, report, samples):
+    problems = report["problems"]
+    with open(layout_path) as f:
+        layout = json.load(f)
+    wanted = {}  # topic -> schema the panel needs (None: any)
+    plots = []
+    for name, cfg in layout["configById"].items():
+        if name.startswith("3D!"):
+            wanted["/tf"] = "foxglove.FrameTransforms"
+            for t in cfg.get("topics", {}):
+                wanted.setdefault(t, None)
+        elif name.startswith("Image!"):
+            im = cfg["imageMode"]
+            wanted[im["imageTopic"]] = "foxglove.CompressedImage"
+            wanted[im["calibrationTopic"]] = "foxglove.CameraCalibration"
+            for t in im.get("annotations", {}):
+                wanted[t] = "foxglove.ImageAnnotations"
+        elif name.startswith("Plot!"):
+            for p in cfg["paths"]:
+                topic, _, field = p["value"].partition(".")
+                wanted.setdefault(topic, None)
+                plots.append((topic, field))
+        elif name.startswith("RosOut!"):
+            wanted[cfg["topicToRender"]] = "foxglove.Log"
+    if wanted.get("/scene", "foxglove.SceneUpdate") is None:
+        wanted["/scene"] = "foxglove.SceneUpdate"
+    absent = []
+    for topic, schema in sorted(wanted.items()):
+        ch = report["channels"].get(topic)
+        if ch is None:
+            absent.append(topic)
+        elif schema is not None and ch["schema"] != schema:
+            problems.append(f"layout: {topic} is {ch['schema']}, the panel needs {schema}")
+    for topic, field in plots:
+        ms = samples.get(topic)
+        if ms and not any(isinstance(resolve(m, field), (int, float)) for m in ms):
+            problems.append(f"layout: plot path {topic}.{field} is no number in the session's messages")
+    report["layout_topics_absent"] = absent
 
 
 if __name__ == "__main__":

@@ -46,7 +46,8 @@ fn checker(script: &str, args: &[&str]) -> (serde_json::Value, Output) {
     (v, o)
 }
 
-const BABBLE: &str = "stiffness 1\nbabble ik samples=40 seed=3\nmove 0.3,-0.6,1.2,0.6,0.0 speed=0.5\n";
+const BABBLE: &str =
+    "stiffness 1\nbabble ik samples=40 seed=3\ntrain ik epochs=20\nmove 0.3,-0.6,1.2,0.6,0.0 speed=0.5\n";
 
 fn record(dir: &Path, name: &str, script: &str) -> PathBuf {
     let s = dir.join(format!("{name}.txt"));
@@ -79,8 +80,19 @@ fn a_recorded_session_decodes_with_foxglove_schemas_and_its_transforms_match_the
     let (general, o) = checker("mcap_check.py", &[f]);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(general["finished"], true);
-    let (report, o) = checker("foxglove_check.py", &[f, "--images"]);
+    let layout = repo().join("docs/foxglove-layout.json");
+    let (report, o) = checker(
+        "foxglove_check.py",
+        &[f, "--images", "--layout", layout.to_str().unwrap()],
+    );
     assert!(o.status.success(), "{}", text(&o));
+    // The shipped layout draws this session: all it names but the tactile board, which a babble never
+    // reads.
+    assert_eq!(
+        report["layout_topics_absent"],
+        serde_json::json!(["tactile"]),
+        "{report}"
+    );
     let ch = &report["channels"];
     for (topic, schema) in [
         ("/tf", "foxglove.FrameTransforms"),

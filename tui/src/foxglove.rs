@@ -76,7 +76,9 @@ pub fn start_live(args: &DeviceArgs, mut cfg: VizConfig) -> Result<Option<LiveSe
     } else {
         " - NOT loopback: anyone who reaches this address sees the run"
     };
+    // Said before the TUI takes the terminal, and kept in the log file.
     eprintln!("foxglove: serving ws://{} (read-only){remote}", server.addr());
+    tracing::info!(addr = %server.addr(), "foxglove: serving (read-only)");
     Ok(Some(server))
 }
 
@@ -122,7 +124,7 @@ pub fn replay(path: &Path, args: &DeviceArgs, speed: f64, from: Option<f64>) -> 
             return Ok(());
         }
         let (t0, ns0) = *start.get_or_insert((Instant::now(), m.log_time));
-        let due = t0 + Duration::from_secs_f64((m.log_time - ns0) as f64 / 1e9 / speed);
+        let due = t0 + Duration::from_secs_f64(m.log_time.saturating_sub(ns0) as f64 / 1e9 / speed);
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }

@@ -73,6 +73,12 @@ pub fn numbers<const N: usize>(v: Option<&Value>) -> Option<[f64; N]> {
     Some(out)
 }
 
+/// True when `period` seconds have passed since `last`: a microsecond early counts (clock times are sums
+/// of control periods, so 0.1 s after 0.3 may be 0.39999999999999997).
+fn elapsed(now: f64, last: f64, period: f64) -> bool {
+    now - last >= period - 1e-6
+}
+
 /// On a 2^-20 grid (~1e-6): display values need no more, and the zero low mantissa bits let zstd
 /// compress the protobuf doubles.
 fn grid(x: f64) -> f64 {
@@ -223,7 +229,8 @@ impl Converter {
             None => true,
             Some((t, p)) => {
                 let moved = p.0.iter().zip(q.0).any(|(a, b)| (a - b).abs() > MOVED);
-                (moved && time - t >= self.cfg.transform_period) || time - t >= self.cfg.refresh_period
+                (moved && elapsed(time, t, self.cfg.transform_period))
+                    || elapsed(time, t, self.cfg.refresh_period)
             }
         };
         if due {
@@ -266,7 +273,7 @@ impl Converter {
                 }
             }
             let last = self.cube_tf.get(&id).copied().unwrap_or(f64::NEG_INFINITY);
-            if time - last >= self.cfg.transform_period {
+            if elapsed(time, last, self.cfg.transform_period) {
                 self.cube_tf.insert(id, time);
                 let t = frames::isometry(p, r);
                 msg.transforms
@@ -294,7 +301,7 @@ impl Converter {
         let levels: Vec<u8> = (0..self.cfg.sensors.len())
             .map(|c| scene::tactile_level(n.get(c).and_then(|x| x.as_f64()).unwrap_or(0.0)))
             .collect();
-        if levels != self.tactile_levels && time - self.last_tactile >= self.cfg.tactile_period {
+        if levels != self.tactile_levels && elapsed(time, self.last_tactile, self.cfg.tactile_period) {
             self.tactile_levels = levels;
             self.last_tactile = time;
             let e = scene::tactile(&self.cfg.sensors, &self.tactile_levels, Some(image::stamp(time)));
@@ -357,7 +364,7 @@ impl Converter {
 
     /// Everything derived from one message of `stream` at clock time `time`, appended to `out`.
     pub fn convert(&mut self, stream: &str, time: f64, m: &Value, out: &mut Vec<DerivedMessage>) {
-        if time - self.last_scene >= self.cfg.refresh_period {
+        if elapsed(time, self.last_scene, self.cfg.refresh_period) {
             self.scene(time, out);
         }
         match stream {
@@ -373,5 +380,115 @@ impl Converter {
 impl Deriver for Converter {
     fn derive(&mut self, stream: &str, time: f64, message: &Value, out: &mut Vec<DerivedMessage>) {
         self.convert(stream, time, message, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use foxglove::messages::FrameTransforms;
+    use prost::Message;
+    use serde_json::json;
+
+    fn reading(t: f64, q: [f64; 5]) -> Value {
+        json!({"time": t, "reading": {"time": t, "measured": q, "commanded": q, "stiffness": 1.0}})
+    }
+
+    fn tf_of(out: &[DerivedMessage]) -> Vec<FrameTransforms> {
+        out.iter()
+            .filter(|m| m.channel.topic == TOPIC_TF)
+            .map(|m| FrameTransforms::decode(m.data.as_slice()).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn arm_transforms_follow_a_moving_arm_at_the_set_rate_and_a_still_one_once_a_second() {
+        let mut c = Converter::new(VizConfig::default());
+        let mut out = Vec::new();
+        // 2 s of a moving arm at 100 Hz, then 3 s still.
+        for k in 0..500 {
+            let t = k as f64 * 0.01;
+            let a = if t < 2.0 { 0.3 * t } else { 0.6 };
+            c.convert(
+                "joint_readings",
+                t,
+                &reading(t, [a, -0.2, 0.5, 0.8, 0.0]),
+                &mut out,
+            );
+        }
+        let tf = tf_of(&out);
+        // 10 Hz while moving (20), then one a second while still (3).
+        assert!((21..=25).contains(&tf.len()), "{} transform messages", tf.len());
+        let names: Vec<_> = tf[0]
+            .transforms
+            .iter()
+            .map(|t| t.child_frame_id.as_str())
+            .collect();
+        assert_eq!(names, ["r_shoulder", "r_elbow", "r_wrist", "r_hand", "gripper"]);
+        // A scene (arm, tactile) once a second from the first message.
+        let scenes = out.iter().filter(|m| m.channel.topic == TOPIC_SCENE).count();
+        assert_eq!(scenes, 5);
+    }
+
+    #[test]
+    fn detections_become_camera_to_cube_transforms_and_new_cubes_enter_the_scene() {
+        let mut c = Converter::new(VizConfig::default());
+        let mut out = Vec::new();
+        let det = json!({"time": 1.0, "cubes": [
+            {"id": 0, "pose": {"position": [0.1, 0.0, 0.5], "rotvec": [0.0, 0.0, 0.5]}},
+            {"id": 7, "pose": {"position": [0.2, 0.1, 0.6], "rotvec": [0.1, 0.0, 0.0]}},
+            {"id": 3, "pose": {"position": "bad"}}]});
+        c.convert("detections", 1.0, &det, &mut out);
+        let tf = tf_of(&out);
+        assert_eq!(tf.len(), 1);
+        let t: Vec<_> = tf[0]
+            .transforms
+            .iter()
+            .map(|t| (t.parent_frame_id.as_str(), t.child_frame_id.as_str()))
+            .collect();
+        assert_eq!(t, [("camera", "hand_cube"), ("camera", "cube_7")]);
+        let z = tf[0].transforms[0].rotation.unwrap();
+        assert!(
+            (z.z - (0.25f64).sin()).abs() < 1e-5 && (z.w - (0.25f64).cos()).abs() < 1e-5,
+            "{z:?}"
+        );
+        let scene: Vec<SceneUpdate> = out
+            .iter()
+            .filter(|m| m.channel.topic == TOPIC_SCENE)
+            .map(|m| SceneUpdate::decode(m.data.as_slice()).unwrap())
+            .collect();
+        let ids: BTreeSet<&str> = scene
+            .iter()
+            .flat_map(|s| s.entities.iter().map(|e| e.id.as_str()))
+            .collect();
+        assert!(
+            ids.contains("cube/0") && ids.contains("cube/7") && !ids.contains("cube/3"),
+            "{ids:?}"
+        );
+    }
+
+    #[test]
+    fn a_pressed_electrode_recolours_its_patch_once_per_step() {
+        let cfg = VizConfig {
+            sensors: vec![[0.0; 3]; 12],
+            ..VizConfig::default()
+        };
+        let mut c = Converter::new(cfg);
+        let mut out = Vec::new();
+        let mut n = vec![0.0; 12];
+        c.convert("tactile", 0.0, &json!({"time": 0.0, "normalised": n}), &mut out);
+        out.clear();
+        n[4] = 0.9;
+        c.convert("tactile", 0.5, &json!({"time": 0.5, "normalised": n}), &mut out);
+        c.convert("tactile", 0.7, &json!({"time": 0.7, "normalised": n}), &mut out);
+        let tactile: Vec<SceneUpdate> = out
+            .iter()
+            .filter(|m| m.channel.topic == TOPIC_SCENE)
+            .map(|m| SceneUpdate::decode(m.data.as_slice()).unwrap())
+            .filter(|s| s.entities.len() == 1)
+            .collect();
+        assert_eq!(tactile.len(), 1, "one update for one change");
+        let red = tactile[0].entities[0].cubes[4].color.unwrap().r;
+        assert!(red > 0.8, "{red}");
     }
 }

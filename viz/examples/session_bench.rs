@@ -8,7 +8,12 @@
 //!    random times, each followed by the engine read that shows the arm there;
 //! 4. what each stream costs: the first 600 s of each stream alone in a file of its own, per hour.
 //!
-//! `cargo run --release -p softgrasp-engine --example session_bench [-- SECONDS]` (default 3600).
+//! The hour is recorded as the binary records it: with the Foxglove channels derived from the streams
+//! (softgrasp-viz's `Converter`, issue #21); `SESSION_BENCH_FOXGLOVE=0` records the streams alone, as
+//! before. (The bench lived in engine/examples until the Foxglove channels: the engine cannot depend
+//! on the crate that derives them.)
+//!
+//! `cargo run --release -p softgrasp-viz --example session_bench [-- SECONDS]` (default 3600).
 
 use serde_json::{json, Value};
 use softgrasp_engine::cpg::{CpgPhase, CpgState, JointCpgState, NeuronState};
@@ -223,6 +228,17 @@ fn main() {
     };
     let devices = [("arm_control_period".to_string(), "0.01".to_string())];
     let mut rec = McapRecorder::create(&dir.join("hour"), &settings, &devices, "simulated").expect("create");
+    let foxglove = std::env::var("SESSION_BENCH_FOXGLOVE").map_or(true, |v| v != "0");
+    if foxglove {
+        // The binary's configuration for the simulator: its gripper layout's 12 electrodes.
+        let layout = softgrasp_engine::tactile::SensorLayout::default_layout();
+        let cfg = softgrasp_viz::VizConfig {
+            sensors: layout.sensors.iter().map(|s| s.position).collect(),
+            cube_edge: 0.04,
+            ..softgrasp_viz::VizConfig::default()
+        };
+        rec = rec.with_deriver(Box::new(softgrasp_viz::Converter::new(cfg)));
+    }
     let period = 0.01;
     let n = (seconds / period) as usize;
     let mut g = generator(n);
@@ -238,6 +254,12 @@ fn main() {
         }
         messages += batch.len() as u64;
     }
+    let derived: Vec<String> = rec
+        .counts()
+        .iter()
+        .filter(|(t, _)| t.starts_with('/'))
+        .map(|(t, n)| format!("{t} {n}"))
+        .collect();
     rec.finish().expect("finish");
     let cpu = cpu_seconds() - cpu0;
     let wall_s = wall.elapsed().as_secs_f64();
@@ -246,6 +268,14 @@ fn main() {
     println!("| measure | value |");
     println!("|---|---|");
     println!("| recorded clock time | {seconds} s, 7 streams at 100 Hz (+2 sparse), {messages} messages |");
+    println!(
+        "| Foxglove channels | {} |",
+        if foxglove {
+            derived.join(", ")
+        } else {
+            "off (SESSION_BENCH_FOXGLOVE=0)".to_string()
+        }
+    );
     println!("| recorder CPU (user+sys) | {cpu:.2} s; wall {wall_s:.2} s |");
     println!(
         "| share of one core at 100 Hz | {:.2} % (CPU s per recorded s) |",
