@@ -9,12 +9,13 @@ Checks, each a problem when it fails:
 - every channel decodes: JSON ones as JSON, protobuf ones with the file's schema *and* with Foxglove's
   published message class of the same name, which must leave no unknown field; the file's descriptor of
   a foxglove.* schema has the published fields (name, number, type);
-- /tf: every camera -> cube transform equals the detection at the same time (position to 10 um, angle
-  to 0.1 mrad); the frames form one tree; once the camera is placed in the torso frame (torso -> camera),
+- /tf: every camera -> cube transform equals the detection at the same time (to 30 um and 0.2 mrad:
+  transforms are on a 2^-16 grid for compression); the frames form one tree; once the camera is placed in the torso frame (torso -> camera),
   the hand cube reached through the arm's links (torso -> r_shoulder -> r_elbow -> r_wrist -> r_hand, plus
   the cube offset in the hand frame) lies where the camera's detection puts it (median under 1 cm, every
   one under 3 cm);
-- /scene: a box entity per detected cube id, the tactile patches on the gripper;
+- /scene: a box entity per detected cube id and the arm's links; /scene/tactile: the 12 patches on the
+  gripper;
 - with --images: /camera/image JPEGs that OpenCV decodes to the recorded frame size, annotations and
   calibration with the images' timestamps.
 
@@ -213,7 +214,7 @@ def main():
                 problems.append(f"{topic}: the file's schema and Foxglove's decode message {message.sequence} differently")
             if topic == "/tf":
                 tf.append((message.log_time, list(pub.transforms)))
-            elif topic == "/scene":
+            elif topic in ("/scene", "/scene/tactile"):
                 scenes.append(pub)
             elif topic == "/camera/image":
                 images.append(pub)
@@ -222,7 +223,7 @@ def main():
             elif topic == "/camera/calibration":
                 calibrations.append(pub)
 
-    for t in ["/tf", "/scene"]:
+    for t in ["/tf", "/scene", "/scene/tactile"]:
         if t not in report["channels"]:
             problems.append(f"no {t} channel")
 
@@ -241,7 +242,7 @@ def main():
                 continue  # rate-limited: not every detection has its transform
             matched += 1
             p, r = c["pose"]["position"], c["pose"]["rotvec"]
-            if dist(got[0], p) > 1e-5 or angle_between(got[1], from_rotvec(r)) > 1e-4:
+            if dist(got[0], p) > 3e-5 or angle_between(got[1], from_rotvec(r)) > 2e-4:
                 problems.append(f"{frame} at {d_ns}: transform {got} but detection {p}, rotvec {r}")
     report["cube_transforms_matched"] = matched
     if detections and matched == 0:

@@ -102,7 +102,13 @@ async def run(url, seconds, mode, connect_timeout):
         i = 0
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            await ws.send(junk[i % len(junk)])
+            try:
+                # The server may stop reading a client that floods it (TCP backpressure): a send that
+                # cannot go out before the end is where the flood stops.
+                await asyncio.wait_for(ws.send(junk[i % len(junk)]), timeout=max(0.01, end - time.monotonic()))
+            except asyncio.TimeoutError:
+                report["flood_blocked"] = True
+                break
             report["sent_garbage"] += 1
             i += 1
             if i % 50 == 0:
@@ -162,7 +168,10 @@ async def run(url, seconds, mode, connect_timeout):
         report["errors"].append(f"closed: {e}")
     if flooding is not None:
         flooding.cancel()
-    await ws.close()
+    try:
+        await asyncio.wait_for(ws.close(), timeout=2)
+    except (asyncio.TimeoutError, websockets.exceptions.WebSocketException):
+        report["close_timed_out"] = True
     for t in report["topics"].values():
         span = (t["last_ns"] - t["first_ns"]) / 1e9
         t["rate_hz_clock"] = (t["count"] - 1) / span if span > 0 else None

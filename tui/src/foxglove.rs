@@ -12,8 +12,11 @@ use std::net::{SocketAddr, ToSocketAddrs};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// Live transforms at up to 30 Hz (sessions keep 10 Hz, for their size).
+/// Live transforms at up to 30 Hz (sessions keep 5 Hz, for their size).
 const LIVE_TRANSFORM_PERIOD: f64 = 1.0 / 30.0;
+/// Live, the whole scene once a second: a client that connects late has it at once (sessions: every
+/// 10 s, Foxglove backfills the last one on a seek).
+const LIVE_SCENE_PERIOD: f64 = 1.0;
 
 fn intrinsics_of(i: &softgrasp_camera::Intrinsics) -> CameraIntrinsics {
     CameraIntrinsics {
@@ -70,6 +73,7 @@ pub fn start_live(args: &DeviceArgs, mut cfg: VizConfig) -> Result<Option<LiveSe
     };
     let sock = parse_addr(addr)?;
     cfg.transform_period = LIVE_TRANSFORM_PERIOD;
+    cfg.scene_period = LIVE_SCENE_PERIOD;
     let server = LiveServer::start(LiveOptions::new(sock, args.foxglove_allow_remote, cfg))?;
     let remote = if softgrasp_viz::live::is_loopback(&server.addr()) {
         ""

@@ -139,7 +139,16 @@ fn client(url: &str, seconds: f64, mode: &str) -> Option<Child> {
         .ok()
 }
 
-fn tf_received(child: Child) -> u64 {
+/// The /tf messages the client got; a client still running 15 s after its end is killed.
+fn tf_received(mut child: Child) -> u64 {
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while child.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    if child.try_wait().ok().flatten().is_none() {
+        eprintln!("live_lateness: a client did not stop; killing it");
+        let _ = child.kill();
+    }
     let out = child.wait_with_output().ok();
     let v: serde_json::Value = out
         .and_then(|o| serde_json::from_slice(&o.stdout).ok())
@@ -191,6 +200,7 @@ fn run(case: Case, seconds: f64) {
             false,
             VizConfig {
                 transform_period: 1.0 / 30.0,
+                scene_period: 1.0,
                 ..VizConfig::default()
             },
         );

@@ -16,7 +16,11 @@ use std::collections::{BTreeSet, HashMap};
 use std::sync::Arc;
 
 pub const TOPIC_TF: &str = "/tf";
+/// The arm and the cubes: sent when a cube appears and every [`VizConfig::scene_period`].
 pub const TOPIC_SCENE: &str = "/scene";
+/// The tactile patches alone (a SceneUpdate of one entity), so a viewer that seeks gets the arm and
+/// cubes from the last `/scene` message and the patches from the last of these.
+pub const TOPIC_TACTILE: &str = "/scene/tactile";
 pub const TOPIC_IMAGE: &str = "/camera/image";
 pub const TOPIC_ANNOTATIONS: &str = "/camera/annotations";
 pub const TOPIC_CALIBRATION: &str = "/camera/calibration";
@@ -24,11 +28,17 @@ pub const TOPIC_CALIBRATION: &str = "/camera/calibration";
 /// What the views are drawn with, and how often they are derived.
 #[derive(Debug, Clone)]
 pub struct VizConfig {
-    /// Seconds between arm transforms while the arm moves, and between a cube's transforms.
+    /// Seconds between arm transforms while the arm moves, and between a moving cube's transforms.
+    /// Sessions: 0.2 (Foxglove's 3D panel interpolates between stamped transforms; 10 Hz would take the
+    /// 1-hour session over its 100 MiB goal); live: 1/30.
     pub transform_period: f64,
-    /// Seconds between full scene updates and arm transforms of a still arm (what a viewer seeking into
-    /// the file finds within one chunk).
+    /// Seconds between transforms of a still arm or cube (a viewer that seeks into the file finds
+    /// every frame within this).
     pub refresh_period: f64,
+    /// Seconds between repeats of the unchanged scene (arm, cubes, tactile patches). Foxglove backfills
+    /// the last message of each topic on a seek; the repeat is for readers that do not. Every repeat
+    /// lands in a chunk of its own (1 s chunks compress apart), so it is rare: at 1 s it cost 3 MiB/h.
+    pub scene_period: f64,
     /// Seconds between tactile patch updates (only when a colour changed).
     pub tactile_period: f64,
     /// Edge of the cubes, metres.
@@ -47,8 +57,9 @@ pub struct VizConfig {
 impl Default for VizConfig {
     fn default() -> Self {
         VizConfig {
-            transform_period: 0.1,
+            transform_period: 0.2,
             refresh_period: 1.0,
+            scene_period: 10.0,
             tactile_period: 0.1,
             cube_edge: 0.06,
             cube_offset: softgrasp_body::kinematics::DEFAULT_CUBE_OFFSET,
@@ -79,10 +90,11 @@ fn elapsed(now: f64, last: f64, period: f64) -> bool {
     now - last >= period - 1e-6
 }
 
-/// On a 2^-20 grid (~1e-6): display values need no more, and the zero low mantissa bits let zstd
-/// compress the protobuf doubles.
+/// On a 2^-16 grid (15 um, 30 urad as a quaternion component): finer than the camera or the encoders
+/// resolve and than a 3D view shows, and the zero low mantissa bits let zstd compress the protobuf
+/// doubles (measured: docs/PERFORMANCE.md "Sessions with the Foxglove channels").
 fn grid(x: f64) -> f64 {
-    const STEPS: f64 = 1_048_576.0;
+    const STEPS: f64 = 65_536.0;
     (x * STEPS).round() / STEPS
 }
 
@@ -125,6 +137,7 @@ pub fn channel_of<T: Encode>(topic: &str) -> Arc<DerivedChannel> {
 struct Channels {
     tf: Arc<DerivedChannel>,
     scene: Arc<DerivedChannel>,
+    tactile: Arc<DerivedChannel>,
     image: Arc<DerivedChannel>,
     annotations: Arc<DerivedChannel>,
     calibration: Arc<DerivedChannel>,
@@ -135,6 +148,8 @@ struct Channels {
 const STILL: f64 = 3e-3;
 /// A moved arm: transforms are derived again (rad, any joint).
 const MOVED: f64 = 1e-3;
+/// A moved cube (metres, radians of its rotation vector): a still cube's noise is not re-sent.
+const CUBE_MOVED: f64 = 1e-3;
 
 pub struct Converter {
     cfg: VizConfig,
@@ -143,7 +158,8 @@ pub struct Converter {
     last_q: Option<(f64, JointAngles, bool)>,
     /// Angles and time of the last arm transforms.
     tf_q: Option<(f64, JointAngles)>,
-    cube_tf: HashMap<u32, f64>,
+    /// Per cube: time and pose (position, rotation vector) of its last transform.
+    cube_tf: HashMap<u32, (f64, [f64; 3], [f64; 3])>,
     cubes_seen: BTreeSet<u32>,
     last_scene: f64,
     tactile_levels: Vec<u8>,
@@ -163,6 +179,7 @@ impl Converter {
             ch: Channels {
                 tf: channel_of::<FrameTransforms>(TOPIC_TF),
                 scene: channel_of::<SceneUpdate>(TOPIC_SCENE),
+                tactile: channel_of::<SceneUpdate>(TOPIC_TACTILE),
                 image: channel_of::<CompressedImage>(TOPIC_IMAGE),
                 annotations: channel_of::<ImageAnnotations>(TOPIC_ANNOTATIONS),
                 calibration: channel_of::<CameraCalibration>(TOPIC_CALIBRATION),
@@ -272,9 +289,20 @@ impl Converter {
                     }
                 }
             }
-            let last = self.cube_tf.get(&id).copied().unwrap_or(f64::NEG_INFINITY);
-            if elapsed(time, last, self.cfg.transform_period) {
-                self.cube_tf.insert(id, time);
+            let due = match self.cube_tf.get(&id) {
+                None => true,
+                Some((last, lp, lr)) => {
+                    let moved = lp
+                        .iter()
+                        .zip(p)
+                        .chain(lr.iter().zip(r))
+                        .any(|(a, b)| (a - b).abs() > CUBE_MOVED);
+                    (moved && elapsed(time, *last, self.cfg.transform_period))
+                        || elapsed(time, *last, self.cfg.refresh_period)
+                }
+            };
+            if due {
+                self.cube_tf.insert(id, (time, p, r));
                 let t = frames::isometry(p, r);
                 msg.transforms
                     .push(transform(frames::CAMERA, &frames::cube_frame(id), &t, stamp));
@@ -304,17 +332,20 @@ impl Converter {
         if levels != self.tactile_levels && elapsed(time, self.last_tactile, self.cfg.tactile_period) {
             self.tactile_levels = levels;
             self.last_tactile = time;
-            let e = scene::tactile(&self.cfg.sensors, &self.tactile_levels, Some(image::stamp(time)));
-            Self::push(
-                out,
-                &self.ch.scene,
-                time,
-                &SceneUpdate {
-                    deletions: vec![],
-                    entities: vec![e],
-                },
-            );
+            self.tactile_scene(time, out);
         }
+    }
+
+    fn tactile_scene(&mut self, time: f64, out: &mut Vec<DerivedMessage>) {
+        if self.cfg.sensors.is_empty() {
+            return;
+        }
+        let e = scene::tactile(&self.cfg.sensors, &self.tactile_levels, Some(image::stamp(time)));
+        let update = SceneUpdate {
+            deletions: vec![],
+            entities: vec![e],
+        };
+        Self::push(out, &self.ch.tactile, time, &update);
     }
 
     fn on_camera(&mut self, time: f64, m: &Value, out: &mut Vec<DerivedMessage>) {
@@ -338,7 +369,7 @@ impl Converter {
         }
     }
 
-    /// The whole scene: arm, every cube seen so far, the tactile patches.
+    /// The whole scene: arm and every cube seen so far on `/scene`, the patches on `/scene/tactile`.
     fn scene(&mut self, time: f64, out: &mut Vec<DerivedMessage>) {
         let stamp = Some(image::stamp(time));
         let mut entities = scene::arm(stamp);
@@ -347,9 +378,7 @@ impl Converter {
                 .iter()
                 .map(|&id| scene::cube(id, self.cfg.cube_edge, stamp)),
         );
-        if !self.cfg.sensors.is_empty() {
-            entities.push(scene::tactile(&self.cfg.sensors, &self.tactile_levels, stamp));
-        }
+        self.tactile_scene(time, out);
         Self::push(
             out,
             &self.ch.scene,
@@ -364,7 +393,7 @@ impl Converter {
 
     /// Everything derived from one message of `stream` at clock time `time`, appended to `out`.
     pub fn convert(&mut self, stream: &str, time: f64, m: &Value, out: &mut Vec<DerivedMessage>) {
-        if elapsed(time, self.last_scene, self.cfg.refresh_period) {
+        if elapsed(time, self.last_scene, self.cfg.scene_period) {
             self.scene(time, out);
         }
         match stream {
@@ -417,17 +446,17 @@ mod tests {
             );
         }
         let tf = tf_of(&out);
-        // 10 Hz while moving (20), then one a second while still (3).
-        assert!((21..=25).contains(&tf.len()), "{} transform messages", tf.len());
+        // 5 Hz while moving (10), then one a second while still (3).
+        assert!((11..=15).contains(&tf.len()), "{} transform messages", tf.len());
         let names: Vec<_> = tf[0]
             .transforms
             .iter()
             .map(|t| t.child_frame_id.as_str())
             .collect();
         assert_eq!(names, ["r_shoulder", "r_elbow", "r_wrist", "r_hand", "gripper"]);
-        // A scene (arm, tactile) once a second from the first message.
+        // The scene once at the start (the next repeat is due after 10 s).
         let scenes = out.iter().filter(|m| m.channel.topic == TOPIC_SCENE).count();
-        assert_eq!(scenes, 5);
+        assert_eq!(scenes, 1);
     }
 
     #[test]
@@ -483,9 +512,8 @@ mod tests {
         c.convert("tactile", 0.7, &json!({"time": 0.7, "normalised": n}), &mut out);
         let tactile: Vec<SceneUpdate> = out
             .iter()
-            .filter(|m| m.channel.topic == TOPIC_SCENE)
+            .filter(|m| m.channel.topic == TOPIC_TACTILE)
             .map(|m| SceneUpdate::decode(m.data.as_slice()).unwrap())
-            .filter(|s| s.entities.len() == 1)
             .collect();
         assert_eq!(tactile.len(), 1, "one update for one change");
         let red = tactile[0].entities[0].cubes[4].color.unwrap().r;

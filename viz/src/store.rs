@@ -64,7 +64,7 @@ mod tests {
             ("foxglove.FrameTransforms", "protobuf")
         );
         assert_eq!(ch.message_encoding, "protobuf");
-        assert_eq!(r.counts()[&tf], 30, "10 Hz over 3 s of a moving arm");
+        assert_eq!(r.counts()[&tf], 15, "5 Hz over 3 s of a moving arm");
         let readings = r.channel_id("joint_readings").unwrap();
         assert_eq!(r.counts()[&readings], 300);
         // Three 1 s chunks: the derived messages did not change the chunking.
