@@ -47,7 +47,7 @@ fn checker(script: &str, args: &[&str]) -> (serde_json::Value, Output) {
 }
 
 const BABBLE: &str =
-    "stiffness 1\nbabble ik samples=40 seed=3\ntrain ik epochs=20\nmove 0.3,-0.6,1.2,0.6,0.0 speed=0.5\n";
+    "stiffness 1\nbabble ik samples=50 seed=3\ntrain ik epochs=20\nmove 0.3,-0.6,1.2,0.6,0.0 speed=0.5\n";
 
 fn record(dir: &Path, name: &str, script: &str) -> PathBuf {
     let s = dir.join(format!("{name}.txt"));
@@ -105,7 +105,7 @@ fn a_recorded_session_decodes_with_foxglove_schemas_and_its_transforms_match_the
     ] {
         assert_eq!(ch[topic]["schema"], schema, "{topic}: {report}");
     }
-    // 40 samples: the hand cube was placed through the arm's links most of the times it was seen.
+    // 50 samples: the hand cube was placed through the arm's links most of the times it was seen.
     let e = &report["hand_cube_error_m"];
     assert!(e["n"].as_u64().unwrap() >= 20, "{report}");
     assert!(e["median"].as_f64().unwrap() < 0.01, "{report}");

@@ -1,4 +1,4 @@
-//! Does a Foxglove client slow the control loop? (issue #21, docs/PERFORMANCE.md "Foxglove")
+//! Does a Foxglove client slow the control loop? (issue #21, docs/PERFORMANCE.md "Foxglove live server")
 //!
 //! The engine babbles (`babble ik`: CPG actions paced to the 10 ms control period, a camera look after
 //! each) on the simulated arm in real time (WallClock), its devices tapped as in the binary, the
