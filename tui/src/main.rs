@@ -143,6 +143,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Some(Cmd::Arm { command }) => cli_arm::run(&cli.devices, &command),
         Some(Cmd::Sessions { command }) => cli_sessions::run(&cli.devices.sessions_dir, &command),
         Some(Cmd::Replay(args)) if cli.devices.foxglove.is_some() => {
+            if args.rerun || args.json || args.headless {
+                anyhow::bail!(
+                    "replay --foxglove plays the recording into the server as it is: no --rerun, --json or \
+                     --headless with it"
+                );
+            }
             let path = softgrasp_engine::session::resolve(&cli.devices.sessions_dir, &args.session);
             foxglove::replay(&path, &cli.devices, args.speed, args.from).map(|_| ExitCode::SUCCESS)
         }
