@@ -40,7 +40,8 @@ pub fn viz_config(args: &DeviceArgs, sim: Option<&softgrasp_sim::SimConfig>) -> 
             cfg.cube_edge = sim.camera.cube_edge;
             cfg.cube_offset = sim.hand.cube_offset;
             cfg.gripper_centre = sim.hand.gripper_centre;
-            cfg.intrinsics = Some(intrinsics_of(&crate::sim_camera::sim_intrinsics(&sim.camera)));
+            // The lens the simulated images are drawn through (no calibration needed to display them).
+            cfg.intrinsics = Some(intrinsics_of(&crate::sim_camera::sim_lens(&sim.camera)));
         }
         None => {
             let cubes = crate::cli_camera::load_cubes(&args.cubes)?;
