@@ -31,7 +31,7 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 
 if ! command -v cargo >/dev/null 2>&1; then
-  echo "install-deps: no Rust toolchain (cargo) on PATH: install Rust 1.85 or newer with rustup first" >&2
+  echo "install-deps: no Rust toolchain (cargo) on PATH: install Rust 1.88 or newer with rustup first" >&2
   exit 1
 fi
 # CI runs `cargo fmt --check` and `cargo clippy`: a minimal rustup profile has neither.
