@@ -66,7 +66,7 @@ fn live_model() -> UiModel {
         while engine.is_busy() && ticks < 2_000_000 {
             engine.tick().expect("tick");
             ticks += 1;
-            if ticks % 3 == 0 {
+            if ticks.is_multiple_of(3) {
                 for e in engine.drain_events() {
                     m.apply_event(&e);
                 }

@@ -33,7 +33,7 @@ pub fn base64_decode(s: &str) -> Result<Vec<u8>, VizError> {
         } as u32)
     }
     let b = s.as_bytes();
-    if b.len() % 4 != 0 {
+    if !b.len().is_multiple_of(4) {
         return Err(VizError::BadMessage {
             stream: "camera".into(),
             reason: format!("base64 image data of {} characters, not a multiple of 4", b.len()),

@@ -348,7 +348,7 @@ fn run(mut line: Line, control: Arc<Mutex<Control>>) {
                 let mut c = control.lock().unwrap();
                 c.record.tactile_sent += 1;
                 if let Some(k) = behaviour.corrupt_every {
-                    if c.record.tactile_sent % k == 0 {
+                    if c.record.tactile_sent.is_multiple_of(k) {
                         let last = bytes.len() - 1;
                         bytes[last] ^= 0x40;
                         c.record.tactile_corrupted += 1;
@@ -363,7 +363,7 @@ fn run(mut line: Line, control: Arc<Mutex<Control>>) {
             }
             board.frames_written += 1;
             if let Some(k) = behaviour.garbage_every {
-                if board.frames_written % k == 0 {
+                if board.frames_written.is_multiple_of(k) {
                     // Includes lone sync bytes and a false header with an impossible length.
                     let g = [0x00, 0xA5, 0x13, 0x5A, 0xA5, 0x5A, 0xF0, 0x90, 0xFF, 0xA5];
                     lost |= p.write_all(&g).is_err();

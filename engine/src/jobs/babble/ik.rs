@@ -217,7 +217,7 @@ impl IkBabble {
             index: ctx.learned.ik_data.len() as u64,
             sample: BabbleSampleData::Ik(s),
         });
-        if self.kept % config.progress_every.max(1) == 0 || self.kept == self.samples {
+        if self.kept.is_multiple_of(config.progress_every.max(1)) || self.kept == self.samples {
             progress_event(ctx, &self.name(), self.kept as u64, self.samples as u64);
         }
         Ok(JobStatus::Running)

@@ -30,7 +30,7 @@ pub(super) fn near_limit(q: &JointAngles, joint: Joint, guard: f64) -> bool {
 /// Count a refused move; tell the operator about the first and then every hundredth.
 pub(super) fn refused(ctx: &mut JobCtx<'_>, count: &mut usize, e: &DeviceError) {
     *count += 1;
-    if *count == 1 || *count % 100 == 0 {
+    if *count == 1 || count.is_multiple_of(100) {
         let time = ctx.now();
         ctx.emit(Event::Warning {
             time,

@@ -189,7 +189,7 @@ impl Job for ModulationBabble {
             });
         }
         self.before = Some(settled.measured);
-        if self.done % config.progress_every.max(1) == 0 || self.done == self.actions {
+        if self.done.is_multiple_of(config.progress_every.max(1)) || self.done == self.actions {
             progress_event(ctx, &self.name(), self.done as u64, self.actions as u64);
         }
         Ok(JobStatus::Running)

@@ -119,7 +119,7 @@ pub fn duration(seconds: f64) -> String {
     }
     let s = seconds.round() as u64;
     match s {
-        _ if s < 600 && s % 60 != 0 => format!("{} min {} s", s / 60, s % 60),
+        _ if s < 600 && !s.is_multiple_of(60) => format!("{} min {} s", s / 60, s % 60),
         _ if s < 3600 => format!("{} min", s / 60),
         _ => format!("{} h {} min", s / 3600, (s % 3600) / 60),
     }
