@@ -32,7 +32,7 @@ impl TargetCamera for WrongBranchHand {
     fn observe(&mut self) -> Result<CameraObservation, DeviceError> {
         let mut obs = self.inner.observe()?;
         self.frames += 1;
-        if self.frames > self.after && self.frames % self.every == 0 {
+        if self.frames > self.after && self.frames.is_multiple_of(self.every) {
             for c in obs.cubes.iter_mut().filter(|c| c.id == HAND_CUBE_ID) {
                 let truth = c.pose;
                 c.pose.rotvec[0] += 0.7;

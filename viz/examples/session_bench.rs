@@ -85,7 +85,7 @@ impl Generator {
         out.push(("joint_readings", t, json!({"time": t, "reading": reading})));
         out.push(("joint_commands", t, json!({"time": t, "target": target})));
         // SESSION_BENCH_CAMERA_EVERY=3: detections at a 33 Hz camera's rate instead of 100 Hz.
-        if k % self.camera_every == 0 {
+        if k.is_multiple_of(self.camera_every) {
             // A marker pose with full f64 digits of noise on every coordinate, as solvePnP gives it.
             let mut n = [0.0; 7];
             for v in n.iter_mut() {
@@ -158,7 +158,7 @@ impl Generator {
             joints,
         };
         out.push(("cpg", t, cpg_message(t, &state)));
-        if k % 1000 == 0 {
+        if k.is_multiple_of(1000) {
             out.push((
                 "operator_commands",
                 t,
