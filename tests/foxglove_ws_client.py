@@ -142,7 +142,23 @@ async def run(url, seconds, mode, connect_timeout):
                     if mode == "flood" and flooding is None:
                         flooding = asyncio.ensure_future(flood())
                 elif op == "status":
-                    report["status"].append(m.get("message"))
+                    text = m.get("message") or ""
+                    report["status"].append(text)
+                    # The SDK's server can answer a subscription sent right after a channel's advertise
+                    # with "Unknown channel ID" (seen once in CI, replaying into the server): the channel
+                    # reaches the connection's table just after the advertise went out. Ask again, a few
+                    # times, as a client that wants the channel would; a channel that is really gone
+                    # stays without data, and the caller's checks see it.
+                    if text.startswith("Unknown channel ID: "):
+                        try:
+                            cid = int(text.rsplit(" ", 1)[1])
+                        except ValueError:
+                            cid = None
+                        tries = report.setdefault("resubscribed", {})
+                        if cid in channels and tries.get(str(cid), 0) < 5:
+                            tries[str(cid)] = tries.get(str(cid), 0) + 1
+                            await asyncio.sleep(0.2)
+                            await subscribe([channels[cid]])
                 continue
             if len(msg) < 13 or msg[0] != 1:
                 continue
